@@ -1,0 +1,47 @@
+"""The ``hctrl`` command. Thin: it parses arguments and calls the stages.
+
+Each sub-command is one ``_cmd_*`` function registered in :func:`build_parser`. A user's mistake
+(:class:`~hctrl_sumo.errors.HctrlError`) becomes one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from hctrl_sumo.errors import HctrlError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, status 2, as for every other user error
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _print_json(obj: Any) -> None:
+    sys.stdout.write(json.dumps(obj) + "\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="hctrl", description="Safe hierarchical behaviour planning in recorded traffic, on SUMO.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    del sub  # sub-commands are added below as the stages provide them
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except HctrlError as exc:
+        sys.stderr.write(f"hctrl: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("hctrl: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

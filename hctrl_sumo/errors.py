@@ -1,0 +1,37 @@
+"""Exception classes for a user's mistakes.
+
+Every error a user can cause (a bad file, key or value) is a subclass of :class:`HctrlError`. The CLI prints
+its message as one line on stderr and exits with status 2; anything else is a bug and keeps its traceback.
+"""
+
+
+class HctrlError(Exception):
+    """Base class: a problem with the user's input, reported as one line."""
+
+
+class MapError(HctrlError):
+    """A Lanelet2 map that is missing, malformed, or cannot be converted."""
+
+
+class TrackFileError(HctrlError):
+    """An INTERACTION track file that is missing or malformed."""
+
+
+class ScenarioError(HctrlError):
+    """An unknown scenario or a malformed scenario spec."""
+
+
+class SpecError(HctrlError):
+    """A malformed TOML spec (controller bank, training run, ...)."""
+
+
+class ConfigError(HctrlError):
+    """A bad environment config key or value."""
+
+
+class SimulationError(HctrlError):
+    """SUMO failed, or was asked for something it cannot do."""
+
+
+class PolicyError(HctrlError):
+    """An unknown policy name, a missing model, or a model that does not fit the environment."""
