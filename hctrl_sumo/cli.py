@@ -27,7 +27,7 @@ def _print_json(obj: Any) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="hctrl", description="Safe hierarchical behaviour planning in recorded traffic, on SUMO.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    del sub  # sub-commands are added below as the stages provide them
+    # One block per sub-command: p = sub.add_parser(...); arguments; p.set_defaults(func=_cmd_name).
     return parser
 
 
