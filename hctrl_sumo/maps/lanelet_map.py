@@ -1,0 +1,83 @@
+"""Load an INTERACTION-style Lanelet2 map with the lanelet2 library.
+
+The map is projected as the INTERACTION dev-kit does it, with ``UtmProjector(Origin(0, 0))``, so the projected
+x/y are the recordings' frame. Traffic rules are lanelet2's German rules for vehicles, and the routing graph is
+built from them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import lanelet2
+import lanelet2.core
+import lanelet2.io
+import lanelet2.projection
+import lanelet2.routing
+import lanelet2.traffic_rules
+
+from hctrl_sumo.errors import MapError
+
+
+@dataclass(frozen=True)
+class LaneletMap:
+    """A loaded Lanelet2 map with everything needed to route on it.
+
+    :param path: the ``.osm`` file it was read from.
+    :param lanelet_map: the lanelet2 map, in projected metres.
+    :param projector: ``UtmProjector(Origin(0, 0))``, the dataset's projection.
+    :param traffic_rules: lanelet2's German rules for vehicles.
+    :param routing_graph: lanelet2 routing graph built with ``traffic_rules``.
+    """
+
+    path: Path
+    lanelet_map: lanelet2.core.LaneletMap
+    projector: lanelet2.projection.UtmProjector
+    traffic_rules: lanelet2.traffic_rules.TrafficRules
+    routing_graph: lanelet2.routing.RoutingGraph
+
+
+def _first_error(errors: list[str]) -> str:
+    """The most telling line of lanelet2's parser error list (it starts with a generic header line)."""
+    lines = [e.strip().lstrip("- ").strip() for e in errors if e.strip()]
+    specific = [line for line in lines if not line.lower().startswith("errors ocurred")]
+    return (specific or lines or ["unknown parser error"])[0]
+
+
+def load_map(path: str | Path) -> LaneletMap:
+    """Read a Lanelet2 ``.osm`` map and build its projector, traffic rules and routing graph.
+
+    :param path: the map file.
+    :returns: the loaded map.
+    :raises MapError: the file is missing, is not OSM XML, holds no lanelets, or a lanelet lacks a boundary
+        (one line naming the file and the problem).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MapError(f"{path}: map file not found")
+    projector = lanelet2.projection.UtmProjector(lanelet2.io.Origin(0, 0))
+    try:
+        lanelet_map, errors = lanelet2.io.loadRobust(str(path), projector)
+    except RuntimeError as exc:
+        detail = " ".join(str(exc).split())
+        raise MapError(f"{path}: not a readable Lanelet2 OSM file ({detail})") from None
+    if errors:
+        raise MapError(f"{path}: invalid Lanelet2 map: {_first_error(list(errors))}")
+    if len(lanelet_map.laneletLayer) == 0:
+        raise MapError(f"{path}: the map contains no lanelets")
+    for ll in lanelet_map.laneletLayer:
+        for side, bound in (("left", ll.leftBound), ("right", ll.rightBound)):
+            if len(bound) < 2:
+                raise MapError(f"{path}: lanelet {ll.id} has no usable {side} boundary (fewer than 2 points)")
+    traffic_rules = lanelet2.traffic_rules.create(
+        lanelet2.traffic_rules.Locations.Germany, lanelet2.traffic_rules.Participants.Vehicle
+    )
+    routing_graph = lanelet2.routing.RoutingGraph(lanelet_map, traffic_rules)
+    return LaneletMap(
+        path=path,
+        lanelet_map=lanelet_map,
+        projector=projector,
+        traffic_rules=traffic_rules,
+        routing_graph=routing_graph,
+    )
