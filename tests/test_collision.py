@@ -1,0 +1,32 @@
+import math
+
+import numpy as np
+import pytest
+
+from hctrl_sumo.sim.collision import overlaps, time_to_collision
+
+EGO = np.array([0.0, 0.0, 0.0, 4.5, 1.8])
+
+
+@pytest.mark.parametrize(
+    ("other", "expected"),
+    [
+        ((4.0, 0.0, 0.0, 4.0, 2.0), True),  # nose to tail, 0.25 m overlap
+        ((4.4, 0.0, 0.0, 4.0, 2.0), False),  # 0.15 m gap
+        ((0.0, 2.0, 0.0, 4.0, 2.0), False),  # side by side, 0.1 m gap
+        ((0.0, 1.8, 0.0, 4.0, 2.0), True),  # side by side, 0.1 m overlap
+        ((3.0, 0.0, math.pi / 2, 4.0, 2.0), True),  # crossing the nose: its near side at x = 2.0
+        ((4.0, 0.0, math.pi / 4, 4.0, 0.5), False),  # diagonal bar, within reach, separated by its normal
+    ],
+)
+def test_boxes_overlap_as_geometry_says(other, expected):
+    assert bool(overlaps(EGO, np.array([other]))[0]) is expected
+
+
+def test_time_to_collision_constant_velocity():
+    lead = np.array([[20.0, 0.0, 0.0, 4.0, 2.0]])
+    # gap between bumpers: 20 - 2.25 - 2.0 = 15.75 m, closing at 5 m/s -> 3.15 s, resolved to 0.1 s
+    ttc = time_to_collision(EGO, np.array([5.0, 0.0]), lead, np.zeros((1, 2)))
+    assert ttc == pytest.approx(3.2)
+    assert time_to_collision(EGO, np.array([5.0, 0.0]), lead, np.array([[5.0, 0.0]])) == math.inf
+    assert time_to_collision(EGO, np.zeros(2), np.empty((0, 5)), np.empty((0, 2))) == math.inf
