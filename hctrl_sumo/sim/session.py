@@ -1,0 +1,341 @@
+"""One SUMO simulation, owned by one small class: the only module of the project that touches libsumo.
+
+:class:`SumoSession` starts SUMO on a network with the project's fixed settings (0.1 s steps, collision checks
+on junctions too with action ``warn``, no teleporting, no step log, a deterministic seed), steps it, closes it,
+and offers the few calls the rest of the project needs: vehicle types and routes, adding, moving
+(``moveToXY``), removing vehicles, reading their poses, collisions and arrivals.
+
+libsumo runs SUMO inside this process (one simulation per process; parallel environments are separate
+processes). ``gui=True`` runs ``sumo-gui`` through traci instead, which has the same API.
+
+Poses are in SUMO's reference (front bumper, degrees clockwise from north); :mod:`hctrl_sumo.sim.coords`
+converts to and from INTERACTION's centre and heading.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from hctrl_sumo.errors import SimulationError
+
+STEP_LENGTH_S = 0.1
+"""Simulation step (s): the INTERACTION frame period."""
+
+_lock = threading.Lock()
+_libsumo_owner: SumoSession | None = None
+
+
+@dataclass(frozen=True)
+class Collision:
+    """One collision SUMO reported in the last step.
+
+    :param collider: the vehicle that ran into the other. :param victim: the other vehicle.
+    :param kind: SUMO's collision type (``collision``, ``frontal``, ``junction``, ...).
+    :param lane: the lane (or junction-internal lane) it happened on.
+    """
+
+    collider: str
+    victim: str
+    kind: str
+    lane: str
+    time: float
+
+
+class SumoSession:
+    """A SUMO simulation on one network.
+
+    Use as a context manager, or call :meth:`start` and :meth:`close`::
+
+        with SumoSession("net.net.xml", seed=1) as sim:
+            sim.add_route("r0", ["E0", "E1"])
+            sim.add_vehicle("v0", "r0", depart_speed=5.0)
+            for _ in range(100):
+                sim.step()
+
+    :param net_file: the SUMO network (``.net.xml``).
+    :param step_length: seconds per step (default 0.1, the INTERACTION frame period).
+    :param seed: SUMO's random seed (driver imperfection, speed factors, ...); same seed, same run.
+    :param gui: run ``sumo-gui`` through traci instead of libsumo.
+    :param route_files: route/demand files to load (``--route-files``).
+    :param begin: simulation start time (s, default 0).
+    :param extra_args: further SUMO command-line options, appended last.
+    """
+
+    def __init__(
+        self,
+        net_file: str | os.PathLike[str],
+        *,
+        step_length: float = STEP_LENGTH_S,
+        seed: int = 0,
+        gui: bool = False,
+        route_files: Sequence[str | os.PathLike[str]] = (),
+        begin: float = 0.0,
+        extra_args: Sequence[str] = (),
+    ) -> None:
+        self.net_file = Path(net_file)
+        self.step_length = float(step_length)
+        self.seed = int(seed)
+        self.gui = bool(gui)
+        self.route_files = tuple(Path(r) for r in route_files)
+        self.begin = float(begin)
+        self.extra_args = tuple(extra_args)
+        self._api: Any = None
+        self._label = f"hctrl-{id(self)}"
+
+    # -- life cycle -------------------------------------------------------------------------------------
+    def command(self) -> list[str]:
+        """The SUMO command line this session runs (binary first)."""
+        import sumolib
+
+        binary = sumolib.checkBinary("sumo-gui" if self.gui else "sumo")
+        cmd = [
+            binary, "--net-file", str(self.net_file), "--step-length", repr(self.step_length),
+            "--begin", repr(self.begin), "--seed", str(self.seed),
+            "--collision.action", "warn", "--collision.check-junctions", "true", "--collision.mingap-factor", "0",
+            "--time-to-teleport", "-1", "--time-to-teleport.disconnected", "-1",
+            "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true",
+        ]
+        if self.route_files:
+            cmd += ["--route-files", ",".join(str(r) for r in self.route_files)]
+        if self.gui:
+            cmd += ["--start", "true", "--quit-on-end", "true"]
+        return cmd + list(self.extra_args)
+
+    def start(self) -> SumoSession:
+        """Start SUMO. Raises :class:`SimulationError` if the network is missing or SUMO refuses to start."""
+        global _libsumo_owner
+        if self._api is not None:
+            return self
+        if not self.net_file.is_file():
+            raise SimulationError(f"{self.net_file}: SUMO network not found")
+        cmd = self.command()
+        if self.gui:
+            import traci
+
+            try:
+                traci.start(cmd, label=self._label)
+            except (traci.exceptions.FatalTraCIError, traci.exceptions.TraCIException, OSError) as exc:
+                raise SimulationError(f"{self.net_file}: sumo-gui failed to start ({exc})") from None
+            self._api = traci.getConnection(self._label)
+            return self
+        import libsumo
+
+        with _lock:
+            if _libsumo_owner is not None:
+                raise SimulationError("a libsumo simulation is already running in this process (close it first)")
+            try:
+                libsumo.start(cmd)
+            except libsumo.TraCIException as exc:
+                raise SimulationError(f"{self.net_file}: SUMO failed to start ({exc})") from None
+            _libsumo_owner = self
+        self._api = libsumo
+        return self
+
+    def close(self) -> None:
+        """Stop SUMO (idempotent)."""
+        global _libsumo_owner
+        if self._api is None:
+            return
+        api, self._api = self._api, None
+        api.close()
+        if not self.gui:
+            with _lock:
+                _libsumo_owner = None
+
+    def __enter__(self) -> SumoSession:
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        self.close()
+
+    @property
+    def running(self) -> bool:
+        """Whether SUMO is started."""
+        return self._api is not None
+
+    @property
+    def api(self) -> Any:
+        """The libsumo (or traci connection) module-like object, for calls this class does not wrap."""
+        if self._api is None:
+            raise SimulationError("the SUMO session is not started")
+        return self._api
+
+    def step(self) -> float:
+        """Advance one step; returns the new simulation time (s)."""
+        api = self.api
+        api.simulationStep()
+        return float(api.simulation.getTime())
+
+    @property
+    def time(self) -> float:
+        """Current simulation time (s)."""
+        return float(self.api.simulation.getTime())
+
+    # -- demand -----------------------------------------------------------------------------------------
+    def add_route(self, route_id: str, edges: Sequence[str]) -> None:
+        """Define a route (a connected edge sequence)."""
+        try:
+            self.api.route.add(route_id, list(edges))
+        except self._errors() as exc:
+            raise SimulationError(f"route {route_id}: {exc}") from None
+
+    def has_route(self, route_id: str) -> bool:
+        """Whether a route of that id exists."""
+        return route_id in self.api.route.getIDList()
+
+    def add_vehicle(
+        self,
+        veh_id: str,
+        route_id: str,
+        *,
+        type_id: str = "DEFAULT_VEHTYPE",
+        depart: str | float = "now",
+        depart_lane: str | int = "best",
+        depart_pos: str | float = "base",
+        depart_speed: str | float = "0",
+        length: float | None = None,
+        width: float | None = None,
+        driver: dict[str, float] | None = None,
+    ) -> None:
+        """Add a vehicle on route ``route_id``.
+
+        :param depart: departure time (s) or ``"now"`` (default).
+        :param depart_lane: lane index or SUMO keyword (default ``"best"``).
+        :param depart_pos: front-bumper position on the first edge (m) or keyword (default ``"base"``).
+        :param depart_speed: m/s or keyword (default ``"0"``).
+        :param length: vehicle length (m); default the type's.
+        :param width: vehicle width (m); default the type's.
+        :param driver: per-vehicle model parameters among ``sigma``, ``tau`` (s), ``accel``, ``decel`` (m/s^2),
+            ``speedFactor``, ``minGap`` (m).
+        """
+        api = self.api
+        try:
+            api.vehicle.add(veh_id, route_id, typeID=type_id, depart=str(depart), departLane=str(depart_lane),
+                            departPos=str(depart_pos), departSpeed=str(depart_speed))
+            if length is not None:
+                api.vehicle.setLength(veh_id, float(length))
+            if width is not None:
+                api.vehicle.setWidth(veh_id, float(width))
+            for key, value in (driver or {}).items():
+                setter = _DRIVER_SETTERS.get(key)
+                if setter is None:
+                    raise SimulationError(f"vehicle {veh_id}: unknown driver parameter '{key}' (expected one of: {', '.join(_DRIVER_SETTERS)})")
+                getattr(api.vehicle, setter)(veh_id, float(value))
+        except self._errors() as exc:
+            raise SimulationError(f"vehicle {veh_id}: {exc}") from None
+
+    def remove_vehicle(self, veh_id: str) -> None:
+        """Remove a vehicle (inserted or still waiting to be inserted)."""
+        self.api.vehicle.remove(veh_id)
+
+    def move_to_xy(
+        self,
+        veh_id: str,
+        x: float,
+        y: float,
+        angle_deg: float,
+        *,
+        speed: float | None = None,
+        edge: str = "",
+        lane: int = -1,
+        keep_route: int = 2,
+        match_threshold: float = 100.0,
+    ) -> None:
+        """Place a vehicle at its front-bumper point (x, y) with SUMO angle ``angle_deg``, from the next step on.
+
+        :param speed: also impose this speed (m/s), as the current one for this step and the previous one for
+            the models of the others (default: leave SUMO's).
+        :param keep_route: SUMO's flag: 2 (default) places the vehicle on the best-matching lane of any edge.
+        :param match_threshold: how far (m) from a lane the point may be and still be mapped onto it.
+        """
+        v = self.api.vehicle
+        v.moveToXY(veh_id, edge, lane, float(x), float(y), float(angle_deg), keep_route, match_threshold)
+        if speed is not None:
+            v.setPreviousSpeed(veh_id, float(speed))
+            v.setSpeed(veh_id, float(speed))
+
+    def release_speed(self, veh_id: str) -> None:
+        """Hand the speed back to SUMO's car-following model (undo a :meth:`move_to_xy` speed)."""
+        self.api.vehicle.setSpeed(veh_id, -1.0)
+
+    # -- state ------------------------------------------------------------------------------------------
+    def vehicle_ids(self) -> tuple[str, ...]:
+        """Ids of the vehicles in the network now."""
+        return tuple(self.api.vehicle.getIDList())
+
+    def poses(self, veh_ids: Iterable[str]) -> np.ndarray:
+        """Array (n, 4) of front-bumper x, y (m), SUMO angle (deg), speed (m/s) of the given vehicles."""
+        v = self.api.vehicle
+        ids = list(veh_ids)
+        out = np.empty((len(ids), 4))
+        for i, vid in enumerate(ids):
+            x, y = v.getPosition(vid)
+            out[i] = (x, y, v.getAngle(vid), v.getSpeed(vid))
+        return out
+
+    def lane_of(self, veh_id: str) -> tuple[str, float]:
+        """The lane id a vehicle is on (``""`` when off the network) and its front-bumper position on it (m)."""
+        v = self.api.vehicle
+        return v.getLaneID(veh_id), float(v.getLanePosition(veh_id))
+
+    def route_of(self, veh_id: str) -> tuple[tuple[str, ...], int]:
+        """A vehicle's route edges and the index of the edge it is on."""
+        v = self.api.vehicle
+        return tuple(v.getRoute(veh_id)), int(v.getRouteIndex(veh_id))
+
+    def collisions(self) -> list[Collision]:
+        """Collisions SUMO detected in the last step."""
+        t = self.time
+        return [Collision(c.collider, c.victim, c.type, c.lane, t) for c in self.api.simulation.getCollisions()]
+
+    def departed_ids(self) -> tuple[str, ...]:
+        """Vehicles inserted in the last step."""
+        return tuple(self.api.simulation.getDepartedIDList())
+
+    def arrived_ids(self) -> tuple[str, ...]:
+        """Vehicles that reached the end of their route (and left) in the last step."""
+        return tuple(self.api.simulation.getArrivedIDList())
+
+    def teleported_ids(self) -> tuple[str, ...]:
+        """Vehicles SUMO started teleporting in the last step (none while teleporting is disabled)."""
+        return tuple(self.api.simulation.getStartingTeleportIDList())
+
+    def pending_ids(self) -> tuple[str, ...]:
+        """Vehicles added but not yet inserted (their departure place is blocked or their time not come)."""
+        return tuple(self.api.simulation.getPendingVehicles())
+
+    def expected_number(self) -> int:
+        """Vehicles running or still to be inserted."""
+        return int(self.api.simulation.getMinExpectedNumber())
+
+    def road_position(self, x: float, y: float, vclass: str = "passenger") -> tuple[str, float, int]:
+        """The nearest (edge id, position along it in m, lane index) of the point (x, y) for ``vclass``."""
+        edge, pos, lane = self.api.simulation.convertRoad(float(x), float(y), False, vclass)
+        return str(edge), float(pos), int(lane)
+
+    def _errors(self) -> tuple[type[BaseException], ...]:
+        if self.gui:
+            import traci
+
+            return (traci.exceptions.TraCIException,)
+        import libsumo
+
+        return (libsumo.TraCIException,)
+
+
+_DRIVER_SETTERS = {
+    "sigma": "setImperfection",
+    "tau": "setTau",
+    "accel": "setAccel",
+    "decel": "setDecel",
+    "speedFactor": "setSpeedFactor",
+    "minGap": "setMinGap",
+}
