@@ -2,10 +2,23 @@
 
 from __future__ import annotations
 
+import csv
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
 import pytest
 
+from hctrl_sumo.agents.ddqn import DoubleDQN
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
-from hctrl_sumo.errors import SpecError
+from hctrl_sumo.agents.train import resume, train
+from hctrl_sumo.errors import ConfigError, SpecError
 
 
 def test_default_run_toml_documents_the_dataclass_defaults():
@@ -40,3 +53,123 @@ def test_bad_spec_names_file_and_key(tmp_path, body, message):
     with pytest.raises(SpecError) as exc:
         load_run_spec(p)
     assert message in str(exc.value) and "\n" not in str(exc.value)
+
+
+# ---- training runs on the tiny crossing env (tests/tiny_env.py) ----
+
+TINY = "tiny_env:Crossing-v0"
+SMALL = RunSpec(hidden_layers=(32, 32), learning_starts=50, buffer_size=1_000, batch_size=32, checkpoint_every=100,
+                eval_every=100, eval_episodes=3, target_update_interval=50)
+TESTS_DIR = Path(__file__).resolve().parent
+
+
+def _params(path: Path) -> dict[str, np.ndarray]:
+    model = DoubleDQN.load(path, device="cpu")
+    return {k: v.numpy() for k, v in model.policy.state_dict().items()}
+
+
+def _eval_steps(out: Path) -> list[int]:
+    with (out / "evaluations.csv").open() as fh:
+        return [int(row["timesteps"]) for row in csv.DictReader(fh)]
+
+
+def test_train_writes_model_spec_command_checkpoints_and_evaluations(tmp_path):
+    out = tmp_path / "run"
+    model_path = train(TINY, {"duration": 20.0}, SMALL, 300, 1, 0, out, progress=False, command="hctrl train x")
+    assert model_path == out / "model.zip"
+    model = DoubleDQN.load(model_path, device="cpu")
+    assert model.num_timesteps == 300 and model.policy_kwargs["net_arch"] == [32, 32]
+    assert load_run_spec(out / "run.toml") == SMALL
+    assert (out / "command.txt").read_text() == "hctrl train x\n"
+    assert json.loads((out / "checkpoints" / "latest.json").read_text())["num_timesteps"] == 300
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
+        "latest.json", "model_300.zip", "replay_buffer_300.pkl"]
+    assert _eval_steps(out) == [100, 200, 300]
+    with (out / "evaluations.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    for row in rows:
+        assert 0.0 <= float(row["completion_rate"]) <= 1.0 and 0.0 <= float(row["collision_rate"]) <= 1.0
+        assert int(row["episodes"]) == 3
+    assert list((out / "tb").glob("run_1/events.out.tfevents.*"))
+    # a fresh run never overwrites an existing one
+    with pytest.raises(ConfigError, match="already holds a training run"):
+        train(TINY, {"duration": 20.0}, SMALL, 300, 1, 0, out, progress=False)
+
+
+def test_one_env_cpu_training_is_deterministic(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out in (a, b):
+        train(TINY, None, SMALL, 250, 1, 7, out, progress=False, command="same")
+    assert (a / "evaluations.csv").read_bytes() == (b / "evaluations.csv").read_bytes()
+    pa, pb = _params(a / "model.zip"), _params(b / "model.zip")
+    assert all(np.array_equal(pa[k], pb[k]) for k in pa)
+    c = tmp_path / "c"
+    train(TINY, None, SMALL, 250, 1, 8, c, progress=False)
+    assert not all(np.array_equal(pa[k], v) for k, v in _params(c / "model.zip").items())
+
+
+def test_sigkill_half_way_then_resume_reaches_the_same_total(tmp_path):
+    out = tmp_path / "run"
+    spec = dataclasses.replace(SMALL, checkpoint_every=50)
+    code = (
+        "from hctrl_sumo.agents.train import train\n"
+        "from hctrl_sumo.agents.runspec import load_run_spec\n"
+        f"train({TINY!r}, {{'step_seconds': 0.01}}, load_run_spec({str(tmp_path / 'spec.toml')!r}), 300, 1, 3,"
+        f" {str(out)!r}, progress=False, command='first')\n"
+    )
+    (tmp_path / "spec.toml").write_text(run_spec_toml(spec))
+    env = {**os.environ, "PYTHONPATH": str(TESTS_DIR)}
+    proc = subprocess.Popen([sys.executable, "-c", code], env=env, start_new_session=True)
+    latest = out / "checkpoints" / "latest.json"
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if latest.is_file() and json.loads(latest.read_text())["num_timesteps"] >= 150:
+                break
+            time.sleep(0.02)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the trainer and its env processes
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "training finished before it could be killed"
+    assert not (out / "model.zip").exists()
+    stopped_at = json.loads(latest.read_text())["num_timesteps"]
+    assert 150 <= stopped_at < 300
+
+    resume(out, progress=False, command="second")
+    model = DoubleDQN.load(out / "model.zip", device="cpu")
+    assert model.num_timesteps == 300
+    assert json.loads(latest.read_text())["num_timesteps"] == 300
+    assert _eval_steps(out) == [100, 200, 300]  # no duplicate rows from the steps redone after the checkpoint
+    assert (out / "command.txt").read_text() == "first\nsecond\n"
+    assert [p.name for p in (out / "tb").iterdir()] == ["run_1"]  # the same TensorBoard curve goes on
+    assert {p.name for p in (out / "monitor").iterdir()} == {"from0.env0.monitor.csv",
+                                                              f"from{stopped_at}.env0.monitor.csv"}
+    # the replay buffer came back: it holds the steps before the checkpoint plus those after
+    buffer_model = DoubleDQN.load(out / "checkpoints" / "model_300.zip", device="cpu")
+    buffer_model.load_replay_buffer(out / "checkpoints" / "replay_buffer_300.pkl")
+    assert buffer_model.replay_buffer.size() == 300
+
+
+def test_resume_with_other_arguments_is_refused(tmp_path):
+    out = tmp_path / "run"
+    train(TINY, None, SMALL, 120, 1, 0, out, progress=False)
+    with pytest.raises(ConfigError, match=r"run.json: seed is 0, the resumed run asks for 5"):
+        train(TINY, None, SMALL, 120, 1, 5, out, resume=True, progress=False)
+    with pytest.raises(ConfigError, match="not a training run folder"):
+        resume(tmp_path / "nothing", progress=False)
+
+
+def test_parallel_workers_restart_after_a_simulation_error(tmp_path):
+    out = tmp_path / "run"
+    spec = dataclasses.replace(SMALL, eval_every=0)
+    # worker 0's first episode (seed 4) fails at its third step; the run goes on to the full total
+    train(TINY, {"fail_seeds": [4]}, spec, 200, 2, 4, out, progress=False)
+    assert DoubleDQN.load(out / "model.zip", device="cpu").num_timesteps == 200
+    assert not (out / "evaluations.csv").exists()
+    with (out / "monitor" / "from0.env0.monitor.csv").open() as fh:
+        fh.readline()  # the Monitor's JSON header
+        first = next(csv.DictReader(fh))
+    with (out / "monitor" / "from0.env1.monitor.csv").open() as fh:
+        fh.readline()
+        other = next(csv.DictReader(fh))
+    assert int(first["l"]) == 3 and int(other["l"]) > 3

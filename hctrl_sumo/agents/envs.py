@@ -1,0 +1,144 @@
+"""From scenario names to gymnasium environments, and an environment in its own process.
+
+libsumo runs one simulation per process, so any second environment (the evaluation env beside a training
+env, an env that may crash) lives in a :class:`SubprocessEnv`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing as mp
+import multiprocessing.connection
+import traceback
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import cloudpickle
+import gymnasium as gym
+
+from hctrl_sumo.errors import ConfigError, HctrlError, ScenarioError, SimulationError
+
+BUNDLED_ENV_IDS = {"intersection": "hctrl/Intersection-v0", "roundabout": "hctrl/Roundabout-v0"}
+DATASET_ENV_ID = "hctrl/INTERACTION-v0"
+
+
+def env_id_for(scenario: str, dataset_dir: str | Path | None) -> str:
+    """The registered env id for a scenario: a bundled one, or any scenario of an INTERACTION folder.
+
+    :param scenario: ``intersection`` or ``roundabout`` (bundled), or a scenario name of ``dataset_dir``.
+    :param dataset_dir: an INTERACTION dataset folder, or ``None`` for the bundled scenarios.
+    :raises ScenarioError: an unknown bundled scenario name.
+    """
+    if dataset_dir is not None:
+        return DATASET_ENV_ID
+    if scenario not in BUNDLED_ENV_IDS:
+        raise ScenarioError(
+            f"unknown scenario '{scenario}' (bundled: {', '.join(BUNDLED_ENV_IDS)}; pass --dataset-dir for others)"
+        )
+    return BUNDLED_ENV_IDS[scenario]
+
+
+def make_env(env_id: str, config: Mapping[str, Any] | None = None, **kwargs: Any) -> gym.Env:
+    """``gymnasium.make(env_id, config=config)``, with the project's ids registered first.
+
+    :param env_id: a registered id, or ``module:id`` (gymnasium imports ``module`` first).
+    :param config: the env's config dict (highway-env style); omitted from the call when ``None``.
+    :param kwargs: passed on to ``gymnasium.make`` (e.g. ``render_mode``).
+    :raises ConfigError: an id gymnasium does not know.
+    """
+    if env_id.startswith("hctrl/"):
+        importlib.import_module("hctrl_sumo.envs")  # registers the hctrl/ ids
+    if config is not None:
+        kwargs["config"] = dict(config)
+    try:
+        return gym.make(env_id, **kwargs)
+    except gym.error.Error as exc:
+        raise ConfigError(f"environment '{env_id}': {exc}") from None
+
+
+def _worker(conn: multiprocessing.connection.Connection, payload: bytes) -> None:
+    env = None
+    try:
+        env = cloudpickle.loads(payload)()
+        conn.send(("ok", (env.observation_space, env.action_space)))
+        while True:
+            cmd, args = conn.recv()
+            if cmd == "close":
+                break
+            try:
+                result = env.reset(**args) if cmd == "reset" else env.step(args)
+                conn.send(("ok", result))
+            except HctrlError as exc:
+                conn.send(("error", exc))
+            except Exception as exc:
+                conn.send(("crash", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
+    except HctrlError as exc:
+        conn.send(("error", exc))
+    except (EOFError, KeyboardInterrupt, BrokenPipeError):
+        pass
+    finally:
+        if env is not None:
+            env.close()
+        conn.close()
+
+
+class SubprocessEnv(gym.Env):
+    """An environment built by ``env_fn`` in a child process, driven through a pipe.
+
+    The user's errors raised inside (:class:`HctrlError`) are re-raised here unchanged; a child that dies
+    (killed, segfault in the simulator) becomes a :class:`SimulationError` naming its exit code.
+
+    :param env_fn: builds the environment; pickled with cloudpickle, so a closure is fine.
+    """
+
+    def __init__(self, env_fn: Callable[[], gym.Env]) -> None:
+        ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+        self._conn, child = ctx.Pipe()
+        self._process = ctx.Process(target=_worker, args=(child, cloudpickle.dumps(env_fn)), daemon=True)
+        self._process.start()
+        child.close()
+        self.observation_space, self.action_space = self._receive()
+
+    @property
+    def pid(self) -> int | None:
+        """The child's process id."""
+        return self._process.pid
+
+    def _receive(self) -> Any:
+        try:
+            status, value = self._conn.recv()
+        except (EOFError, ConnectionResetError, OSError):
+            self._process.join(timeout=5)
+            raise SimulationError(f"environment process died (exit code {self._process.exitcode})") from None
+        if status == "error":
+            raise value
+        if status == "crash":
+            raise RuntimeError(f"environment process failed: {value}")
+        return value
+
+    def _call(self, cmd: str, args: Any) -> Any:
+        try:
+            self._conn.send((cmd, args))
+        except (BrokenPipeError, ConnectionResetError, OSError):
+            self._process.join(timeout=5)
+            raise SimulationError(f"environment process died (exit code {self._process.exitcode})") from None
+        return self._receive()
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
+        return self._call("reset", {"seed": seed, "options": options})
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        return self._call("step", action)
+
+    def close(self) -> None:
+        if self._process.is_alive():
+            try:
+                self._conn.send(("close", None))
+            except (BrokenPipeError, OSError):
+                pass
+            self._process.join(timeout=10)
+            if self._process.is_alive():
+                self._process.kill()
+                self._process.join()
+        self._conn.close()

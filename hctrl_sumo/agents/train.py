@@ -1,0 +1,341 @@
+"""Training a coordinator with (Double) DQN: vectorised envs, checkpoints, resume, evaluation during training.
+
+Layout of a run folder ``out_dir``::
+
+    run.toml           the run spec ([run] table, loadable with load_run_spec)
+    run.json           env id, env config, total steps, n_envs, seed (what --resume needs)
+    command.txt        the command line of each invocation (the first one started the run)
+    checkpoints/       model_<N>.zip, replay_buffer_<N>.pkl, latest.json -> N (every spec.checkpoint_every steps)
+    evaluations.csv    timesteps, mean return, completion and collision rates on the test split
+    monitor/           per-env episode logs (stable-baselines3 Monitor)
+    tb/                TensorBoard logs
+    model.zip          the final model, written when the requested total is reached
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import shlex
+import sys
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3 import DQN
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+
+from hctrl_sumo.agents.ddqn import DoubleDQN
+from hctrl_sumo.agents.envs import SubprocessEnv, make_env
+from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
+from hctrl_sumo.errors import ConfigError, SimulationError
+from hctrl_sumo.fileio import atomic_open, atomic_write_json, atomic_write_text
+
+ALGOS: dict[str, type[DQN]] = {"ddqn": DoubleDQN, "dqn": DQN}
+EVAL_COLUMNS = ("timesteps", "episodes", "mean_return", "std_return", "completion_rate", "collision_rate",
+                "mean_length")
+
+
+class RestartOnSimulationError(gym.Wrapper):
+    """Rebuilds the environment when its simulator fails mid-episode, ending that episode as truncated.
+
+    The failed transition is reported with reward 0, ``truncated=True`` and ``info["failure"]`` set to the
+    error, so a vectorised training run goes on instead of losing every worker.
+
+    :param env_fn: builds a fresh environment.
+    """
+
+    def __init__(self, env_fn: Callable[[], gym.Env]) -> None:
+        super().__init__(env_fn())
+        self._env_fn = env_fn
+        self.restarts = 0
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        try:
+            return self.env.step(action)
+        except SimulationError as exc:
+            self.env.close()
+            self.env = self._env_fn()
+            self.restarts += 1
+            obs, _ = self.env.reset()
+            return obs, 0.0, False, True, {"failure": f"simulation error: {exc}", "crashed": False,
+                                            "completed": False}
+
+
+def _worker_env(env_id: str, config: Mapping[str, Any] | None, monitor_file: str) -> gym.Env:
+    return Monitor(RestartOnSimulationError(lambda: make_env(env_id, config)), filename=monitor_file)
+
+
+def _vec_env(env_id: str, config: Mapping[str, Any] | None, n_envs: int, monitor_prefix: Path) -> VecEnv:
+    monitor_prefix.parent.mkdir(parents=True, exist_ok=True)
+    fns = [
+        (lambda rank=rank: _worker_env(env_id, config, f"{monitor_prefix}.env{rank}"))
+        for rank in range(n_envs)
+    ]
+    # one simulator per process when parallel (libsumo allows one simulation per process)
+    return SubprocVecEnv(fns) if n_envs > 1 else DummyVecEnv(fns)
+
+
+def _save_model(model: DQN, path: Path) -> None:
+    with atomic_open(path, "wb") as fh:
+        model.save(fh)
+
+
+class _Checkpoints(BaseCallback):
+    """Saves model and replay buffer every ``every`` steps; ``latest.json`` names the last complete pair."""
+
+    def __init__(self, folder: Path, every: int) -> None:
+        super().__init__()
+        self.folder, self.every = folder, every
+        self._next = every
+
+    def _on_training_start(self) -> None:
+        self._next = (self.num_timesteps // self.every + 1) * self.every
+
+    def _on_rollout_start(self) -> None:
+        # here the last step's transition is in the buffer and its gradient update is done
+        if self.num_timesteps >= self._next:
+            save_checkpoint(self.model, self.folder)
+            self._next = (self.num_timesteps // self.every + 1) * self.every
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def save_checkpoint(model: DQN, folder: Path) -> None:
+    """Write ``model_<N>.zip`` and ``replay_buffer_<N>.pkl``, then point ``latest.json`` at them, atomically.
+
+    A process killed at any moment leaves ``latest.json`` naming a complete pair; older pairs are removed after.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    n = model.num_timesteps
+    _save_model(model, folder / f"model_{n}.zip")
+    with atomic_open(folder / f"replay_buffer_{n}.pkl", "wb") as fh:
+        model.save_replay_buffer(fh)
+    atomic_write_json(folder / "latest.json", {"num_timesteps": n, "model": f"model_{n}.zip",
+                                               "replay_buffer": f"replay_buffer_{n}.pkl"})
+    keep = {f"model_{n}.zip", f"replay_buffer_{n}.pkl", "latest.json"}
+    for item in folder.iterdir():
+        if item.name not in keep and not item.name.startswith("."):
+            item.unlink()
+
+
+def latest_checkpoint(folder: Path) -> dict[str, Any] | None:
+    """The ``latest.json`` record of a checkpoint folder, or ``None`` when there is none."""
+    path = folder / "latest.json"
+    if not path.is_file():
+        return None
+    return json.loads(path.read_text())
+
+
+def run_episode_stats(
+    model: DQN, env: gym.Env, episodes: int, seed: int
+) -> dict[str, float]:
+    """Greedy episodes ``reset(seed=seed + i)``: mean/std return, completion and collision rates, mean length.
+
+    Completion and collision come from the last step's ``info["completed"]`` / ``info["crashed"]``
+    (counted as false where the env has no such keys).
+    """
+    returns, lengths, completed, crashed = [], [], 0, 0
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        total, length, done, info = 0.0, 0, False, {}
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, info = env.step(action)
+            total += float(reward)
+            length += 1
+            done = terminated or truncated
+        returns.append(total)
+        lengths.append(length)
+        completed += bool(info.get("completed", False))
+        crashed += bool(info.get("crashed", False))
+    return {"episodes": episodes, "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)),
+            "completion_rate": completed / episodes, "collision_rate": crashed / episodes,
+            "mean_length": float(np.mean(lengths))}
+
+
+def _read_evaluations(path: Path, up_to: int) -> list[dict[str, str]]:
+    if not path.is_file():
+        return []
+    with path.open(newline="") as fh:
+        return [row for row in csv.DictReader(fh) if int(row["timesteps"]) <= up_to]
+
+
+def _write_evaluations(path: Path, rows: list[dict[str, Any]]) -> None:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=EVAL_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
+
+
+class _Evaluation(BaseCallback):
+    """Every ``every`` steps, greedy episodes on a separate env; logged to TensorBoard and evaluations.csv."""
+
+    def __init__(self, env: gym.Env, spec: RunSpec, csv_path: Path, rows: list[dict[str, Any]]) -> None:
+        super().__init__()
+        self.env, self.spec, self.csv_path, self.rows = env, spec, csv_path, rows
+        self._next = spec.eval_every
+
+    def _on_training_start(self) -> None:
+        self._next = (self.num_timesteps // self.spec.eval_every + 1) * self.spec.eval_every
+
+    def evaluate_now(self) -> None:
+        stats = run_episode_stats(self.model, self.env, self.spec.eval_episodes, self.spec.eval_seed)
+        for key in ("mean_return", "completion_rate", "collision_rate"):
+            self.logger.record(f"eval/{key}", stats[key])
+        self.rows.append({"timesteps": self.num_timesteps, **stats})
+        _write_evaluations(self.csv_path, self.rows)
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next:
+            self.evaluate_now()
+            self._next = (self.num_timesteps // self.spec.eval_every + 1) * self.spec.eval_every
+        return True
+
+
+def _algo_kwargs(spec: RunSpec) -> dict[str, Any]:
+    return {
+        "learning_rate": spec.learning_rate, "buffer_size": spec.buffer_size, "learning_starts": spec.learning_starts,
+        "batch_size": spec.batch_size, "gamma": spec.gamma, "train_freq": spec.train_freq,
+        "gradient_steps": spec.gradient_steps, "n_steps": spec.n_steps,
+        "target_update_interval": spec.target_update_interval, "exploration_fraction": spec.exploration_fraction,
+        "exploration_initial_eps": spec.exploration_initial_eps,
+        "exploration_final_eps": spec.exploration_final_eps, "max_grad_norm": spec.max_grad_norm,
+        "policy_kwargs": {"net_arch": list(spec.hidden_layers)},
+    }
+
+
+def _run_record(env_id: str, env_config: Mapping[str, Any] | None, timesteps: int, n_envs: int,
+                seed: int) -> dict[str, Any]:
+    return {"env_id": env_id, "env_config": None if env_config is None else dict(env_config),
+            "timesteps": timesteps, "n_envs": n_envs, "seed": seed}
+
+
+def load_run(out_dir: str | Path) -> dict[str, Any]:
+    """The stored arguments of the run in ``out_dir`` (``run.json``), for resuming it.
+
+    :raises ConfigError: ``out_dir`` holds no training run.
+    """
+    path = Path(out_dir) / "run.json"
+    if not path.is_file():
+        raise ConfigError(f"{out_dir}: not a training run folder (no run.json)")
+    return json.loads(path.read_text())
+
+
+def _check_same_run(out: Path, record: dict[str, Any], spec: RunSpec) -> None:
+    stored = load_run(out)
+    for key in ("env_id", "env_config", "n_envs", "seed"):
+        if stored.get(key) != record[key]:
+            raise ConfigError(f"{out}/run.json: {key} is {stored.get(key)!r}, the resumed run asks for {record[key]!r}")
+    if (out / "run.toml").read_text() != run_spec_toml(spec):
+        raise ConfigError(f"{out}/run.toml: the resumed run's spec differs from the one the run started with")
+
+
+def train(
+    env_id: str,
+    env_config: Mapping[str, Any] | None,
+    spec: RunSpec,
+    timesteps: int,
+    n_envs: int,
+    seed: int,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    eval_env_config: Mapping[str, Any] | None = None,
+    command: str | None = None,
+    device: str = "cpu",
+) -> Path:
+    """Train a coordinator on ``env_id`` until ``timesteps`` environment steps in total; return ``model.zip``.
+
+    :param env_id: gymnasium id (``hctrl/Roundabout-v0``, ...), made with ``gymnasium.make(env_id, config=...)``.
+    :param env_config: the training env's config (``None``: make without a config).
+    :param spec: hyperparameters; ``spec.algo`` picks Double DQN or DQN.
+    :param timesteps: total environment steps of the run, counted over all envs (resumed runs included).
+    :param n_envs: parallel envs; each in its own process when > 1.
+    :param seed: seeds the algorithm, the exploration and the envs (env ``i`` gets ``seed + i``).
+    :param out_dir: the run folder (layout in the module docstring).
+    :param resume: continue the run in ``out_dir`` from its last checkpoint, keeping its step count (from step 0
+        when it was stopped before its first checkpoint).
+    :param progress: show a progress bar.
+    :param eval_env_config: config of the evaluation env; default ``env_config`` with ``split = "test"``.
+    :param command: the command line recorded in ``command.txt`` (default: this process's argv).
+    :param device: torch device; ``cpu`` keeps a one-env run deterministic for a fixed seed.
+    :raises ConfigError: a fresh run into a folder that already holds one, a resume with other arguments than
+        the run started with.
+    """
+    if timesteps <= 0 or n_envs <= 0:
+        raise ConfigError(f"timesteps and n_envs must be positive, got {timesteps} and {n_envs}")
+    out = Path(out_dir)
+    ckpt_dir = out / "checkpoints"
+    record = _run_record(env_id, env_config, timesteps, n_envs, seed)
+    command = command if command is not None else shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])
+    checkpoint = latest_checkpoint(ckpt_dir) if resume else None
+    if resume:
+        _check_same_run(out, record, spec)
+        atomic_write_json(out / "run.json", record)
+        atomic_write_text(out / "command.txt", (out / "command.txt").read_text() + command + "\n")
+    else:
+        if (out / "run.json").exists():
+            raise ConfigError(f"{out}: already holds a training run; resume it or choose another folder")
+        atomic_write_text(out / "run.toml", run_spec_toml(spec))
+        atomic_write_json(out / "run.json", record)
+        atomic_write_text(out / "command.txt", command + "\n")
+
+    start = 0 if checkpoint is None else int(checkpoint["num_timesteps"])
+    if start >= timesteps and (out / "model.zip").is_file():
+        return out / "model.zip"
+    cls = ALGOS[spec.algo]
+    venv = _vec_env(env_id, env_config, n_envs, out / "monitor" / f"from{start}")
+    eval_env: gym.Env | None = None
+    try:
+        if checkpoint is None:
+            model = cls("MlpPolicy", venv, tensorboard_log=str(out / "tb"), seed=seed, device=device,
+                        **_algo_kwargs(spec))
+        else:
+            model = cls.load(ckpt_dir / checkpoint["model"], env=venv, device=device,
+                             tensorboard_log=str(out / "tb"))
+            model.load_replay_buffer(ckpt_dir / checkpoint["replay_buffer"])
+            model.set_random_seed(seed + start)  # a resumed run is deterministic too
+        callbacks: list[BaseCallback] = [_Checkpoints(ckpt_dir, spec.checkpoint_every)]
+        evaluation = None
+        if spec.eval_every > 0:
+            eval_config = eval_env_config if eval_env_config is not None else {**(env_config or {}), "split": "test"}
+            eval_env = SubprocessEnv(lambda: make_env(env_id, eval_config))
+            rows = _read_evaluations(out / "evaluations.csv", start)
+            evaluation = _Evaluation(eval_env, spec, out / "evaluations.csv", rows)
+            callbacks.append(evaluation)
+        model.learn(timesteps - start, callback=callbacks, reset_num_timesteps=checkpoint is None,
+                    tb_log_name="run", progress_bar=progress)
+        if evaluation is not None and (not evaluation.rows or
+                                       int(evaluation.rows[-1]["timesteps"]) != model.num_timesteps):
+            evaluation.evaluate_now()
+        save_checkpoint(model, ckpt_dir)
+        _save_model(model, out / "model.zip")
+    finally:
+        venv.close()
+        if eval_env is not None:
+            eval_env.close()
+    return out / "model.zip"
+
+
+def resume(out_dir: str | Path, progress: bool = True, timesteps: int | None = None,
+           command: str | None = None) -> Path:
+    """Resume the run in ``out_dir`` with its stored arguments (``run.json``, ``run.toml``).
+
+    :param timesteps: a new total (default: the stored one).
+    """
+    stored = load_run(out_dir)
+    spec = load_run_spec(Path(out_dir) / "run.toml")
+    return train(stored["env_id"], stored["env_config"], spec, timesteps or stored["timesteps"],
+                 stored["n_envs"], stored["seed"], out_dir, resume=True, progress=progress, command=command)
+
+
+__all__ = ["ALGOS", "RestartOnSimulationError", "latest_checkpoint", "load_run", "resume", "run_episode_stats",
+           "save_checkpoint", "train"]
