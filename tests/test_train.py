@@ -16,9 +16,11 @@ import numpy as np
 import pytest
 
 from hctrl_sumo.agents.ddqn import DoubleDQN
+from hctrl_sumo.agents.policies import make_policies
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
 from hctrl_sumo.agents.train import resume, train
-from hctrl_sumo.errors import ConfigError, SpecError
+from hctrl_sumo.errors import ConfigError, PolicyError, SpecError
+from tiny_env import CrossingEnv
 
 
 def test_default_run_toml_documents_the_dataclass_defaults():
@@ -173,3 +175,70 @@ def test_parallel_workers_restart_after_a_simulation_error(tmp_path):
         fh.readline()
         other = next(csv.DictReader(fh))
     assert int(first["l"]) == 3 and int(other["l"]) > 3
+
+
+# ---- baseline and model policies ----
+
+BANK = {0.0: 0, 2.0: 1, 4.0: 2}  # the tiny env's reference speeds -> action index
+
+
+def _spaces():
+    env = CrossingEnv()
+    return env.observation_space, env.action_space
+
+
+def test_cilqr_random_and_sumo_policies():
+    obs_space, act_space = _spaces()
+    policies = make_policies("cilqr:4, cilqr:0,random,sumo", obs_space, act_space, BANK)
+    assert list(policies) == ["cilqr:4", "cilqr:0", "random", "sumo"]
+    assert policies["cilqr:4"].predict(None, {}) == 2 and policies["cilqr:0"].predict(None, {}) == 0
+    rnd = policies["random"]
+    draws = []
+    for seed in (11, 12, 11):
+        rnd.reset(seed)
+        draws.append([rnd.predict(None, {}) for _ in range(50)])
+    assert draws[0] == draws[2] != draws[1]  # the episode seed alone fixes the switching sequence
+    assert set(draws[0]) == {0, 1, 2}
+    assert policies["sumo"].env_config == {"ego_driver": "sumo"}
+    assert all(p.env_config == {} for n, p in policies.items() if n != "sumo")
+
+
+def test_model_policy_acts_greedily(tmp_path):
+    out = tmp_path / "run"
+    train(TINY, None, dataclasses.replace(SMALL, eval_every=0), 120, 1, 0, out, progress=False)
+    obs_space, act_space = _spaces()
+    policy = make_policies(f"hctrl:{out / 'model.zip'}", obs_space, act_space, BANK)[f"hctrl:{out / 'model.zip'}"]
+    model = DoubleDQN.load(out / "model.zip", device="cpu")
+    obs = np.array([0.1, 0.5, 0.2, 0.5], dtype=np.float32)
+    q = model.q_net(model.policy.obs_to_tensor(obs)[0]).detach().numpy()[0]
+    assert policy.predict(obs, {}) == int(np.argmax(q))
+
+
+@pytest.mark.parametrize(
+    ("names", "message"),
+    [
+        ("cilqr:5", "policy 'cilqr:5': no controller with v_ref 5 m/s in the bank (0, 2, 4)"),
+        ("cilqr:fast", "policy 'cilqr:fast': expected cilqr:<reference speed in m/s>"),
+        ("greedy", "unknown policy 'greedy' (expected hctrl:PATH, cilqr:K, random or sumo)"),
+        ("random,random", "policy 'random' given twice"),
+        (" , ", "no policies given"),
+        ("hctrl:/nonexistent/model.zip", "/nonexistent/model.zip: model file not found"),
+    ],
+)
+def test_bad_policy_names(names, message):
+    with pytest.raises(PolicyError) as exc:
+        make_policies(names, *_spaces(), BANK)
+    assert str(exc.value) == message
+
+
+def test_model_for_another_env_is_refused(tmp_path):
+    other = DoubleDQN("MlpPolicy", "CartPole-v1", device="cpu", buffer_size=10)
+    other.save(tmp_path / "cartpole.zip")
+    with pytest.raises(PolicyError) as exc:
+        make_policies(f"hctrl:{tmp_path / 'cartpole.zip'}", *_spaces(), BANK)
+    msg = str(exc.value)
+    assert msg.startswith(f"{tmp_path / 'cartpole.zip'}: the model's observation space Box(")
+    assert "does not match the environment's Box(-10.0, 10.0, (4,), float32)" in msg and "\n" not in msg
+    (tmp_path / "junk.zip").write_bytes(b"not a model")
+    with pytest.raises(PolicyError, match="junk.zip: not a stable-baselines3 model \\(not a zip file\\)$"):
+        make_policies(f"hctrl:{tmp_path / 'junk.zip'}", *_spaces(), BANK)

@@ -1,0 +1,196 @@
+"""Coordinator policies with one interface: ``reset(seed)`` at each episode start, ``predict(obs, info) -> action``.
+
+Policy names as written on the command line:
+
+- ``hctrl:PATH``  a trained stable-baselines3 model (``model.zip``), greedy;
+- ``cilqr:K``     the bank's controller with reference speed K m/s, alone;
+- ``random``      a uniformly drawn controller at every coordinator step;
+- ``sumo``        the ego driven by SUMO's default driver models: the env drives (config ``ego_driver = "sumo"``)
+                  and the action is ignored.
+
+A policy may need the environment configured its own way: its ``env_config`` holds those overrides.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.save_util import load_from_zip_file
+
+from hctrl_sumo.agents.ddqn import DoubleDQN
+from hctrl_sumo.errors import PolicyError
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What evaluation needs of a policy."""
+
+    env_config: Mapping[str, Any]
+
+    def reset(self, seed: int | None) -> None:
+        """Start an episode; ``seed`` is the episode's seed (the env's reset seed)."""
+
+    def predict(self, obs: Any, info: Mapping[str, Any]) -> int:
+        """The action (controller index) for observation ``obs`` and the last step's (or reset's) ``info``."""
+
+
+class FixedPolicy:
+    """Always the same controller.
+
+    :param action: the controller's index in the bank.
+    """
+
+    env_config: Mapping[str, Any] = {}
+
+    def __init__(self, action: int) -> None:
+        self.action = int(action)
+
+    def reset(self, seed: int | None) -> None:
+        pass
+
+    def predict(self, obs: Any, info: Mapping[str, Any]) -> int:
+        return self.action
+
+
+class RandomPolicy:
+    """A uniformly drawn controller at every step, from a Generator re-seeded with each episode's seed.
+
+    :param n_actions: size of the bank.
+    """
+
+    env_config: Mapping[str, Any] = {}
+
+    def __init__(self, n_actions: int) -> None:
+        self.n_actions = int(n_actions)
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def predict(self, obs: Any, info: Mapping[str, Any]) -> int:
+        return int(self._rng.integers(self.n_actions))
+
+
+class EnvDriverPolicy:
+    """The environment drives the ego itself (e.g. SUMO's default driver); the action is ignored.
+
+    :param env_config: the env config overrides that make the env drive, e.g. ``{"ego_driver": "sumo"}``.
+    """
+
+    def __init__(self, env_config: Mapping[str, Any]) -> None:
+        self.env_config = dict(env_config)
+
+    def reset(self, seed: int | None) -> None:
+        pass
+
+    def predict(self, obs: Any, info: Mapping[str, Any]) -> int:
+        return 0
+
+
+def _one_line(space: gym.Space) -> str:
+    return " ".join(str(space).split())
+
+
+class ModelPolicy:
+    """A trained stable-baselines3 DQN / Double-DQN model, acting greedily.
+
+    :param path: the model's ``.zip``.
+    :param observation_space: the env's; the model's must equal it.
+    :param action_space: the env's; the model's must equal it.
+    :param device: torch device for inference.
+    :raises PolicyError: a missing or unreadable file, or spaces that do not match (one line).
+    """
+
+    env_config: Mapping[str, Any] = {}
+
+    def __init__(self, path: str | Path, observation_space: gym.Space, action_space: gym.Space,
+                 device: str = "cpu") -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise PolicyError(f"{self.path}: model file not found")
+        try:
+            data, _, _ = load_from_zip_file(self.path, device=device, print_system_info=False)
+        except Exception as exc:  # any failure to read it means it is not a usable model
+            reason = "not a zip file" if isinstance(exc.__cause__, zipfile.BadZipFile) else " ".join(str(exc).split())
+            raise PolicyError(f"{self.path}: not a stable-baselines3 model ({reason})") from None
+        for what, env_space in (("observation", observation_space), ("action", action_space)):
+            model_space = (data or {}).get(f"{what}_space")
+            if model_space != env_space:
+                raise PolicyError(
+                    f"{self.path}: the model's {what} space {_one_line(model_space)} does not match "
+                    f"the environment's {_one_line(env_space)}"
+                )
+        self.model = DoubleDQN.load(self.path, device=device)
+
+    def reset(self, seed: int | None) -> None:
+        pass
+
+    def predict(self, obs: Any, info: Mapping[str, Any]) -> int:
+        action, _ = self.model.predict(obs, deterministic=True)
+        return int(action)
+
+
+SUMO_DRIVER_CONFIG: Mapping[str, Any] = {"ego_driver": "sumo"}
+
+
+def make_policy(
+    name: str,
+    observation_space: gym.Space,
+    action_space: gym.Space,
+    controller_index: Mapping[float, int],
+    device: str = "cpu",
+) -> FixedPolicy | RandomPolicy | EnvDriverPolicy | ModelPolicy:
+    """The policy a command-line name stands for (see the module docstring).
+
+    :param name: ``hctrl:PATH``, ``cilqr:K``, ``random`` or ``sumo``.
+    :param observation_space: the env's observation space (a model is checked against it).
+    :param action_space: the env's action space, ``Discrete(n)`` over the controller bank.
+    :param controller_index: the bank's reference speed (m/s) -> action index.
+    :raises PolicyError: an unknown name, an unknown v_ref, a bad model.
+    """
+    kind, _, arg = name.partition(":")
+    if kind == "hctrl" and arg:
+        return ModelPolicy(arg, observation_space, action_space, device=device)
+    if kind == "cilqr" and arg:
+        try:
+            v_ref = float(arg)
+        except ValueError:
+            raise PolicyError(f"policy '{name}': expected cilqr:<reference speed in m/s>") from None
+        if v_ref not in controller_index:
+            known = ", ".join(f"{v:g}" for v in sorted(controller_index))
+            raise PolicyError(f"policy '{name}': no controller with v_ref {v_ref:g} m/s in the bank ({known})")
+        return FixedPolicy(controller_index[v_ref])
+    if name == "random":
+        if not isinstance(action_space, gym.spaces.Discrete):
+            raise PolicyError(f"policy 'random': needs a Discrete action space, got {_one_line(action_space)}")
+        return RandomPolicy(int(action_space.n))
+    if name == "sumo":
+        return EnvDriverPolicy(SUMO_DRIVER_CONFIG)
+    raise PolicyError(f"unknown policy '{name}' (expected hctrl:PATH, cilqr:K, random or sumo)")
+
+
+def make_policies(
+    names: str,
+    observation_space: gym.Space,
+    action_space: gym.Space,
+    controller_index: Mapping[float, int],
+    device: str = "cpu",
+) -> dict[str, FixedPolicy | RandomPolicy | EnvDriverPolicy | ModelPolicy]:
+    """Policies for a comma-separated list of names, keyed by the name as written.
+
+    :raises PolicyError: an empty list, a repeated name, or any bad name (see :func:`make_policy`).
+    """
+    items = [n.strip() for n in names.split(",") if n.strip()]
+    if not items:
+        raise PolicyError("no policies given")
+    out: dict[str, Any] = {}
+    for n in items:
+        if n in out:
+            raise PolicyError(f"policy '{n}' given twice")
+        out[n] = make_policy(n, observation_space, action_space, controller_index, device=device)
+    return out
