@@ -232,9 +232,16 @@ class SumoSession:
         except self._errors() as exc:
             raise SimulationError(f"vehicle {veh_id}: {exc}") from None
 
-    def remove_vehicle(self, veh_id: str) -> None:
-        """Remove a vehicle (inserted or still waiting to be inserted)."""
-        self.api.vehicle.remove(veh_id)
+    def remove_vehicle(self, veh_id: str, missing_ok: bool = False) -> None:
+        """Remove a vehicle (inserted or still waiting to be inserted).
+
+        :param missing_ok: do nothing if SUMO has no such vehicle (e.g. it already arrived); default raise.
+        """
+        try:
+            self.api.vehicle.remove(veh_id)
+        except self._errors() as exc:
+            if not missing_ok:
+                raise SimulationError(f"vehicle {veh_id}: {exc}") from None
 
     def move_to_xy(
         self,
@@ -247,7 +254,7 @@ class SumoSession:
         edge: str = "",
         lane: int = -1,
         keep_route: int = 2,
-        match_threshold: float = 100.0,
+        match_threshold: float = 10.0,
     ) -> None:
         """Place a vehicle at its front-bumper point (x, y) with SUMO angle ``angle_deg``, from the next step on.
 
@@ -285,6 +292,11 @@ class SumoSession:
         """The lane id a vehicle is on (``""`` when off the network) and its front-bumper position on it (m)."""
         v = self.api.vehicle
         return v.getLaneID(veh_id), float(v.getLanePosition(veh_id))
+
+    def lane_ids(self, veh_ids: Iterable[str]) -> list[str]:
+        """The lane id of each vehicle (``""`` for a vehicle placed off the network)."""
+        get = self.api.vehicle.getLaneID
+        return [get(v) for v in veh_ids]
 
     def route_of(self, veh_id: str) -> tuple[tuple[str, ...], int]:
         """A vehicle's route edges and the index of the edge it is on."""

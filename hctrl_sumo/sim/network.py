@@ -1,0 +1,81 @@
+"""Converted SUMO networks, cached so that an episode or a test does not re-run netconvert.
+
+:func:`network_for` converts a Lanelet2 map with :func:`hctrl_sumo.maps.convert.convert_map` once and keeps the
+result under a cache folder keyed by the map's bytes and the converter's source, so that editing either one
+gives a fresh conversion. The cache folder is ``$HCTRL_CACHE_DIR/networks`` (default
+``~/.cache/hctrl-sumo/networks``); each entry is written atomically (staged, then moved in).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+from hctrl_sumo.errors import MapError
+
+
+@dataclass(frozen=True)
+class NetworkFiles:
+    """A converted map: the SUMO network and the lanelet id -> SUMO lane ids index.
+
+    :param net: the ``.net.xml``. :param lanes: the ``.lanes.json``. :param osm: the map it came from.
+    """
+
+    net: Path
+    lanes: Path
+    osm: Path
+
+    def lanelet_lanes(self) -> dict[int, list[str]]:
+        """The lanelet id -> SUMO lane ids mapping."""
+        with self.lanes.open(encoding="utf-8") as fh:
+            return {int(k): list(v) for k, v in json.load(fh).items()}
+
+
+def cache_root() -> Path:
+    """The folder holding cached networks."""
+    base = os.environ.get("HCTRL_CACHE_DIR")
+    root = Path(base) if base else Path.home() / ".cache" / "hctrl-sumo"
+    return root / "networks"
+
+
+@lru_cache(maxsize=1)
+def _converter_digest() -> str:
+    import hctrl_sumo.maps as maps_pkg
+
+    h = hashlib.sha256()
+    for src in sorted(Path(maps_pkg.__file__).parent.glob("*.py")):
+        h.update(src.name.encode())
+        h.update(src.read_bytes())
+    return h.hexdigest()
+
+
+def network_key(osm_path: str | os.PathLike[str]) -> str:
+    """The cache key of a map: a digest of its bytes and of the converter's source files."""
+    p = Path(osm_path)
+    if not p.is_file():
+        raise MapError(f"{p}: map file not found")
+    h = hashlib.sha256(p.read_bytes())
+    h.update(_converter_digest().encode())
+    return h.hexdigest()[:20]
+
+
+def network_for(osm_path: str | os.PathLike[str]) -> NetworkFiles:
+    """The SUMO network of a Lanelet2 map, converted on first use and cached.
+
+    :param osm_path: the Lanelet2 ``.osm`` map.
+    :raises MapError: the map is missing or cannot be converted.
+    """
+    from hctrl_sumo.maps.convert import convert_map
+
+    osm = Path(osm_path)
+    stem = osm.stem.lstrip(".") or "map"
+    folder = cache_root() / f"{stem}-{network_key(osm)}"
+    files = NetworkFiles(folder / f"{stem}.net.xml", folder / f"{stem}.lanes.json", osm)
+    if not (files.net.is_file() and files.lanes.is_file()):
+        report = convert_map(osm, folder)
+        files = NetworkFiles(Path(report.net), Path(report.lanes), osm)
+    return files
