@@ -1,0 +1,138 @@
+"""Constrained iterative LQR (Chen, Zhan, Tomizuka, ITSC 2017) as a low-level controller.
+
+Each step the controller builds the local problem (:mod:`hctrl_sumo.planning.problem`), starts from its previous
+plan shifted by one step (or the bank's warm start), runs the compiled solver
+(:func:`hctrl_sumo.planning.ilqr_kernels.solve`: Levenberg-Marquardt regularised backward pass, line-searched
+forward pass, convergence test, bounded iterations) and applies the first control. A solve that ends with
+non-finite numbers, or a plan whose first step breaks a hard constraint (an obstacle's keep-out ellipse or a
+road edge), is reported as a controller failure.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hctrl_sumo.planning import ilqr_kernels as kern
+from hctrl_sumo.planning.params import BarrierParams, CostWeights, SafetyParams, SolverParams
+from hctrl_sumo.planning.problem import Problem, build_problem, constraint_values
+from hctrl_sumo.planning.scene import ControlOutput, ObservationError, Scene
+from hctrl_sumo.vehicle.bicycle import VehicleParams
+
+# a first-step constraint value above this counts as broken (metres for road edges, 1 for ellipses)
+FIRST_STEP_TOLERANCE = 1e-6
+
+
+def shift_controls(controls: np.ndarray, horizon: int) -> np.ndarray:
+    """A previous plan's controls shifted one step earlier and brought to ``horizon`` steps (last one repeated)."""
+    u = np.asarray(controls, dtype=np.float64).reshape(-1, 2)
+    if len(u) == 0:
+        return np.zeros((horizon, 2))
+    shifted = u[1:] if len(u) > 1 else u
+    if len(shifted) >= horizon:
+        return np.ascontiguousarray(shifted[:horizon])
+    return np.vstack([shifted, np.repeat(shifted[-1:], horizon - len(shifted), axis=0)])
+
+
+def first_step_failure(problem: Problem, states: np.ndarray, controls: np.ndarray) -> str | None:
+    """The reason a plan breaks a hard constraint at its first step, or None."""
+    vals = constraint_values(problem, states[:2], controls[:1])
+    if vals["obstacle"].size and vals["obstacle"][0].max() > FIRST_STEP_TOLERANCE:
+        return "infeasible: obstacle at first step"
+    if vals["road"].size and vals["road"][0].max() > FIRST_STEP_TOLERANCE:
+        return "infeasible: road edge at first step"
+    return None
+
+
+def check_warm_start(warm_start: np.ndarray | None, horizon: int) -> np.ndarray | None:
+    """Validate a warm start (H', 2) and bring it to ``horizon`` steps (it is used as given, not shifted)."""
+    if warm_start is None:
+        return None
+    u = np.asarray(warm_start, dtype=np.float64)
+    if u.ndim != 2 or u.shape[1] != 2 or len(u) == 0:
+        raise ObservationError(f"warm_start: expected shape (H, 2), got {u.shape}")
+    if not np.all(np.isfinite(u)):
+        raise ObservationError("warm_start: non-finite value")
+    if len(u) >= horizon:
+        return np.ascontiguousarray(u[:horizon])
+    return np.vstack([u, np.repeat(u[-1:], horizon - len(u), axis=0)])
+
+
+class CilqrController:
+    """One CILQR planner with its own reference speed.
+
+    :param v_ref: reference speed [m/s].
+    :param vehicle, weights, barrier, safety, solver: the bank's shared parameters.
+    :param dt: step [s]. :param horizon: plan length in steps.
+    :param name: defaults to ``"cilqr:<v_ref>"``.
+    """
+
+    def __init__(self, v_ref: float, vehicle: VehicleParams, weights: CostWeights, barrier: BarrierParams,
+                 safety: SafetyParams, solver: SolverParams, dt: float, horizon: int, name: str | None = None):
+        self.v_ref = float(v_ref)
+        self.vehicle = vehicle
+        self.weights = weights
+        self.barrier = barrier
+        self.safety = safety
+        self.solver = solver
+        self.dt = float(dt)
+        self.horizon = int(horizon)
+        self.name = name or f"cilqr:{self.v_ref:g}"
+        self._controls: np.ndarray | None = None
+        self._u_prev = np.zeros(2)
+
+    def reset(self) -> None:
+        """Forget the previous plan and control."""
+        self._controls = None
+        self._u_prev = np.zeros(2)
+
+    def problem(self, scene: Scene, u_prev: np.ndarray | None = None) -> Problem:
+        """The local problem this controller solves for ``scene``."""
+        prev = self._u_prev if u_prev is None else np.asarray(u_prev, dtype=np.float64)
+        return build_problem(scene, self.v_ref, prev, self.vehicle, self.weights, self.barrier, self.safety,
+                             self.solver, self.dt, self.horizon)
+
+    def solve(self, problem: Problem, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, int, int]:
+        """Run CILQR on ``problem`` from ``controls`` (H, 2).
+
+        :returns: states (H+1, 4), controls (H, 2), objective (no barriers), iterations, status code
+            (``ilqr_kernels.STATUS_*``).
+        """
+        z0 = np.concatenate([problem.x0, problem.u_prev])
+        sp = self.solver
+        Z, U, jt, _, it, status = kern.solve(z0, np.ascontiguousarray(controls, dtype=np.float64), problem.prm,
+                                             problem.path, problem.obs_xy, problem.obs_cs, problem.obs_ab,
+                                             problem.left, problem.right, sp.max_iterations, sp.tolerance,
+                                             sp.mu_init, sp.mu_min, sp.mu_max, sp.mu_factor, sp.line_search_steps)
+        return Z[:, :4], U, float(jt), int(it), int(status)
+
+    def act(self, scene: Scene, warm_start: np.ndarray | None = None,
+            u_prev: np.ndarray | None = None) -> ControlOutput:
+        """Replan from ``scene`` and return the first control.
+
+        :param warm_start: (H, 2) controls to start from, used as given; default: this controller's previous
+            plan shifted by one step (zeros on the first call).
+        :param u_prev: (2,) control applied at the previous step [m/s^2, rad]; default: this controller's last
+            action (zeros after :meth:`reset`).
+        """
+        if not isinstance(scene, Scene):
+            raise ObservationError(f"scene: expected a Scene, got {type(scene).__name__}")
+        if u_prev is not None:
+            u_prev = np.asarray(u_prev, dtype=np.float64)
+            if u_prev.shape != (2,) or not np.all(np.isfinite(u_prev)):
+                raise ObservationError(f"u_prev: expected 2 finite values, got {u_prev!r}")
+        problem = self.problem(scene, u_prev)
+        init = check_warm_start(warm_start, self.horizon)
+        if init is None:
+            init = (np.zeros((self.horizon, 2)) if self._controls is None
+                    else shift_controls(self._controls, self.horizon))
+        states, controls, cost, iterations, status = self.solve(problem, init)
+        finite = np.all(np.isfinite(states)) and np.all(np.isfinite(controls)) and np.isfinite(cost)
+        if status == kern.STATUS_NONFINITE or not finite:
+            self._controls = None
+            hold = np.repeat(problem.x0[None], self.horizon + 1, axis=0)
+            return ControlOutput(np.zeros(2), False, "solver diverged", hold, float("inf"),
+                                 np.zeros((self.horizon, 2)), iterations)
+        failure = first_step_failure(problem, states, controls)
+        self._controls = controls
+        self._u_prev = controls[0].copy()
+        return ControlOutput(controls[0].copy(), failure is None, failure, states, cost, controls, iterations)

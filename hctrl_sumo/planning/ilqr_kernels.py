@@ -1,0 +1,461 @@
+"""Compiled inner loops of CILQR: rollout, cost with barriers and its quadratisation, backward and forward pass.
+
+The state is augmented with the previous control, ``z = (x, y, v, heading, a_prev, delta_prev)``, so that the
+control-rate cost is a stage cost like any other. Constraints enter as barriers ``q1 * exp(q2 * g)`` whose
+Hessian is taken in the Gauss-Newton form ``q1 q2^2 exp(q2 g) grad(g) grad(g)^T`` (positive semi-definite), as
+in CILQR. Controls are clipped to their limits in every rollout, and the speed never falls below 0 (the exact
+bicycle step stops the car instead). See :mod:`hctrl_sumo.planning.params` for the problem.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from hctrl_sumo.planning.problem import (P_ACCEL_MAX, P_BRAKE_MAX, P_DT, P_LR, P_OFFSET, P_Q1_ACC, P_Q1_OBS,
+                                         P_Q1_ROAD, P_Q1_SPEED, P_Q1_STEER, P_Q2_ACC, P_Q2_OBS, P_Q2_ROAD,
+                                         P_Q2_SPEED, P_Q2_STEER, P_RADIUS, P_ROAD_MARGIN, P_SPEED_MAX,
+                                         P_STEER_MAX, P_VREF, P_W_ACCEL, P_W_ACCEL_RATE, P_W_LAT, P_W_SPEED,
+                                         P_W_STEER, P_W_STEER_RATE, P_WHEELBASE)
+from hctrl_sumo.vehicle.bicycle import advance, advance_jac
+
+NX = 6
+NU = 2
+# exp(q2 g) below exp(-BARRIER_CUTOFF) is negligible: skip the term (far obstacles cost nothing to evaluate)
+BARRIER_CUTOFF = 30.0
+
+STATUS_CONVERGED = 0
+STATUS_ITERATION_LIMIT = 1
+STATUS_STALLED = 2
+STATUS_NONFINITE = 3
+
+
+@numba.njit(cache=True)
+def nearest_on_polyline(px: float, py: float, poly: np.ndarray) -> tuple[float, float, float, bool, int]:
+    """Nearest point (qx, qy) on a polyline whose end segments are extended, its squared distance, whether it
+    lies on a vertex (the projection was clamped), and the segment index."""
+    n = poly.shape[0] - 1
+    best = 1e300
+    bqx = 0.0
+    bqy = 0.0
+    bvert = False
+    bi = 0
+    for i in range(n):
+        ax = poly[i, 0]
+        ay = poly[i, 1]
+        dx = poly[i + 1, 0] - ax
+        dy = poly[i + 1, 1] - ay
+        t = ((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy)
+        vert = False
+        if t < 0.0 and i > 0:
+            t = 0.0
+            vert = True
+        elif t > 1.0 and i < n - 1:
+            t = 1.0
+            vert = True
+        qx = ax + t * dx
+        qy = ay + t * dy
+        d2 = (px - qx) * (px - qx) + (py - qy) * (py - qy)
+        if d2 < best:
+            best = d2
+            bqx = qx
+            bqy = qy
+            bvert = vert
+            bi = i
+    return bqx, bqy, best, bvert, bi
+
+
+@numba.njit(cache=True, inline="always")
+def _add_barrier(q1: float, q2: float, g: float, gz: np.ndarray, derive: bool, lx: np.ndarray,
+                 lxx: np.ndarray) -> float:
+    b = q1 * math.exp(q2 * g)
+    if derive:
+        for i in range(NX):
+            if gz[i] != 0.0:
+                lx[i] += q2 * b * gz[i]
+                for j in range(NX):
+                    lxx[i, j] += q2 * q2 * b * gz[i] * gz[j]
+    return b
+
+
+@numba.njit(cache=True)
+def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs_xy: np.ndarray, obs_cs: np.ndarray,
+               obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray, derive: bool, lx: np.ndarray,
+               lxx: np.ndarray, gz: np.ndarray) -> tuple[float, float]:
+    """(objective, barrier) cost of state ``z`` at step ``k``; with ``derive`` adds gradient/Hessian to lx, lxx."""
+    px = z[0]
+    py = z[1]
+    v = z[2]
+    psi = z[3]
+    # reference path
+    w = prm[P_W_LAT]
+    qx, qy, d2, vert, si = nearest_on_polyline(px, py, path)
+    true_cost = w * d2
+    if derive:
+        lx[0] += 2.0 * w * (px - qx)
+        lx[1] += 2.0 * w * (py - qy)
+        if vert:
+            lxx[0, 0] += 2.0 * w
+            lxx[1, 1] += 2.0 * w
+        else:
+            ex = path[si + 1, 0] - path[si, 0]
+            ey = path[si + 1, 1] - path[si, 1]
+            el = math.sqrt(ex * ex + ey * ey)
+            nx = -ey / el
+            ny = ex / el
+            lxx[0, 0] += 2.0 * w * nx * nx
+            lxx[0, 1] += 2.0 * w * nx * ny
+            lxx[1, 0] += 2.0 * w * nx * ny
+            lxx[1, 1] += 2.0 * w * ny * ny
+    # speed
+    w = prm[P_W_SPEED]
+    dv = v - prm[P_VREF]
+    true_cost += w * dv * dv
+    if derive:
+        lx[2] += 2.0 * w * dv
+        lxx[2, 2] += 2.0 * w
+    barrier = 0.0
+    q2 = prm[P_Q2_SPEED]
+    g = v - prm[P_SPEED_MAX]
+    if q2 * g > -BARRIER_CUTOFF:
+        gz[:] = 0.0
+        gz[2] = 1.0
+        barrier += _add_barrier(prm[P_Q1_SPEED], q2, g, gz, derive, lx, lxx)
+    c = math.cos(psi)
+    s = math.sin(psi)
+    off = prm[P_OFFSET]
+    q1o = prm[P_Q1_OBS]
+    q2o = prm[P_Q2_OBS]
+    q1r = prm[P_Q1_ROAD]
+    q2r = prm[P_Q2_ROAD]
+    need = prm[P_RADIUS] + prm[P_ROAD_MARGIN]
+    for side in (1.0, -1.0):
+        cx = px + side * off * c
+        cy = py + side * off * s
+        dcx = -side * off * s  # d(circle centre)/d(heading)
+        dcy = side * off * c
+        for j in range(obs_ab.shape[0]):
+            ch = obs_cs[j, k, 0]
+            sh = obs_cs[j, k, 1]
+            rx = cx - obs_xy[j, k, 0]
+            ry = cy - obs_xy[j, k, 1]
+            lon = rx * ch + ry * sh
+            lat = -rx * sh + ry * ch
+            ia2 = 1.0 / (obs_ab[j, 0] * obs_ab[j, 0])
+            ib2 = 1.0 / (obs_ab[j, 1] * obs_ab[j, 1])
+            g = 1.0 - lon * lon * ia2 - lat * lat * ib2
+            if q2o * g > -BARRIER_CUTOFF:
+                grx = -2.0 * lon * ia2 * ch + 2.0 * lat * ib2 * sh
+                gry = -2.0 * lon * ia2 * sh - 2.0 * lat * ib2 * ch
+                gz[:] = 0.0
+                gz[0] = grx
+                gz[1] = gry
+                gz[3] = grx * dcx + gry * dcy
+                barrier += _add_barrier(q1o, q2o, g, gz, derive, lx, lxx)
+        for b in range(2):
+            poly = left if b == 0 else right
+            if poly.shape[0] < 2:
+                continue
+            road_side = -1.0 if b == 0 else 1.0
+            bqx, bqy, bd2, _, bi = nearest_on_polyline(cx, cy, poly)
+            ex = poly[bi + 1, 0] - poly[bi, 0]
+            ey = poly[bi + 1, 1] - poly[bi, 1]
+            cross = ex * (cy - poly[bi, 1]) - ey * (cx - poly[bi, 0])
+            sgn = 1.0 if road_side * cross >= 0.0 else -1.0
+            dist = math.sqrt(bd2)
+            g = need - sgn * dist
+            if q2r * g > -BARRIER_CUTOFF:
+                if dist > 1e-9:
+                    ux = (cx - bqx) / dist
+                    uy = (cy - bqy) / dist
+                else:
+                    el = math.sqrt(ex * ex + ey * ey)
+                    ux = -road_side * ey / el
+                    uy = road_side * ex / el
+                    sgn = 1.0
+                grx = -sgn * ux
+                gry = -sgn * uy
+                gz[:] = 0.0
+                gz[0] = grx
+                gz[1] = gry
+                gz[3] = grx * dcx + gry * dcy
+                barrier += _add_barrier(q1r, q2r, g, gz, derive, lx, lxx)
+    return true_cost, barrier
+
+
+@numba.njit(cache=True)
+def control_cost(z: np.ndarray, u: np.ndarray, prm: np.ndarray, derive: bool, lx: np.ndarray, lxx: np.ndarray,
+                 lu: np.ndarray, luu: np.ndarray, lux: np.ndarray) -> tuple[float, float]:
+    """(objective, barrier) cost of control ``u`` after the previous control ``z[4:6]``; derivatives added."""
+    a = u[0]
+    d = u[1]
+    idt2 = 1.0 / (prm[P_DT] * prm[P_DT])
+    wa = prm[P_W_ACCEL]
+    wd = prm[P_W_STEER]
+    wja = prm[P_W_ACCEL_RATE] * idt2
+    wjd = prm[P_W_STEER_RATE] * idt2
+    ja = a - z[4]
+    jd = d - z[5]
+    true_cost = wa * a * a + wd * d * d + wja * ja * ja + wjd * jd * jd
+    q1a = prm[P_Q1_ACC]
+    q2a = prm[P_Q2_ACC]
+    q1d = prm[P_Q1_STEER]
+    q2d = prm[P_Q2_STEER]
+    ba_hi = q1a * math.exp(q2a * (a - prm[P_ACCEL_MAX]))
+    ba_lo = q1a * math.exp(q2a * (-prm[P_BRAKE_MAX] - a))
+    bd_hi = q1d * math.exp(q2d * (d - prm[P_STEER_MAX]))
+    bd_lo = q1d * math.exp(q2d * (-prm[P_STEER_MAX] - d))
+    if derive:
+        lu[0] += 2.0 * wa * a + 2.0 * wja * ja + q2a * (ba_hi - ba_lo)
+        lu[1] += 2.0 * wd * d + 2.0 * wjd * jd + q2d * (bd_hi - bd_lo)
+        luu[0, 0] += 2.0 * wa + 2.0 * wja + q2a * q2a * (ba_hi + ba_lo)
+        luu[1, 1] += 2.0 * wd + 2.0 * wjd + q2d * q2d * (bd_hi + bd_lo)
+        lux[0, 4] += -2.0 * wja
+        lux[1, 5] += -2.0 * wjd
+        lx[4] += -2.0 * wja * ja
+        lx[5] += -2.0 * wjd * jd
+        lxx[4, 4] += 2.0 * wja
+        lxx[5, 5] += 2.0 * wjd
+    return true_cost, ba_hi + ba_lo + bd_hi + bd_lo
+
+
+@numba.njit(cache=True, inline="always")
+def _clip_control(u: np.ndarray, prm: np.ndarray) -> None:
+    u[0] = min(max(u[0], -prm[P_BRAKE_MAX]), prm[P_ACCEL_MAX])
+    u[1] = min(max(u[1], -prm[P_STEER_MAX]), prm[P_STEER_MAX])
+
+
+@numba.njit(cache=True, inline="always")
+def _dyn(z: np.ndarray, u: np.ndarray, prm: np.ndarray, out: np.ndarray) -> None:
+    out[0], out[1], out[2], out[3] = advance(z[0], z[1], z[2], z[3], u[0], u[1], prm[P_WHEELBASE], prm[P_LR],
+                                             prm[P_DT])
+    out[4] = u[0]
+    out[5] = u[1]
+
+
+@numba.njit(cache=True)
+def total_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndarray, obs_xy: np.ndarray,
+               obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray) -> tuple[float, float]:
+    """(objective, barrier) cost of a trajectory Z (H+1, 6), U (H, 2)."""
+    H = U.shape[0]
+    dummy6 = np.zeros(NX)
+    dummy66 = np.zeros((NX, NX))
+    dummy2 = np.zeros(NU)
+    dummy22 = np.zeros((NU, NU))
+    dummy26 = np.zeros((NU, NX))
+    jt = 0.0
+    jb = 0.0
+    for k in range(H + 1):
+        if k > 0:
+            t, b = state_cost(Z[k], k, prm, path, obs_xy, obs_cs, obs_ab, left, right, False, dummy6, dummy66,
+                              dummy6)
+            jt += t
+            jb += b
+        if k < H:
+            t, b = control_cost(Z[k], U[k], prm, False, dummy6, dummy66, dummy2, dummy22, dummy26)
+            jt += t
+            jb += b
+    return jt, jb
+
+
+@numba.njit(cache=True)
+def rollout(z0: np.ndarray, U: np.ndarray, prm: np.ndarray, Z: np.ndarray) -> None:
+    """Clip U (H, 2) to the limits in place and fill Z (H+1, 6) from z0."""
+    Z[0, :] = z0
+    for k in range(U.shape[0]):
+        _clip_control(U[k], prm)
+        _dyn(Z[k], U[k], prm, Z[k + 1])
+
+
+@numba.njit(cache=True)
+def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray, obs_xy: np.ndarray,
+          obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray, max_iter: int, tol: float,
+          mu_init: float, mu_min: float, mu_max: float, mu_factor: float, ls_steps: int):
+    """CILQR from the controls ``U_init`` (H, 2). Returns (Z (H+1, 6), U (H, 2), objective, barrier cost,
+    iterations, status) with status one of the ``STATUS_*`` codes."""
+    H = U_init.shape[0]
+    U = U_init.copy()
+    Z = np.empty((H + 1, NX))
+    rollout(z0, U, prm, Z)
+    jt, jb = total_cost(Z, U, prm, path, obs_xy, obs_cs, obs_ab, left, right)
+    J = jt + jb
+    if not math.isfinite(J):
+        return Z, U, jt, jb, 0, STATUS_NONFINITE
+    A = np.zeros((H, NX, NX))
+    B = np.zeros((H, NX, NU))
+    lx = np.zeros((H + 1, NX))
+    lxx = np.zeros((H + 1, NX, NX))
+    lu = np.zeros((H, NU))
+    luu = np.zeros((H, NU, NU))
+    lux = np.zeros((H, NU, NX))
+    K = np.zeros((H, NU, NX))
+    kff = np.zeros((H, NU))
+    Zn = np.empty_like(Z)
+    Un = np.empty_like(U)
+    gz = np.zeros(NX)
+    out4 = np.zeros(4)
+    fx = np.zeros((4, 4))
+    fu = np.zeros((4, 2))
+    Vx = np.zeros(NX)
+    Vxx = np.zeros((NX, NX))
+    Qx = np.zeros(NX)
+    Qu = np.zeros(NU)
+    Qxx = np.zeros((NX, NX))
+    Quu = np.zeros((NU, NU))
+    Qux = np.zeros((NU, NX))
+    VA = np.zeros((NX, NX))
+    VB = np.zeros((NX, NU))
+    mu = mu_init
+    status = STATUS_ITERATION_LIMIT
+    it = 0
+    need_derivs = True
+    while it < max_iter:
+        it += 1
+        if need_derivs:
+            lx[:] = 0.0
+            lxx[:] = 0.0
+            lu[:] = 0.0
+            luu[:] = 0.0
+            lux[:] = 0.0
+            for k in range(H + 1):
+                if k > 0:
+                    state_cost(Z[k], k, prm, path, obs_xy, obs_cs, obs_ab, left, right, True, lx[k], lxx[k], gz)
+                if k < H:
+                    control_cost(Z[k], U[k], prm, True, lx[k], lxx[k], lu[k], luu[k], lux[k])
+                    advance_jac(Z[k, 0], Z[k, 1], Z[k, 2], Z[k, 3], U[k, 0], U[k, 1], prm[P_WHEELBASE],
+                                prm[P_LR], prm[P_DT], out4, fx, fu)
+                    A[k, :, :] = 0.0
+                    B[k, :, :] = 0.0
+                    A[k, :4, :4] = fx
+                    B[k, :4, :] = fu
+                    B[k, 4, 0] = 1.0
+                    B[k, 5, 1] = 1.0
+            need_derivs = False
+        # backward pass
+        Vx[:] = lx[H]
+        Vxx[:, :] = lxx[H]
+        dV1 = 0.0
+        dV2 = 0.0
+        ok = True
+        for k in range(H - 1, -1, -1):
+            Ak = A[k]
+            Bk = B[k]
+            for i in range(NX):
+                for j in range(NX):
+                    acc = 0.0
+                    for m in range(NX):
+                        acc += Vxx[i, m] * Ak[m, j]
+                    VA[i, j] = acc
+                for j in range(NU):
+                    acc = 0.0
+                    for m in range(NX):
+                        acc += Vxx[i, m] * Bk[m, j]
+                    VB[i, j] = acc
+            for i in range(NX):
+                acc = lx[k, i]
+                for m in range(NX):
+                    acc += Ak[m, i] * Vx[m]
+                Qx[i] = acc
+                for j in range(NX):
+                    acc = lxx[k, i, j]
+                    for m in range(NX):
+                        acc += Ak[m, i] * VA[m, j]
+                    Qxx[i, j] = acc
+            for i in range(NU):
+                acc = lu[k, i]
+                for m in range(NX):
+                    acc += Bk[m, i] * Vx[m]
+                Qu[i] = acc
+                for j in range(NU):
+                    acc = luu[k, i, j]
+                    for m in range(NX):
+                        acc += Bk[m, i] * VB[m, j]
+                    Quu[i, j] = acc
+                for j in range(NX):
+                    acc = lux[k, i, j]
+                    for m in range(NX):
+                        acc += Bk[m, i] * VA[m, j]
+                    Qux[i, j] = acc
+            r00 = Quu[0, 0] + mu
+            r11 = Quu[1, 1] + mu
+            r01 = 0.5 * (Quu[0, 1] + Quu[1, 0])
+            det = r00 * r11 - r01 * r01
+            if r00 <= 0.0 or det <= 0.0 or not math.isfinite(det):
+                ok = False
+                break
+            i00 = r11 / det
+            i11 = r00 / det
+            i01 = -r01 / det
+            kff[k, 0] = -(i00 * Qu[0] + i01 * Qu[1])
+            kff[k, 1] = -(i01 * Qu[0] + i11 * Qu[1])
+            for j in range(NX):
+                K[k, 0, j] = -(i00 * Qux[0, j] + i01 * Qux[1, j])
+                K[k, 1, j] = -(i01 * Qux[0, j] + i11 * Qux[1, j])
+            k0 = kff[k, 0]
+            k1 = kff[k, 1]
+            dV1 += k0 * Qu[0] + k1 * Qu[1]
+            dV2 += 0.5 * (k0 * (Quu[0, 0] * k0 + Quu[0, 1] * k1) + k1 * (Quu[1, 0] * k0 + Quu[1, 1] * k1))
+            # V_x = Q_x + K^T Quu k + K^T Q_u + Q_ux^T k
+            qk0 = Quu[0, 0] * k0 + Quu[0, 1] * k1
+            qk1 = Quu[1, 0] * k0 + Quu[1, 1] * k1
+            for i in range(NX):
+                Vx[i] = (Qx[i] + K[k, 0, i] * (qk0 + Qu[0]) + K[k, 1, i] * (qk1 + Qu[1])
+                         + Qux[0, i] * k0 + Qux[1, i] * k1)
+            for i in range(NX):
+                for j in range(i, NX):
+                    kq0 = K[k, 0, i] * Quu[0, 0] + K[k, 1, i] * Quu[1, 0]
+                    kq1 = K[k, 0, i] * Quu[0, 1] + K[k, 1, i] * Quu[1, 1]
+                    val = (Qxx[i, j] + kq0 * K[k, 0, j] + kq1 * K[k, 1, j]
+                           + K[k, 0, i] * Qux[0, j] + K[k, 1, i] * Qux[1, j]
+                           + Qux[0, i] * K[k, 0, j] + Qux[1, i] * K[k, 1, j])
+                    Vxx[i, j] = val
+                    Vxx[j, i] = val
+        if not ok:
+            mu = max(mu * mu_factor, mu_min)
+            if mu > mu_max:
+                status = STATUS_STALLED
+                break
+            continue
+        if -dV1 < tol * max(abs(J), 1.0):
+            status = STATUS_CONVERGED
+            break
+        # forward pass with a backtracking line search
+        alpha = 1.0
+        accepted = False
+        for _ in range(ls_steps):
+            Zn[0, :] = z0
+            for k in range(H):
+                for i in range(NU):
+                    acc = U[k, i] + alpha * kff[k, i]
+                    for j in range(NX):
+                        acc += K[k, i, j] * (Zn[k, j] - Z[k, j])
+                    Un[k, i] = acc
+                _clip_control(Un[k], prm)
+                _dyn(Zn[k], Un[k], prm, Zn[k + 1])
+            nt, nb = total_cost(Zn, Un, prm, path, obs_xy, obs_cs, obs_ab, left, right)
+            Jn = nt + nb
+            expected = -(alpha * dV1 + alpha * alpha * dV2)
+            if math.isfinite(Jn) and Jn < J and (J - Jn) > 1e-4 * expected:
+                accepted = True
+                break
+            alpha *= 0.5
+        if accepted:
+            improvement = J - Jn
+            Z[:, :] = Zn
+            U[:, :] = Un
+            J = Jn
+            jt = nt
+            jb = nb
+            need_derivs = True
+            mu = max(mu / mu_factor, mu_min)
+            if improvement < tol * max(abs(J), 1.0):
+                status = STATUS_CONVERGED
+                break
+        else:
+            mu = max(mu * mu_factor, mu_min)
+            if mu > mu_max:
+                status = STATUS_STALLED
+                break
+    return Z, U, jt, jb, it, status

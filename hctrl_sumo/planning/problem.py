@@ -1,0 +1,240 @@
+"""The local finite-horizon problem built from a :class:`Scene`, shared by CILQR and the IPOPT reference.
+
+:func:`build_problem` crops and resamples the reference path and the road edges around the ego, predicts the
+obstacles and sizes their keep-out ellipses, so that both solvers see exactly the same numbers.
+:func:`evaluate` is the problem's objective and constraints in plain numpy, used to compare the solvers.
+See :mod:`hctrl_sumo.planning.params` for the problem's statement.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hctrl_sumo.planning.params import BarrierParams, CostWeights, SafetyParams, SolverParams
+from hctrl_sumo.planning.prediction import predict
+from hctrl_sumo.planning.scene import Scene
+from hctrl_sumo.vehicle.bicycle import VehicleParams, advance
+
+# Layout of the flat parameter vector handed to the compiled solver.
+P_DT, P_WHEELBASE, P_LR, P_OFFSET, P_RADIUS = 0, 1, 2, 3, 4
+P_ACCEL_MAX, P_BRAKE_MAX, P_STEER_MAX, P_SPEED_MAX, P_VREF = 5, 6, 7, 8, 9
+P_W_LAT, P_W_SPEED, P_W_ACCEL, P_W_STEER, P_W_ACCEL_RATE, P_W_STEER_RATE = 10, 11, 12, 13, 14, 15
+P_Q1_OBS, P_Q2_OBS, P_Q1_ROAD, P_Q2_ROAD, P_Q1_ACC, P_Q2_ACC = 16, 17, 18, 19, 20, 21
+P_Q1_STEER, P_Q2_STEER, P_Q1_SPEED, P_Q2_SPEED, P_ROAD_MARGIN = 22, 23, 24, 25, 26
+N_PARAMS = 27
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One replan's data (all float64).
+
+    :param x0: (4,) ego state. :param u_prev: (2,) control applied at the previous step.
+    :param prm: (N_PARAMS,) flat parameters (see the ``P_*`` indices).
+    :param path: (P, 2) reference polyline window; its end segments count as extended to infinity.
+    :param obs_xy: (M, H+1, 2) predicted obstacle centres. :param obs_cs: (M, H+1, 2) their (cos, sin) heading.
+    :param obs_ab: (M, 2) keep-out ellipse semi-axes (longitudinal, lateral) [m].
+    :param left: (Kl, 2) left road edge window (Kl = 0 without one). :param right: (Kr, 2) likewise.
+    """
+
+    x0: np.ndarray
+    u_prev: np.ndarray
+    prm: np.ndarray
+    path: np.ndarray
+    obs_xy: np.ndarray
+    obs_cs: np.ndarray
+    obs_ab: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+
+    @property
+    def horizon(self) -> int:
+        return self.obs_xy.shape[1] - 1
+
+    @property
+    def dt(self) -> float:
+        return float(self.prm[P_DT])
+
+
+def make_params(vehicle: VehicleParams, weights: CostWeights, barrier: BarrierParams, safety: SafetyParams,
+                dt: float, v_ref: float) -> np.ndarray:
+    """The flat parameter vector for the compiled solver."""
+    prm = np.zeros(N_PARAMS)
+    prm[P_DT] = dt
+    prm[P_WHEELBASE] = vehicle.wheelbase
+    prm[P_LR] = vehicle.lr
+    prm[P_OFFSET] = vehicle.circle_offset
+    prm[P_RADIUS] = vehicle.circle_radius
+    prm[P_ACCEL_MAX] = vehicle.accel_max
+    prm[P_BRAKE_MAX] = vehicle.brake_max
+    prm[P_STEER_MAX] = vehicle.steer_max
+    prm[P_SPEED_MAX] = vehicle.speed_max
+    prm[P_VREF] = v_ref
+    prm[P_W_LAT:P_W_STEER_RATE + 1] = (weights.lateral, weights.speed, weights.accel, weights.steer,
+                                       weights.accel_rate, weights.steer_rate)
+    prm[P_Q1_OBS:P_Q2_SPEED + 1] = (barrier.obstacle_q1, barrier.obstacle_q2, barrier.road_q1, barrier.road_q2,
+                                    barrier.accel_q1, barrier.accel_q2, barrier.steer_q1, barrier.steer_q2,
+                                    barrier.speed_q1, barrier.speed_q2)
+    prm[P_ROAD_MARGIN] = safety.road_margin
+    return prm
+
+
+def _resample(xy: np.ndarray, n: int) -> np.ndarray:
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    si = np.linspace(0.0, s[-1], n)
+    return np.column_stack([np.interp(si, s, xy[:, 0]), np.interp(si, s, xy[:, 1])])
+
+
+def bound_window(bound: np.ndarray | None, centre: np.ndarray, radius: float, n: int) -> np.ndarray:
+    """The contiguous part of a road edge within ``radius`` [m] of ``centre`` around its nearest vertex,
+    resampled to ``n`` points; (0, 2) when there is no edge or none of it is that close."""
+    if bound is None:
+        return np.zeros((0, 2))
+    d = np.hypot(bound[:, 0] - centre[0], bound[:, 1] - centre[1])
+    i0 = int(np.argmin(d))
+    if d[i0] > radius:
+        return np.zeros((0, 2))
+    lo, hi = i0, i0
+    while lo > 0 and d[lo - 1] <= radius:
+        lo -= 1
+    while hi < len(bound) - 1 and d[hi + 1] <= radius:
+        hi += 1
+    lo, hi = max(lo - 1, 0), min(hi + 1, len(bound) - 1)
+    piece = bound[lo:hi + 1]
+    keep = np.concatenate([[True], np.hypot(*np.diff(piece, axis=0).T) > 1e-9])
+    piece = piece[keep]
+    if len(piece) < 2:
+        return np.zeros((0, 2))
+    return _resample(piece, n)
+
+
+def ellipse_axes(obstacles: np.ndarray, vehicle: VehicleParams, safety: SafetyParams) -> np.ndarray:
+    """Keep-out semi-axes (M, 2) [m] for obstacles (M, 6): longitudinal grows with the obstacle's speed."""
+    r = vehicle.circle_radius
+    a = obstacles[:, 4] / 2 + r + safety.margin + safety.time_gap * np.abs(obstacles[:, 2])
+    b = obstacles[:, 5] / 2 + r + safety.margin
+    return np.column_stack([a, b])
+
+
+def build_problem(scene: Scene, v_ref: float, u_prev: np.ndarray, vehicle: VehicleParams, weights: CostWeights,
+                  barrier: BarrierParams, safety: SafetyParams, solver: SolverParams, dt: float,
+                  horizon: int) -> Problem:
+    """Assemble the local problem for one replan of a controller with reference speed ``v_ref`` [m/s]."""
+    ego = scene.ego
+    s0, _ = scene.path.project(ego[:2])
+    n_path = max(2, int(round((solver.path_behind + solver.path_ahead) / solver.path_spacing)) + 1)
+    window = scene.path.point_at(np.linspace(s0 - solver.path_behind, s0 + solver.path_ahead, n_path))
+    xy, heading = predict(scene, horizon, dt, solver.predictor)
+    reach = solver.path_ahead + vehicle.length
+    return Problem(
+        x0=ego.copy(),
+        u_prev=np.asarray(u_prev, dtype=np.float64).copy(),
+        prm=make_params(vehicle, weights, barrier, safety, dt, v_ref),
+        path=np.ascontiguousarray(window),
+        obs_xy=np.ascontiguousarray(xy),
+        obs_cs=np.ascontiguousarray(np.stack([np.cos(heading), np.sin(heading)], axis=-1)),
+        obs_ab=np.ascontiguousarray(ellipse_axes(scene.obstacles, vehicle, safety)),
+        left=np.ascontiguousarray(bound_window(scene.left_bound, ego[:2], reach, solver.bound_points)),
+        right=np.ascontiguousarray(bound_window(scene.right_bound, ego[:2], reach, solver.bound_points)),
+    )
+
+
+def polyline_sqdist(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Squared distance [m^2] of points (K, 2) to a polyline whose end segments are extended."""
+    a = poly[:-1]
+    d = np.diff(poly, axis=0)
+    seg2 = np.einsum("ij,ij->i", d, d)
+    rel = p[:, None, :] - a[None]
+    t = np.einsum("kij,ij->ki", rel, d) / seg2
+    t[:, 1:] = np.maximum(t[:, 1:], 0.0)
+    t[:, :-1] = np.minimum(t[:, :-1], 1.0)
+    diff = rel - t[..., None] * d[None]
+    return np.min(np.einsum("kij,kij->ki", diff, diff), axis=1)
+
+
+def polyline_signed_distance(p: np.ndarray, poly: np.ndarray, side: float) -> np.ndarray:
+    """Signed distance [m] of points (K, 2) to a road edge: positive on the road's side.
+
+    :param side: +1 for a right edge (road on its left), -1 for a left edge (road on its right).
+    """
+    a = poly[:-1]
+    d = np.diff(poly, axis=0)
+    seg2 = np.einsum("ij,ij->i", d, d)
+    rel = p[:, None, :] - a[None]
+    t = np.einsum("kij,ij->ki", rel, d) / seg2
+    t[:, 1:] = np.maximum(t[:, 1:], 0.0)
+    t[:, :-1] = np.minimum(t[:, :-1], 1.0)
+    diff = rel - t[..., None] * d[None]
+    dist2 = np.einsum("kij,kij->ki", diff, diff)
+    i = np.argmin(dist2, axis=1)
+    k = np.arange(len(p))
+    cross = d[i, 0] * rel[k, i, 1] - d[i, 1] * rel[k, i, 0]
+    return np.sqrt(dist2[k, i]) * np.where(side * cross >= 0, 1.0, -1.0)
+
+
+def ego_circles(states: np.ndarray, offset: float) -> np.ndarray:
+    """Centres (K, 2, 2) [m] of the two ego circles for states (K, 4)."""
+    c = np.stack([np.cos(states[:, 3]), np.sin(states[:, 3])], axis=-1)
+    return np.stack([states[:, :2] + offset * c, states[:, :2] - offset * c], axis=1)
+
+
+def objective(problem: Problem, states: np.ndarray, controls: np.ndarray) -> float:
+    """The problem's objective (no barrier terms) for states (H+1, 4) and controls (H, 2)."""
+    prm = problem.prm
+    x = states[1:]
+    cost = prm[P_W_LAT] * float(np.sum(polyline_sqdist(x[:, :2], problem.path)))
+    cost += prm[P_W_SPEED] * float(np.sum((x[:, 2] - prm[P_VREF]) ** 2))
+    cost += prm[P_W_ACCEL] * float(np.sum(controls[:, 0] ** 2)) + prm[P_W_STEER] * float(np.sum(controls[:, 1] ** 2))
+    du = np.diff(np.vstack([problem.u_prev, controls]), axis=0) / prm[P_DT]
+    cost += prm[P_W_ACCEL_RATE] * float(np.sum(du[:, 0] ** 2)) + prm[P_W_STEER_RATE] * float(np.sum(du[:, 1] ** 2))
+    return cost
+
+
+def constraint_values(problem: Problem, states: np.ndarray, controls: np.ndarray) -> dict[str, np.ndarray]:
+    """Every constraint ``g <= 0`` of the problem, by kind, for states (H+1, 4) and controls (H, 2).
+
+    Obstacle and road values are indexed by step (1..H) first; a positive value is a violation.
+    """
+    prm = problem.prm
+    x = states[1:]
+    out = {
+        "accel": np.concatenate([controls[:, 0] - prm[P_ACCEL_MAX], -prm[P_BRAKE_MAX] - controls[:, 0]]),
+        "steer": np.abs(controls[:, 1]) - prm[P_STEER_MAX],
+        "speed": np.concatenate([x[:, 2] - prm[P_SPEED_MAX], -x[:, 2]]),
+    }
+    circles = ego_circles(x, prm[P_OFFSET])
+    if len(problem.obs_ab):
+        rel = circles[:, :, None, :] - problem.obs_xy[:, 1:].transpose(1, 0, 2)[:, None]
+        cs = problem.obs_cs[:, 1:].transpose(1, 0, 2)[:, None]
+        dx = rel[..., 0] * cs[..., 0] + rel[..., 1] * cs[..., 1]
+        dy = -rel[..., 0] * cs[..., 1] + rel[..., 1] * cs[..., 0]
+        out["obstacle"] = 1.0 - (dx / problem.obs_ab[:, 0]) ** 2 - (dy / problem.obs_ab[:, 1]) ** 2
+    else:
+        out["obstacle"] = np.zeros((len(x), 2, 0))
+    need = prm[P_RADIUS] + prm[P_ROAD_MARGIN]
+    road = []
+    for poly, side in ((problem.left, -1.0), (problem.right, 1.0)):
+        if len(poly):
+            sd = polyline_signed_distance(circles.reshape(-1, 2), poly, side).reshape(len(x), 2)
+            road.append(need - sd)
+    out["road"] = np.stack(road, axis=-1) if road else np.zeros((len(x), 2, 0))
+    return out
+
+
+def max_violation(problem: Problem, states: np.ndarray, controls: np.ndarray) -> float:
+    """Largest constraint value (<= 0 when the plan is feasible)."""
+    vals = constraint_values(problem, states, controls)
+    return max((float(v.max()) for v in vals.values() if v.size), default=-math.inf)
+
+
+def simulate(problem: Problem, controls: np.ndarray) -> np.ndarray:
+    """States (H+1, 4) of the problem's model (exact bicycle step, no limits) under ``controls``."""
+    prm = problem.prm
+    out = np.empty((len(controls) + 1, 4))
+    out[0] = problem.x0
+    for k, (a, d) in enumerate(controls):
+        out[k + 1] = advance(*out[k], a, d, prm[P_WHEELBASE], prm[P_LR], prm[P_DT])
+    return out
+

@@ -1,0 +1,189 @@
+"""What a low-level controller sees and returns at one 0.1 s step, and the interface every controller has.
+
+All positions are metres in the map's projected frame, headings rad counter-clockwise from the x axis, and
+every vehicle (ego and obstacles) is described by its centre.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+class ObservationError(ValueError):
+    """An observation with a wrong shape or a non-finite value: a bug in the caller, not a user's mistake."""
+
+
+def _finite_array(value: object, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim != len(shape) or any(want is not None and got != want for got, want in zip(arr.shape, shape)):
+        want = "(" + ", ".join("N" if w is None else str(w) for w in shape) + ")"
+        raise ObservationError(f"{name}: expected shape {want}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise ObservationError(f"{name}: non-finite value {arr[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
+    return arr
+
+
+def _cumulative_length(xy: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+
+
+@dataclass(frozen=True)
+class ReferencePath:
+    """A route's centreline as a polyline with arc length.
+
+    :param xy: (N, 2) points [m], about ``spacing`` apart, N >= 2.
+    :param s: (N,) arc length [m] from the first point, strictly increasing.
+    """
+
+    xy: np.ndarray
+    s: np.ndarray
+
+    def __post_init__(self) -> None:
+        xy = _finite_array(self.xy, "path.xy", (None, 2))
+        s = _finite_array(self.s, "path.s", (len(xy),))
+        if len(xy) < 2:
+            raise ObservationError(f"path.xy: expected at least 2 points, got {len(xy)}")
+        if np.any(np.diff(s) <= 0):
+            raise ObservationError("path.s: arc length must be strictly increasing")
+        object.__setattr__(self, "xy", xy)
+        object.__setattr__(self, "s", s)
+
+    @classmethod
+    def from_polyline(cls, xy: np.ndarray, spacing: float = 0.5) -> ReferencePath:
+        """Resample a polyline (K, 2) [m] to points ``spacing`` metres apart (default 0.5) along its length.
+
+        Repeated points are dropped; the first and last points are kept.
+        """
+        pts = _finite_array(xy, "path.xy", (None, 2))
+        keep = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-9])
+        pts = pts[keep]
+        if len(pts) < 2:
+            raise ObservationError("path.xy: expected at least 2 distinct points")
+        s = _cumulative_length(pts)
+        n = max(2, int(math.ceil(s[-1] / spacing)) + 1)
+        si = np.linspace(0.0, s[-1], n)
+        return cls(np.column_stack([np.interp(si, s, pts[:, 0]), np.interp(si, s, pts[:, 1])]), si)
+
+    @property
+    def length(self) -> float:
+        """Total arc length [m]."""
+        return float(self.s[-1])
+
+    def project(self, point: np.ndarray) -> tuple[float, float]:
+        """Arc length [m] of the nearest point on the path to ``point`` (2,) and the signed lateral offset [m]
+        (positive to the left of the direction of travel). Beyond the ends the end segments are extended."""
+        p = np.asarray(point, dtype=np.float64)
+        a = self.xy[:-1]
+        d = np.diff(self.xy, axis=0)
+        seg2 = np.einsum("ij,ij->i", d, d)
+        t = np.einsum("ij,ij->i", p - a, d) / seg2
+        t[1:] = np.maximum(t[1:], 0.0)
+        t[:-1] = np.minimum(t[:-1], 1.0)
+        q = a + t[:, None] * d
+        dist2 = np.einsum("ij,ij->i", p - q, p - q)
+        i = int(np.argmin(dist2))
+        seg = math.sqrt(seg2[i])
+        lateral = (d[i, 0] * (p[1] - a[i, 1]) - d[i, 1] * (p[0] - a[i, 0])) / seg
+        return float(self.s[i] + t[i] * seg), float(lateral)
+
+    def point_at(self, s: np.ndarray | float) -> np.ndarray:
+        """Point(s) [m] at arc length ``s``, the end segments extended beyond the ends."""
+        sa = np.atleast_1d(np.asarray(s, dtype=np.float64))
+        i = np.clip(np.searchsorted(self.s, sa, side="right") - 1, 0, len(self.s) - 2)
+        t = (sa - self.s[i]) / (self.s[i + 1] - self.s[i])
+        out = self.xy[i] + t[:, None] * (self.xy[i + 1] - self.xy[i])
+        return out if np.ndim(s) else out[0]
+
+    def heading_at(self, s: float) -> float:
+        """Direction [rad] of the segment at arc length ``s``."""
+        i = int(np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.s) - 2))
+        d = self.xy[i + 1] - self.xy[i]
+        return math.atan2(d[1], d[0])
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What a controller sees at one 0.1 s step.
+
+    :param ego: (4,) x [m], y [m], v [m/s], heading [rad] of the ego's centre.
+    :param path: the reference path (the task route's centreline).
+    :param obstacles: (M, 6) x [m], y [m], v [m/s], heading [rad], length [m], width [m] of the nearest
+        vehicles' centres; M may be 0.
+    :param left_bound: optional (L, 2) road edge on the left, ordered in the direction of travel.
+    :param right_bound: optional (R, 2) road edge on the right, ordered in the direction of travel.
+    :param predicted: optional (M, K, 3) future x [m], y [m], heading [rad] of each obstacle at the plan's steps
+        0, 1, ... (K >= H+1); read only by a bank whose predictor is the explicitly named ``"oracle"``.
+    """
+
+    ego: np.ndarray
+    path: ReferencePath
+    obstacles: np.ndarray
+    left_bound: np.ndarray | None = None
+    right_bound: np.ndarray | None = None
+    predicted: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "ego", _finite_array(self.ego, "ego", (4,)))
+        obs = np.asarray(self.obstacles, dtype=np.float64)
+        if obs.size == 0:
+            obs = np.zeros((0, 6))
+        obs = _finite_array(obs, "obstacles", (None, 6))
+        if np.any(obs[:, 4:6] <= 0):
+            raise ObservationError("obstacles: length and width (columns 4, 5) must be positive")
+        object.__setattr__(self, "obstacles", obs)
+        if not isinstance(self.path, ReferencePath):
+            raise ObservationError(f"path: expected a ReferencePath, got {type(self.path).__name__}")
+        for name in ("left_bound", "right_bound"):
+            value = getattr(self, name)
+            if value is not None:
+                arr = _finite_array(value, name, (None, 2))
+                if len(arr) < 2:
+                    raise ObservationError(f"{name}: expected at least 2 points, got {len(arr)}")
+                object.__setattr__(self, name, arr)
+        if self.predicted is not None:
+            pred = _finite_array(self.predicted, "predicted", (len(obs), None, 3))
+            object.__setattr__(self, "predicted", pred)
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """A controller's answer for one step.
+
+    :param action: (2,) acceleration [m/s^2] and front steering [rad] to apply now.
+    :param ok: False when the controller failed (the episode should end as a controller failure).
+    :param failure: the reason when not ok, e.g. ``"infeasible: obstacle at first step"``.
+    :param plan: (H+1, 4) planned states, the first being the observed ego state.
+    :param cost: the plan's objective value (without barrier terms); ``inf`` when no plan exists.
+    :param controls: (H, 2) planned controls, the first being ``action``.
+    :param iterations: solver iterations used.
+    """
+
+    action: np.ndarray
+    ok: bool
+    failure: str | None
+    plan: np.ndarray
+    cost: float
+    controls: np.ndarray | None = None
+    iterations: int = 0
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A low-level controller: observation in, action out, replanned every step."""
+
+    name: str
+
+    def reset(self) -> None:
+        """Forget the previous plan and control (a new episode)."""
+
+    def act(self, scene: Scene, warm_start: np.ndarray | None = None) -> ControlOutput:
+        """Plan from ``scene`` and return the action to apply now.
+
+        :param warm_start: optional (H, 2) controls to start the solve from (e.g. another controller's plan
+            shifted by one step); without it the controller's own previous plan, shifted, is used.
+        """
