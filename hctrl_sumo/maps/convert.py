@@ -1,0 +1,161 @@
+"""Convert an INTERACTION-style Lanelet2 map into a SUMO network.
+
+The map is read with lanelet2 (:func:`~hctrl_sumo.maps.lanelet_map.load_map`: its loader, the dataset's
+``UtmProjector(Origin(0, 0))``, German vehicle rules and the routing graph built from them).
+
+How lanelets become SUMO elements (:mod:`hctrl_sumo.maps.sumo_topology`):
+
+- Where a lanelet overlaps a lanelet it conflicts with (crossing, merging, diverging), that stretch of it is a
+  junction piece. Overlapping and consecutive junction pieces form a junction area, which becomes one SUMO node
+  of type ``priority``; every way through it from one road piece to the next becomes a connection whose
+  ``shape`` (the internal lane) is the lanelets' centreline.
+- The other stretches are road pieces: SUMO edge lanes whose shapes are the lanelet centrelines and whose
+  widths are the mean distance between the lanelet's boundaries. Side-by-side lanelets (lanelet2 neighbours)
+  that start and end at the same nodes become lanes of one edge. Consecutive road pieces meet at plain nodes.
+- Edge and lane ids are made from the lanelet ids: ``30014`` is the lanelet's whole length, ``30017#1`` its
+  second piece, ``30021+30014`` an edge whose lane 0 is lanelet 30021 and lane 1 is lanelet 30014.
+
+Right of way, at each junction node: where a ``right_of_way`` regulatory element names lanelets on (or leading
+to) two incoming edges, the edge of its yield lanelets gets priority 1 and the others keep theirs. Otherwise
+(the documented rule for maps without such elements) an edge's priority is 1 + its number of lanes: the wider
+road has right of way, and among equals netconvert's priority rule applies (the straightest pair of incoming
+and outgoing edges is the main road).
+
+No offset: netconvert runs with ``--offset.disable-normalization`` and no projection, so the network's x/y
+are the map's projected x/y, the frame of the INTERACTION recordings.
+
+Outputs in ``out_dir``: ``<stem>.nod.xml``, ``<stem>.edg.xml``, ``<stem>.con.xml`` (the plain input),
+``<stem>.net.xml`` (netconvert of the eclipse-sumo package) and ``<stem>.lanes.json`` (lanelet id -> SUMO lane
+ids, edge lanes first, then the internal lanes of the connections through it). All are staged and moved into
+``out_dir`` only when the conversion succeeds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import sumolib
+
+from hctrl_sumo.errors import MapError
+from hctrl_sumo.fileio import atomic_write_json, atomic_write_text, staging_dir
+from hctrl_sumo.maps.lanelet_map import LaneletMap, load_map
+from hctrl_sumo.maps.sumo_check import check_net
+from hctrl_sumo.maps.sumo_plain import run_netconvert, write_plain
+from hctrl_sumo.maps.sumo_topology import build_topology
+
+
+@dataclass(frozen=True)
+class ConversionReport:
+    """What a conversion produced and how faithful it is.
+
+    :param map: the ``.osm`` file converted.
+    :param lanelets: number of lanelets in the map.
+    :param lanelets_mapped: lanelets carried by at least one SUMO lane.
+    :param routing_successors: successor pairs in lanelet2's routing graph.
+    :param successors_connected: of those, pairs whose lanes are connected in SUMO.
+    :param max_centerline_deviation_m: largest distance between a lanelet centreline and its SUMO lane shapes, m.
+    :param netconvert_ok: netconvert wrote the network.
+    :param net: the written ``.net.xml``.
+    :param lanes: the written ``.lanes.json``.
+    """
+
+    map: str
+    lanelets: int
+    lanelets_mapped: int
+    routing_successors: int
+    successors_connected: int
+    max_centerline_deviation_m: float
+    netconvert_ok: bool
+    net: str
+    lanes: str
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``hctrl convert --json`` object."""
+        keys = (
+            "map", "lanelets", "lanelets_mapped", "routing_successors", "successors_connected",
+            "max_centerline_deviation_m", "netconvert_ok",
+        )
+        return {k: asdict(self)[k] for k in keys}
+
+
+def convert_map(osm_path: str | Path, out_dir: str | Path) -> ConversionReport:
+    """Convert a Lanelet2 map into ``out_dir/<stem>.net.xml`` with its plain XML and lanelet index.
+
+    :param osm_path: the Lanelet2 ``.osm`` map.
+    :param out_dir: folder for the outputs (created; left untouched when the conversion fails).
+    :returns: the conversion report.
+    :raises MapError: the map cannot be read, or netconvert fails on it.
+    """
+    lmap = load_map(osm_path)
+    stem = Path(osm_path).stem.lstrip(".") or "map"
+    topo = build_topology(lmap)
+    out = Path(out_dir)
+    with staging_dir(out) as stage:
+        nod, edg, con = write_plain(topo, stage, stem)
+        net_path = stage / f"{stem}.net.xml"
+        ok, messages = run_netconvert(nod, edg, con, net_path)
+        if not ok:
+            last = messages.splitlines()[-1] if messages else "no output"
+            raise MapError(f"{osm_path}: netconvert failed: {last}")
+        check = check_net(topo, net_path)
+        atomic_write_text(stage / f"{stem}.netconvert.log", messages + "\n")
+        atomic_write_json(stage / f"{stem}.lanes.json", {str(k): v for k, v in sorted(check.lanes.items())})
+    pairs = successor_pairs(lmap)
+    return ConversionReport(
+        map=str(osm_path),
+        lanelets=len(topo.lanelets),
+        lanelets_mapped=sum(1 for v in check.lanes.values() if v),
+        routing_successors=len(pairs),
+        successors_connected=len(pairs & check.transitions),
+        max_centerline_deviation_m=round(check.max_deviation_m, 4),
+        netconvert_ok=ok,
+        net=str(out / f"{stem}.net.xml"),
+        lanes=str(out / f"{stem}.lanes.json"),
+    )
+
+
+def successor_pairs(lmap: LaneletMap) -> set[tuple[int, int]]:
+    """(lanelet, successor) pairs of the lanelet2 routing graph (no lane changes)."""
+    return {
+        (ll.id, s.id) for ll in lmap.lanelet_map.laneletLayer for s in lmap.routing_graph.following(ll, False)
+    }
+
+
+def unroutable_pairs(lmap: LaneletMap, net_path: str | Path, lanes: dict[str, list[str]]) -> list[tuple[int, int]]:
+    """Entry/exit lanelet pairs that lanelet2 can route but a SUMO passenger car cannot.
+
+    Entries are lanelets with no predecessor, exits lanelets with no successor.
+
+    :param lmap: the loaded map.
+    :param net_path: the converted network.
+    :param lanes: the ``.lanes.json`` mapping.
+    :returns: the failing (entry, exit) pairs; empty when all routes exist in SUMO.
+    """
+    net = sumolib.net.readNet(str(net_path))
+    graph = lmap.routing_graph
+    layer = lmap.lanelet_map.laneletLayer
+    entries = [ll for ll in layer if not graph.previous(ll, False)]
+    exits = [ll for ll in layer if not graph.following(ll, False)]
+
+    def normal_edge(lid: int, first: bool):
+        ids = [x for x in lanes[str(lid)] if not x.startswith(":")]
+        return net.getLane(ids[0] if first else ids[-1]).getEdge() if ids else None
+
+    failing = []
+    for entry in entries:
+        for exit_ in exits:
+            if graph.getRoute(entry, exit_) is None and entry.id != exit_.id:
+                continue
+            src, dst = normal_edge(entry.id, True), normal_edge(exit_.id, False)
+            if src is None or dst is None:
+                failing.append((entry.id, exit_.id))
+                continue
+            path, _cost = net.getShortestPath(src, dst, vClass="passenger")
+            if path is None:
+                failing.append((entry.id, exit_.id))
+    return failing
+
+
+__all__ = ["ConversionReport", "convert_map", "successor_pairs", "unroutable_pairs"]

@@ -1,0 +1,119 @@
+"""Plane geometry on numpy polylines (``(n, 2)`` arrays of metres), used by the Lanelet2 -> SUMO converter."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def arc_lengths(line: np.ndarray) -> np.ndarray:
+    """Cumulative arc length at each vertex of ``line`` (first entry 0), metres."""
+    seg = np.linalg.norm(np.diff(line, axis=0), axis=1)
+    return np.concatenate(([0.0], np.cumsum(seg)))
+
+
+def resample(line: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points along ``line`` at most ``step`` metres apart, keeping every original vertex.
+
+    :param line: polyline, shape (n, 2).
+    :param step: largest spacing of the result, metres.
+    :returns: (points, their arc lengths).
+    """
+    s = arc_lengths(line)
+    extra = [np.arange(s[i], s[i + 1], step)[1:] for i in range(len(s) - 1)]
+    samples = np.unique(np.concatenate([s, *extra]))
+    return interpolate(line, s, samples), samples
+
+
+def interpolate(line: np.ndarray, s: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Points of ``line`` (vertex arc lengths ``s``) at arc lengths ``at``."""
+    return np.column_stack((np.interp(at, s, line[:, 0]), np.interp(at, s, line[:, 1])))
+
+
+def cut(line: np.ndarray, s0: float, s1: float) -> np.ndarray:
+    """The part of ``line`` between arc lengths ``s0`` and ``s1`` (interpolated end points, inner vertices kept)."""
+    s = arc_lengths(line)
+    inner = (s > s0 + 1e-6) & (s < s1 - 1e-6)
+    ends = interpolate(line, s, np.array([s0, s1]))
+    return np.vstack((ends[:1], line[inner], ends[1:]))
+
+
+def point_segment_distances(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance from each of ``points`` (m, 2) to the polyline ``line`` (n, 2), metres, shape (m,)."""
+    if len(line) == 1:
+        return np.linalg.norm(points - line[0], axis=1)
+    a = line[:-1][None, :, :]
+    d = (line[1:] - line[:-1])[None, :, :]
+    p = points[:, None, :]
+    dd = np.maximum(np.sum(d * d, axis=2), 1e-12)
+    t = np.clip(np.sum((p - a) * d, axis=2) / dd, 0.0, 1.0)
+    closest = a + t[..., None] * d
+    return np.min(np.linalg.norm(p - closest, axis=2), axis=1)
+
+
+def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """Even-odd rule: which of ``points`` (m, 2) lie inside the closed ``polygon`` (n, 2); bool (m,)."""
+    x, y = points[:, 0][:, None], points[:, 1][:, None]
+    x0, y0 = polygon[:, 0][None, :], polygon[:, 1][None, :]
+    rolled = np.roll(polygon, -1, axis=0)
+    x1, y1 = rolled[:, 0][None, :], rolled[:, 1][None, :]
+    crosses = (y0 > y) != (y1 > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_at = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+    return np.sum(crosses & (x < x_at), axis=1) % 2 == 1
+
+
+def polygon_distances(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """Distance from each point to the closed ``polygon`` area: 0 inside, else to its border; metres."""
+    ring = np.vstack((polygon, polygon[:1]))
+    dist = point_segment_distances(points, ring)
+    dist[points_in_polygon(points, polygon)] = 0.0
+    return dist
+
+
+def intervals_from_mask(s: np.ndarray, mask: np.ndarray) -> list[tuple[float, float]]:
+    """Arc-length intervals [s_first, s_last] of the runs where ``mask`` is true, widened to the neighbouring samples."""
+    out: list[tuple[float, float]] = []
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        return out
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    starts = np.concatenate(([idx[0]], idx[breaks + 1]))
+    ends = np.concatenate((idx[breaks], [idx[-1]]))
+    for i0, i1 in zip(starts, ends, strict=True):
+        out.append((float(s[max(i0 - 1, 0)]), float(s[min(i1 + 1, len(s) - 1)])))
+    return out
+
+
+def merge_intervals(intervals: list[tuple[float, float]], gap: float) -> list[tuple[float, float]]:
+    """Union of intervals, also joining those less than ``gap`` apart."""
+    merged: list[tuple[float, float]] = []
+    for a, b in sorted(intervals):
+        if merged and a - merged[-1][1] < gap:
+            merged[-1] = (merged[-1][0], max(merged[-1][1], b))
+        else:
+            merged.append((a, b))
+    return merged
+
+
+def polygon_area(ring: np.ndarray) -> float:
+    """Area of the simple polygon ``ring`` (n, 2), square metres (shoelace formula)."""
+    x, y = ring[:, 0], ring[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    """Convex hull of ``points`` (n, 2), counter-clockwise (Andrew's monotone chain)."""
+    pts = np.unique(points, axis=0)
+    if len(pts) < 3:
+        return pts
+
+    def half(seq: np.ndarray) -> list[np.ndarray]:
+        out: list[np.ndarray] = []
+        for p in seq:
+            while len(out) >= 2 and np.cross(out[-1] - out[-2], p - out[-2]) <= 0:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = half(pts), half(pts[::-1])
+    return np.array(lower[:-1] + upper[:-1])
