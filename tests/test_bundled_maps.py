@@ -1,4 +1,5 @@
-"""The bundled Lanelet2 maps: INTERACTION tagging and projection, clean lanelets, routing, right of way, reproducibility."""
+"""The bundled Lanelet2 maps: INTERACTION tagging and projection, clean lanelets, routing, right of way, and
+that the committed files are what the generator writes."""
 
 from __future__ import annotations
 
