@@ -3,14 +3,27 @@
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 from rich.console import Console
 
+from hctrl_sumo.agents.envs import SubprocessEnv, make_env
+from hctrl_sumo.agents.policies import EnvDriverPolicy, make_policies
+from hctrl_sumo.agents.runspec import RunSpec
+from hctrl_sumo.agents.train import train
+from hctrl_sumo.errors import ConfigError
+from hctrl_sumo.eval.evaluate import evaluate, journal_path
 from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, episode_metrics, failed_episode, wilson_interval
 from hctrl_sumo.eval.table import console_table, write_results
 
@@ -102,3 +115,173 @@ def test_tables_in_three_formats(tmp_path):
     buf = io.StringIO()
     Console(file=buf, width=250).print(console_table(results))
     assert "│ cilqr:9     │ 0.00       │ 1.00 [0.21, 1.00]" in buf.getvalue()
+
+
+# ---- evaluation runner on the tiny crossing env (tests/tiny_env.py) ----
+
+TINY = "tiny_env:Crossing-v0"
+BANK = {0.0: 0, 2.0: 1, 4.0: 2}
+TESTS_DIR = Path(__file__).resolve().parent
+
+
+def tiny_env(overrides, **extra):
+    return make_env(TINY, {"duration": 30.0, "split": "test", **extra, **overrides})
+
+
+class FirstObservations:
+    """Wraps a policy and records the first observation of every episode."""
+
+    def __init__(self, inner):
+        self.inner, self.env_config, self.first = inner, inner.env_config, {}
+        self._seed = None
+
+    def reset(self, seed):
+        self._seed = seed
+        self.inner.reset(seed)
+
+    def predict(self, obs, info):
+        self.first.setdefault(self._seed, obs.copy())
+        return self.inner.predict(obs, info)
+
+
+def _journal_lines(out, name):
+    return journal_path(out, name).read_text().splitlines()
+
+
+def test_evaluate_end_to_end_with_a_trained_model(tmp_path):
+    run = tmp_path / "run"
+    train(TINY, None, RunSpec(hidden_layers=(16, 16), learning_starts=50, buffer_size=500, eval_every=0,
+                              checkpoint_every=1000), 150, 1, 0, run, progress=False)
+    env = tiny_env({})
+    names = f"hctrl:{run / 'model.zip'},cilqr:0,cilqr:4,random"
+    policies = {n: FirstObservations(p) for n, p in
+                make_policies(names, env.observation_space, env.action_space, BANK).items()}
+    policies["rule"] = FirstObservations(EnvDriverPolicy({"ego_driver": "rule"}))
+    out = tmp_path / "eval"
+    results = evaluate(tiny_env, policies, episodes=4, seed=50, out_dir=out, progress=False)
+
+    data = json.loads((out / "results.json").read_text())
+    assert list(data["policies"]) == [*names.split(","), "rule"] and (data["episodes"], data["seed"]) == (4, 50)
+    for name, row in data["policies"].items():
+        assert {"avg_return", "collision_rate", "completion_rate", "collision_ci_low"} <= set(row)
+        assert row["avg_return"] == pytest.approx(results[name]["avg_return"])
+        lines = _journal_lines(out, name)
+        assert json.loads(lines[0]) == {"policy": name, "seed": 50} and len(lines) == 5
+        assert [json.loads(ln)["seed"] for ln in lines[1:]] == [50, 51, 52, 53]
+    # the same four episodes for every policy
+    for seed in range(50, 54):
+        firsts = [p.first[seed] for p in policies.values()]
+        assert all(np.array_equal(firsts[0], f) for f in firsts[1:])
+    stay = data["policies"]["cilqr:0"]
+    assert (stay["completion_rate"], stay["collision_rate"], stay["peak_decel_max"] > 0) == (0.0, 0.0, True)
+    assert {json.loads(ln)["reason"] for ln in _journal_lines(out, "cilqr:0")[1:]} == {"time limit"}
+    # the env-driven ego waits for the crossing vehicle: it never collides and completes every episode
+    assert (data["policies"]["rule"]["collision_rate"], data["policies"]["rule"]["completion_rate"]) == (0.0, 1.0)
+    assert len((out / "results.md").read_text().splitlines()) == 2 + 5  # header, rule, one row per policy
+
+    # the same command again reuses every journaled episode and writes the same tables
+    before = (out / "results.json").read_bytes()
+    evaluate(lambda cfg: pytest.fail("no episode should run again"), policies, 4, 50, out, progress=False)
+    assert (out / "results.json").read_bytes() == before
+    with pytest.raises(ConfigError, match="with seed 50, not 'cilqr:0' with seed 7|use the same --seed"):
+        evaluate(tiny_env, policies, 4, 7, out, progress=False)
+
+
+class KillEnvAt:
+    """A fixed controller that kills its env's process at a given step of a given episode."""
+
+    env_config: dict = {}
+
+    def __init__(self, holder, seed, step):
+        self.holder, self.kill_seed, self.kill_step = holder, seed, step
+
+    def reset(self, seed):
+        self.seed, self.steps = seed, 0
+
+    def predict(self, obs, info):
+        self.steps += 1
+        if self.seed == self.kill_seed and self.steps == self.kill_step:
+            os.kill(self.holder[-1].pid, signal.SIGKILL)
+        return 2
+
+
+def test_failed_simulations_are_recorded_and_the_run_goes_on(tmp_path):
+    holder = []
+
+    def remote(cfg):
+        config = {"duration": 30.0, "split": "test", "fail_seeds": [11], **cfg}
+        holder.append(SubprocessEnv(functools.partial(make_env, TINY, config)))
+        return holder[-1]
+
+    policies = {"cilqr:4": make_policies("cilqr:4", *_spaces(), BANK)["cilqr:4"], "killer": KillEnvAt(holder, 12, 2)}
+    out = tmp_path / "eval"
+    results = evaluate(remote, policies, 4, 10, out, progress=False)
+    recs = [json.loads(ln) for ln in _journal_lines(out, "cilqr:4")[1:]]
+    assert [r["failed"] for r in recs] == [False, True, False, False]
+    assert recs[1]["reason"] == "simulation error: simulator connection lost at step 3" and recs[1]["steps"] == 2
+    killed = [json.loads(ln) for ln in _journal_lines(out, "killer")[1:]]
+    assert killed[2]["failed"] and killed[2]["reason"] == "simulation error: environment process died (exit code -9)"
+    assert not killed[3]["failed"] and killed[3]["steps"] > 0  # a fresh env took over
+    assert results["cilqr:4"]["failed"] == 1 and results["cilqr:4"]["episodes"] == 4
+    assert results["killer"]["failures"] == {"simulation error: environment process died (exit code -9)": 1,
+                                             "simulation error: simulator connection lost at step 3": 1}
+    assert len(holder) == 2 + 3  # one env per policy, plus one after each failure
+    assert all(not env._process.is_alive() for env in holder)
+
+
+def _spaces():
+    env = tiny_env({})
+    return env.observation_space, env.action_space
+
+
+def test_evaluation_killed_half_way_resumes_without_redoing_episodes(tmp_path):
+    names, episodes = "cilqr:2,cilqr:4,random", 6
+    code = (
+        "import sys\n"
+        "from hctrl_sumo.agents.envs import make_env\n"
+        "from hctrl_sumo.agents.policies import make_policies\n"
+        "from hctrl_sumo.eval.evaluate import evaluate\n"
+        f"mk = lambda cfg: make_env({TINY!r}, {{'duration': 30.0, 'split': 'test', 'step_seconds': 0.01, **cfg}})\n"
+        "env = mk({})\n"
+        f"pols = make_policies({names!r}, env.observation_space, env.action_space, {BANK!r})\n"
+        f"evaluate(mk, pols, {episodes}, 3, sys.argv[1], progress=False)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(TESTS_DIR)}
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-c", code, str(killed)], env=env, start_new_session=True)
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            journals = list((killed / "episodes").glob("*.jsonl")) if (killed / "episodes").is_dir() else []
+            if sum(len(p.read_text().splitlines()) - 1 for p in journals) >= 8:
+                break
+            time.sleep(0.01)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "evaluation finished before it could be killed"
+    assert not any((killed / f).exists() for f in ("results.md", "results.csv", "results.json"))
+    finished = {n: {json.loads(ln)["episode"] for ln in _journal_lines(killed, n)[1:] if ln.endswith("}")}
+                for n in names.split(",")}
+    n_finished = sum(map(len, finished.values()))
+    assert 8 <= n_finished < 3 * episodes
+
+    resets = []
+
+    def counting(cfg):
+        env = tiny_env(cfg)
+        reset = env.reset
+        env.reset = lambda **kw: (resets.append(kw["seed"]), reset(**kw))[1]
+        return env
+
+    def policies():
+        return make_policies(names, *_spaces(), BANK)
+
+    evaluate(counting, policies(), episodes, 3, killed, progress=False)
+    assert len(resets) == 3 * episodes - n_finished  # only the unfinished episodes ran
+    fresh = tmp_path / "fresh"
+    evaluate(tiny_env, policies(), episodes, 3, fresh, progress=False)
+    for f in ("results.md", "results.csv", "results.json"):
+        assert (killed / f).read_bytes() == (fresh / f).read_bytes()
+    for n in names.split(","):
+        assert _journal_lines(killed, n) == _journal_lines(fresh, n)

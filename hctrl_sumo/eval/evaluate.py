@@ -1,0 +1,179 @@
+"""Evaluation: every policy on the same seeded episodes, journaled so that a killed run resumes, then tabled.
+
+Episode ``i`` of every policy is ``env.reset(seed=seed + i)``, so recording, start frame, task and ego noise
+match across policies. Each finished episode is appended (one JSON line, flushed to disk) to
+``out_dir/episodes/<policy>.jsonl``; a run started again on the same folder skips the episodes found there.
+An episode whose simulator fails (:class:`~hctrl_sumo.errors.SimulationError`) is recorded as failed with that
+reason, and the next episode gets a fresh environment.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from hctrl_sumo.agents.policies import Policy
+from hctrl_sumo.errors import ConfigError, SimulationError
+from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, episode_metrics, failed_episode
+from hctrl_sumo.eval.table import write_results
+from hctrl_sumo.fileio import atomic_write_text
+
+JOURNAL_DIR = "episodes"
+
+
+def journal_path(out_dir: str | Path, name: str) -> Path:
+    """The journal file of policy ``name`` (a file-safe form of the name plus a short hash of it)."""
+    slug = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_")[:60]
+    digest = hashlib.sha1(name.encode()).hexdigest()[:8]
+    return Path(out_dir) / JOURNAL_DIR / f"{slug}-{digest}.jsonl"
+
+
+def read_journal(path: Path, name: str, seed: int) -> dict[int, EpisodeMetrics]:
+    """The episodes recorded in ``path``, by index; a line cut short by a kill is dropped and the file repaired
+    (removed when not even its header line is whole).
+
+    :raises ConfigError: the journal belongs to another policy or another seed.
+    """
+    if not path.is_file():
+        return {}
+    lines = path.read_text(encoding="utf-8").split("\n")
+    complete, records = [], {}
+    for k, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            data = json.loads(line)
+        except json.JSONDecodeError:
+            if k >= len(lines) - 2:  # the last line, written when the process was killed
+                break
+            raise ConfigError(f"{path}:{k + 1}: not a journal line") from None
+        if k == 0:
+            if data.get("policy") != name or data.get("seed") != seed:
+                raise ConfigError(
+                    f"{path}: holds policy {data.get('policy')!r} with seed {data.get('seed')!r}, not {name!r} "
+                    f"with seed {seed}; use the same --seed or another --out"
+                )
+        else:
+            m = EpisodeMetrics.from_json(data)
+            records[m.episode] = m
+        complete.append(line)
+    repaired = "".join(ln + "\n" for ln in complete)
+    if not complete:
+        path.unlink()
+    elif repaired != "\n".join(lines):
+        atomic_write_text(path, repaired)
+    return records
+
+
+def _append(path: Path, obj: Mapping[str, Any]) -> None:
+    with path.open("a", encoding="utf-8") as fh:
+        fh.write(json.dumps(obj, allow_nan=False) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def run_episode(env: gym.Env, policy: Policy, episode: int, seed: int) -> EpisodeMetrics:
+    """One episode of ``policy`` reset with ``seed``; a :class:`SimulationError` makes it a failed episode.
+
+    :param episode: its index (recorded).
+    """
+    steps = 0
+    try:
+        obs, info = env.reset(seed=seed)
+        policy.reset(seed)
+        rewards, infos, done, truncated = [], [], False, False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(policy.predict(obs, info))
+            steps += 1
+            rewards.append(float(reward))
+            infos.append(info)
+            done = terminated or truncated
+    except SimulationError as exc:
+        return failed_episode(episode, seed, f"simulation error: {exc}", steps)
+    return episode_metrics(episode, seed, rewards, infos, truncated=bool(truncated and not terminated))
+
+
+def evaluate(
+    make_env: Callable[[Mapping[str, Any]], gym.Env],
+    policies: Mapping[str, Policy],
+    episodes: int,
+    seed: int,
+    out_dir: str | Path,
+    resume: bool = True,
+    progress: bool = True,
+    meta: Mapping[str, Any] | None = None,
+    title: str | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Run every policy on episodes ``reset(seed=seed + i)``, ``i < episodes``; write and return the table.
+
+    :param make_env: builds the evaluation env from a policy's config overrides (``policy.env_config``, e.g.
+        ``{"ego_driver": "sumo"}``; ``{}`` for most). It should set the test split itself.
+    :param policies: name (as written on the command line) -> policy, in table order.
+    :param episodes: episodes per policy.
+    :param seed: seed of episode 0.
+    :param out_dir: gets ``episodes/*.jsonl`` journals and ``results.{md,csv,json}``.
+    :param resume: keep the episodes already journaled in ``out_dir`` (else start the journals afresh).
+    :param progress: show a progress bar on stderr.
+    :param meta: extra top-level keys of ``results.json`` (``episodes`` and ``seed`` are always there).
+    :param title: heading of the Markdown table.
+    :return: name -> aggregate row (see :func:`~hctrl_sumo.eval.metrics.aggregate`).
+    :raises ConfigError: journals in ``out_dir`` from another seed.
+    """
+    if episodes <= 0:
+        raise ConfigError(f"episodes must be positive, got {episodes}")
+    out = Path(out_dir)
+    (out / JOURNAL_DIR).mkdir(parents=True, exist_ok=True)
+    done: dict[str, dict[int, EpisodeMetrics]] = {}
+    for name in policies:
+        path = journal_path(out, name)
+        if not resume and path.exists():
+            path.unlink()
+        done[name] = read_journal(path, name, seed)
+        if not path.exists():
+            _append(path, {"policy": name, "seed": seed})
+    todo = sum(1 for name in policies for i in range(episodes) if i not in done[name])
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                   console=Console(stderr=True), disable=not progress, transient=True)
+    with bar:
+        task = bar.add_task("evaluating", total=todo)
+        for name, policy in policies.items():
+            bar.update(task, description=name)
+            env: gym.Env | None = None
+            try:
+                for i in range(episodes):
+                    if i in done[name]:
+                        continue
+                    try:
+                        if env is None:
+                            env = make_env(dict(policy.env_config))
+                        record = run_episode(env, policy, i, seed + i)
+                    except SimulationError as exc:  # the simulator did not start
+                        record = failed_episode(i, seed + i, f"simulation error: {exc}")
+                    if record.failed and env is not None:  # the simulator may be in any state: start afresh
+                        _close_quietly(env)
+                        env = None
+                    _append(journal_path(out, name), record.to_json())
+                    done[name][i] = record
+                    bar.advance(task)
+            finally:
+                if env is not None:
+                    env.close()
+    results = {name: aggregate([done[name][i] for i in range(episodes)]) for name in policies}
+    write_results(results, out, meta={"episodes": episodes, "seed": seed, **(meta or {})}, title=title)
+    return results
+
+
+def _close_quietly(env: gym.Env) -> None:
+    try:
+        env.close()
+    except Exception:  # a failed simulator may fail again on close; the episode is already recorded
+        pass
