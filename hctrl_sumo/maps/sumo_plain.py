@@ -72,6 +72,12 @@ def write_plain(topo: Topology, folder: Path, stem: str) -> tuple[Path, Path, Pa
             f"    <connection from={quoteattr(c.from_edge)} to={quoteattr(c.to_edge)} fromLane=\"{c.from_lane}\" "
             f'toLane="{c.to_lane}" shape={_shape(c.shape)}/>'
         )
+    written = set()
+    for a, b in topo.prohibitions:
+        key = (f"{a.from_edge}->{a.to_edge}", f"{b.from_edge}->{b.to_edge}")
+        if key not in written:
+            written.add(key)
+            lines.append(f"    <prohibition prohibitor={quoteattr(key[0])} prohibited={quoteattr(key[1])}/>")
     lines.append("</connections>")
     atomic_write_text(con, "\n".join(lines) + "\n")
     return nod, edg, con

@@ -137,6 +137,7 @@ class Topology:
     edges: dict[str, Edge]
     connections: list[Connection]
     duplicate_connections: int
+    prohibitions: list[tuple[Connection, Connection]]
 
 
 class _UnionFind:
@@ -395,8 +396,8 @@ def build_topology(lmap: LaneletMap) -> Topology:
             nodes[edge.from_node].border.append(p.centerline[0])
             nodes[edge.to_node].border.append(p.centerline[-1])
     connections, duplicates = _connections(geoms, pieces)
-    _set_priorities(lmap, nodes, edges, connections)
-    return Topology(geoms, pieces, nodes, edges, connections, duplicates)
+    prohibitions = _right_of_way(lmap, nodes, edges, connections, conflicts)
+    return Topology(geoms, pieces, nodes, edges, connections, duplicates, prohibitions)
 
 
 def _connections(geoms: dict[int, LaneletGeometry], pieces: dict[int, list[Piece]]) -> tuple[list[Connection], int]:
@@ -438,38 +439,61 @@ def _connections(geoms: dict[int, LaneletGeometry], pieces: dict[int, list[Piece
     return out, duplicates
 
 
-def _set_priorities(lmap: LaneletMap, nodes: dict[str, Node], edges: dict[str, Edge], connections) -> None:
-    """Edge priorities: right of way from ``right_of_way`` elements, else more lanes first (see convert.py)."""
-    through: dict[str, set[int]] = defaultdict(set)
-    for c in connections:
-        through[c.from_edge].update(c.lanelets)
+def _right_of_way(
+    lmap: LaneletMap, nodes: dict[str, Node], edges: dict[str, Edge], connections: list[Connection], conflicts
+) -> list[tuple[Connection, Connection]]:
+    """Set edge priorities and return (prohibitor, prohibited) connection pairs (rule in convert.py's docstring).
 
-    def associated(eid: str, depth: int = 0) -> set[int]:
+    At a junction node a ``right_of_way`` element applies where it names lanelets on (or upstream, through plain
+    nodes, of) the ways through it. An incoming edge whose lanelets are named more often as right of way than as
+    yield gets priority ``n_lanes + 3``, one named more often as yield gets 1, the others ``1 + n_lanes``; and
+    each way through a yield lanelet must wait for each conflicting way through a right-of-way lanelet.
+    """
+
+    def upstream(eid: str, depth: int = 0) -> set[int]:
         edge = edges[eid]
-        lanelets = {p.lanelet for p in edge.lanes} | through[eid]
+        lanelets = {p.lanelet for p in edge.lanes}
         start = nodes[edge.from_node]
         if not start.junction and depth < 6:
             for up in start.incoming:
-                lanelets |= associated(up, depth + 1)
+                lanelets |= upstream(up, depth + 1)
         return lanelets
 
-    rules = {}
-    for ll in lmap.lanelet_map.laneletLayer:
-        for reg in ll.regulatoryElements:
-            if hasattr(reg, "rightOfWayLanelets"):
-                rules[reg.id] = (
-                    {x.id for x in reg.rightOfWayLanelets()},
-                    {x.id for x in reg.yieldLanelets()},
-                )
-    yielding: set[str] = set()
-    for node in nodes.values():
-        if not node.junction:
+    rules = []
+    for reg in {r.id: r for ll in lmap.lanelet_map.laneletLayer for r in ll.regulatoryElements}.values():
+        if hasattr(reg, "rightOfWayLanelets"):
+            rules.append(({x.id for x in reg.rightOfWayLanelets()}, {x.id for x in reg.yieldLanelets()}))
+    ups = {eid: upstream(eid) for eid in edges}
+    by_node: dict[str, list[Connection]] = defaultdict(list)
+    for c in connections:
+        by_node[edges[c.from_edge].to_node].append(c)
+
+    def conflict(a: Connection, b: Connection) -> bool:
+        if a.from_edge == b.from_edge:
+            return False
+        if (a.to_edge, a.to_lane) == (b.to_edge, b.to_lane) or set(a.via_lanelets) & set(b.via_lanelets):
+            return True
+        return any((x, y) in conflicts for x in a.via_lanelets for y in b.via_lanelets)
+
+    rows: dict[str, int] = defaultdict(int)
+    yields: dict[str, int] = defaultdict(int)
+    pairs: set[tuple[int, int]] = set()
+    for node_id, cons in by_node.items():
+        if not nodes[node_id].junction:
             continue
-        assoc = {eid: associated(eid) for eid in node.incoming}
-        for row, yld in rules.values():
-            row_edges = {e for e, ls in assoc.items() if ls & row}
-            yield_edges = {e for e, ls in assoc.items() if ls & yld} - row_edges
-            if row_edges and yield_edges:
-                yielding |= yield_edges
+        named = [set(c.lanelets) | ups[c.from_edge] for c in cons]
+        for row, yld in rules:
+            r_idx = [i for i, ls in enumerate(named) if ls & row]
+            y_idx = [i for i, ls in enumerate(named) if ls & yld and not ls & row]
+            if not r_idx or not y_idx:
+                continue
+            for i in r_idx:
+                rows[cons[i].from_edge] += 1
+            for j in y_idx:
+                yields[cons[j].from_edge] += 1
+                pairs.update((id(cons[i]), id(cons[j])) for i in r_idx if conflict(cons[i], cons[j]))
     for eid, edge in edges.items():
-        edge.priority = 1 if eid in yielding else 1 + len(edge.lanes)
+        n = len(edge.lanes)
+        edge.priority = n + 3 if rows[eid] > yields[eid] else (1 if yields[eid] > rows[eid] else 1 + n)
+    by_id = {id(c): c for c in connections}
+    return [(by_id[a], by_id[b]) for a, b in sorted(pairs, key=lambda ab: (by_id[ab[0]].from_edge, by_id[ab[1]].from_edge)) if (b, a) not in pairs]

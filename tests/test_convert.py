@@ -1,0 +1,280 @@
+"""Lanelet2 -> SUMO conversion: fidelity on real and bundled maps, right of way, routing, and bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sumolib
+
+from hctrl_sumo import cli
+from hctrl_sumo.maps import sumo_geometry as geo
+from hctrl_sumo.maps.convert import ConversionReport, convert_map, successor_pairs, unroutable_pairs
+from hctrl_sumo.maps.lanelet_map import load_map
+from hctrl_sumo.maps.sumo_topology import build_topology
+from hctrl_sumo.paths import MAPS_DIR
+
+REAL_MAPS = ["DR_USA_Roundabout_SR.osm", "TC_BGR_Intersection_VA.osm"]
+BUNDLED_MAPS = ["hctrl_intersection.osm", "hctrl_roundabout.osm"]
+
+
+def _map_path(name: str, request: pytest.FixtureRequest) -> Path:
+    if name in BUNDLED_MAPS:
+        path = MAPS_DIR / name
+        if not path.is_file():
+            pytest.skip(f"bundled map {name} is not there yet")
+        return path
+    return request.getfixturevalue("interaction_dir") / "maps" / name
+
+
+@pytest.fixture(scope="module", params=REAL_MAPS + BUNDLED_MAPS)
+def converted(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
+    osm = _map_path(request.param, request)
+    out = tmp_path_factory.mktemp("net")
+    return osm, out, convert_map(osm, out)
+
+
+def test_report_meets_the_targets(converted) -> None:
+    osm, _out, report = converted
+    r = report.to_json()
+    assert list(r) == [
+        "map", "lanelets", "lanelets_mapped", "routing_successors", "successors_connected",
+        "max_centerline_deviation_m", "netconvert_ok",
+    ]
+    lmap = load_map(osm)
+    assert r["lanelets"] == len(lmap.lanelet_map.laneletLayer) > 0
+    assert r["lanelets_mapped"] == r["lanelets"]
+    assert r["routing_successors"] == len(successor_pairs(lmap)) > 0
+    assert r["successors_connected"] == r["routing_successors"]
+    assert 0.0 <= r["max_centerline_deviation_m"] <= 0.3
+    assert r["netconvert_ok"] is True
+
+
+def test_outputs_plain_xml_net_and_lane_index(converted) -> None:
+    osm, out, report = converted
+    stem = osm.stem
+    for suffix in ("nod.xml", "edg.xml", "con.xml", "net.xml", "lanes.json"):
+        assert (out / f"{stem}.{suffix}").is_file()
+    assert Path(report.net) == out / f"{stem}.net.xml"
+    lanes = json.loads(Path(report.lanes).read_text())
+    lmap = load_map(osm)
+    assert set(lanes) == {str(ll.id) for ll in lmap.lanelet_map.laneletLayer}
+    net = sumolib.net.readNet(report.net, withInternal=True)
+    for ids in lanes.values():
+        assert ids, "every lanelet has at least one SUMO lane"
+        for lane_id in ids:
+            assert net.getLane(lane_id) is not None
+
+
+def test_network_keeps_the_map_frame(converted) -> None:
+    """No offset: a point on a lanelet's centreline is, as it is, on that lanelet's SUMO lane."""
+    osm, _out, report = converted
+    net = sumolib.net.readNet(report.net, withInternal=True)
+    assert tuple(net.getLocationOffset()) == (0.0, 0.0)
+    lanes = json.loads(Path(report.lanes).read_text())
+    for ll in load_map(osm).lanelet_map.laneletLayer:
+        centre = np.array([[p.x, p.y] for p in ll.centerline])
+        mid = geo.interpolate(centre, geo.arc_lengths(centre), np.array([0.5 * geo.arc_lengths(centre)[-1]]))[0]
+        dist = min(
+            float(geo.point_segment_distances(mid[None, :], np.asarray(net.getLane(x).getShape())[:, :2])[0])
+            for x in lanes[str(ll.id)]
+        )
+        assert dist <= 0.3, f"lanelet {ll.id}: its midpoint is {dist:.2f} m from its SUMO lanes"
+
+
+def test_every_entry_reaches_every_exit_lanelet2_allows(converted) -> None:
+    osm, _out, report = converted
+    lmap = load_map(osm)
+    lanes = json.loads(Path(report.lanes).read_text())
+    graph = lmap.routing_graph
+    layer = lmap.lanelet_map.laneletLayer
+    allowed = [
+        (a, b)
+        for a in layer
+        if not graph.previous(a, False)
+        for b in layer
+        if not graph.following(b, False) and graph.getRoute(a, b) is not None
+    ]
+    assert allowed, "the map has routes from entries to exits"
+    assert unroutable_pairs(lmap, report.net, lanes) == []
+
+
+def test_default_vehicles_drive_every_route(converted) -> None:
+    """SUMO's default car, inserted on each entry edge, drives every allowed route to its exit."""
+    osm, out, report = converted
+    lmap = load_map(osm)
+    lanes = json.loads(Path(report.lanes).read_text())
+    net = sumolib.net.readNet(report.net)
+    graph, layer = lmap.routing_graph, lmap.lanelet_map.laneletLayer
+    lines = ["<routes>"]
+    for a in layer:
+        for b in layer:
+            if graph.previous(a, False) or graph.following(b, False) or graph.getRoute(a, b) is None:
+                continue
+            src = net.getLane(next(x for x in lanes[str(a.id)] if not x.startswith(":"))).getEdge()
+            dst = net.getLane([x for x in lanes[str(b.id)] if not x.startswith(":")][-1]).getEdge()
+            path, _ = net.getShortestPath(src, dst, vClass="passenger")
+            edges = " ".join(e.getID() for e in path)
+            lines.append(f'<vehicle id="{a.id}_{b.id}" depart="0"><route edges="{edges}"/></vehicle>')
+    lines.append("</routes>")
+    routes = out / "check.rou.xml"
+    routes.write_text("\n".join(lines) + "\n")
+    tripinfo = out / "tripinfo.xml"
+    sumo = Path(sumolib.checkBinary("sumo"))
+    proc = subprocess.run(
+        [str(sumo), "-n", report.net, "-r", str(routes), "--tripinfo-output", str(tripinfo),
+         "--end", "900", "--no-step-log", "--time-to-teleport", "-1"],
+        capture_output=True, text=True, timeout=120, check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    arrived = {t.get("id") for t in ET.parse(tripinfo).getroot().iter("tripinfo")}
+    assert arrived == {line.split('"')[1] for line in lines[1:-1]}
+
+
+def test_right_of_way_elements_become_yielding_connections(converted) -> None:
+    """Every way that a right_of_way element makes wait is a minor link in the SUMO junction logic."""
+    osm, _out, report = converted
+    lmap = load_map(osm)
+    topo = build_topology(lmap)
+    states = {
+        (c.get("from"), c.get("to")): c.get("state")
+        for c in ET.parse(report.net).getroot().iter("connection")
+        if not c.get("from").startswith(":")
+    }
+    has_rules = any(hasattr(r, "rightOfWayLanelets") for r in lmap.lanelet_map.regulatoryElementLayer)
+    assert bool(topo.prohibitions) == has_rules
+    for _prohibitor, prohibited in topo.prohibitions:
+        assert states[(prohibited.from_edge, prohibited.to_edge)] == "m"
+
+
+def test_roundabout_entries_yield_to_the_circle(interaction_dir: Path, tmp_path: Path) -> None:
+    """SR: each right_of_way element makes the entry wait (minor link) where it meets the circle (major)."""
+    osm = interaction_dir / "maps" / "DR_USA_Roundabout_SR.osm"
+    report = convert_map(osm, tmp_path)
+    lanes = json.loads(Path(report.lanes).read_text())
+    lmap = load_map(osm)
+    state_by_via = {
+        c.get("via"): c.get("state")
+        for c in ET.parse(report.net).getroot().iter("connection")
+        if not c.get("from").startswith(":") and c.get("via")
+    }
+
+    def first_internal(ll) -> list[str]:
+        while not any(x.startswith(":") for x in lanes[str(ll.id)]):
+            (ll,) = lmap.routing_graph.following(ll, False)
+        return [x for x in lanes[str(ll.id)] if x.startswith(":")]
+
+    rules = [r for r in lmap.lanelet_map.regulatoryElementLayer if hasattr(r, "rightOfWayLanelets")]
+    assert len(rules) == 4
+    for reg in rules:
+        for ll in reg.yieldLanelets():
+            states = {state_by_via[x] for x in first_internal(ll) if x in state_by_via}
+            assert states == {"m"}, (reg.id, ll.id)
+        for ll in reg.rightOfWayLanelets():
+            states = {state_by_via[x] for x in first_internal(ll) if x in state_by_via}
+            assert states == {"M"}, (reg.id, ll.id)
+
+
+def test_tiny_devkit_scenario_converts(interaction_dir: Path, tmp_path: Path, capsys) -> None:
+    osm = interaction_dir / "maps" / ".TestScenarioForScripts.osm"
+    rc = cli.main(["convert", str(osm), "--out", str(tmp_path / "out"), "--json"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    report = json.loads(captured.out)
+    assert report["lanelets"] == report["lanelets_mapped"] == 2
+    assert report["netconvert_ok"] is True
+    assert (tmp_path / "out" / "TestScenarioForScripts.net.xml").is_file()
+
+
+# --- bad input -------------------------------------------------------------------------------------------------
+
+_NODES = "".join(
+    f'<node id="{i}" lat="{lat}" lon="{lon}" version="1" visible="true"/>'
+    for i, (lat, lon) in enumerate([(0.0, 0.0), (0.0, 0.0005), (0.00003, 0.0), (0.00003, 0.0005)], start=1)
+)
+_WAYS = (
+    '<way id="10" version="1" visible="true"><nd ref="1"/><nd ref="2"/><tag k="type" v="curbstone"/></way>'
+    '<way id="11" version="1" visible="true"><nd ref="3"/><nd ref="4"/><tag k="type" v="line_thin"/></way>'
+)
+_LANELET = (
+    '<relation id="20" version="1" visible="true"><member type="way" ref="{left}" role="left"/>'
+    '<member type="way" ref="10" role="right"/><tag k="type" v="lanelet"/><tag k="subtype" v="road"/>'
+    '<tag k="one_way" v="yes"/><tag k="location" v="urban"/></relation>'
+)
+
+
+def _osm(body: str) -> str:
+    return f'<?xml version="1.0"?>\n<osm version="0.6" generator="test">{body}</osm>\n'
+
+
+def test_synthetic_lanelet_converts(tmp_path: Path) -> None:
+    """The hand-made one-lanelet map used below is valid when its boundary is present."""
+    osm = tmp_path / "one.osm"
+    osm.write_text(_osm(_NODES + _WAYS + _LANELET.format(left=11)))
+    report = convert_map(osm, tmp_path / "out")
+    assert isinstance(report, ConversionReport)
+    assert report.lanelets == report.lanelets_mapped == 1
+    assert report.max_centerline_deviation_m <= 0.3
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "problem"),
+    [
+        ("missing.osm", None, "not found"),
+        ("text.osm", "this is not XML at all\n", "not a readable Lanelet2 OSM file"),
+        ("empty.osm", _osm(_NODES + _WAYS), "no lanelets"),
+        ("nobound.osm", _osm(_NODES + _WAYS + _LANELET.format(left=99)), "99"),
+    ],
+)
+def test_bad_input_one_line_exit_2_nothing_written(tmp_path: Path, capsys, name, content, problem) -> None:
+    osm = tmp_path / name
+    if content is not None:
+        osm.write_text(content)
+    out = tmp_path / "out"
+    rc = cli.main(["convert", str(osm), "--out", str(out), "--json"])
+    captured = capsys.readouterr()
+    assert rc == 2
+    assert captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert str(osm) in lines[0] and problem in lines[0]
+    assert not out.exists()
+    assert [p.name for p in tmp_path.iterdir()] == ([name] if content is not None else [])
+
+
+def test_failed_conversion_leaves_existing_out_untouched(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("x")
+    bad = tmp_path / "bad.osm"
+    bad.write_text(_osm(_NODES + _WAYS))
+    proc = subprocess.run(
+        [sys.executable, "-m", "hctrl_sumo.cli", "convert", str(bad), "--out", str(out)],
+        capture_output=True, text=True, timeout=60, check=False,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "no lanelets" in proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+
+
+# --- geometry helpers ------------------------------------------------------------------------------------------
+
+
+def test_polygon_distance_and_hull() -> None:
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+    d = geo.polygon_distances(np.array([[1.0, 1.0], [3.0, 1.0], [-1.0, -1.0]]), square)
+    assert d == pytest.approx([0.0, 1.0, np.sqrt(2.0)])
+    hull = geo.convex_hull(np.vstack((square, [[1.0, 1.0], [1.0, 0.5]])))
+    assert geo.polygon_area(hull) == pytest.approx(4.0)
+    assert len(hull) == 4
+
+
+def test_cut_keeps_inner_vertices() -> None:
+    line = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [2.0, 1.0]])
+    part = geo.cut(line, 0.5, 2.5)
+    assert part.tolist() == [[0.5, 0.0], [1.0, 0.0], [2.0, 0.0], [2.0, 0.5]]
