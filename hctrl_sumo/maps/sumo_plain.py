@@ -61,7 +61,10 @@ def write_plain(topo: Topology, folder: Path, stem: str) -> tuple[Path, Path, Pa
             f'numLanes="{len(e.lanes)}" speed="{e.speed:.3f}" spreadType="center" shape={_shape(middle)}>'
         )
         for p in e.lanes:
-            lines.append(f'        <lane index="{p.lane}" width="{p.width:.3f}" shape={_shape(p.centerline)}/>')
+            allow = "" if topo.lanelets[p.lanelet].vehicles else ' allow="pedestrian bicycle"'
+            lines.append(
+                f'        <lane index="{p.lane}" width="{p.width:.3f}"{allow} shape={_shape(p.centerline)}/>'
+            )
         lines.append("    </edge>")
     lines.append("</edges>")
     atomic_write_text(edg, "\n".join(lines) + "\n")

@@ -13,7 +13,7 @@ The thresholds below are properties of the method, the same for every map.
 
 from __future__ import annotations
 
-from collections import defaultdict
+from collections import defaultdict, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,6 +34,8 @@ JOIN_GAP_M = 4.0
 MIN_NODE_AREA_M2 = 0.5
 #: Half-size of that hull around each lane end, metres.
 NODE_PAD_M = 0.05
+#: Narrowest SUMO lane written (a lanelet that tapers to zero width still needs a drivable lane), metres.
+MIN_LANE_WIDTH_M = 1.0
 #: Length kept as a road piece at a lanelet with no predecessor (successor) whose start (end) is in conflict.
 MIN_BORDER_ROAD_M = 1.0
 
@@ -52,6 +54,7 @@ class LaneletGeometry:
     predecessors: list[int]
     right_neighbours: list[int]
     left_neighbours: list[int]
+    vehicles: bool = True
     samples: np.ndarray = field(repr=False, default_factory=lambda: np.empty((0, 2)))
     sample_s: np.ndarray = field(repr=False, default_factory=lambda: np.empty(0))
     half_width: np.ndarray = field(repr=False, default_factory=lambda: np.empty(0))
@@ -182,6 +185,7 @@ def _lanelet_geometries(lmap: LaneletMap) -> dict[int, LaneletGeometry]:
             predecessors=sorted(p.id for p in graph.previous(ll, False)),
             right_neighbours=rights,
             left_neighbours=lefts,
+            vehicles=bool(lmap.traffic_rules.canPass(ll)),
             samples=samples,
             sample_s=sample_s,
             half_width=half,
@@ -238,6 +242,7 @@ def _make_pieces(g: LaneletGeometry, junction: list[tuple[float, float]]) -> lis
     for k, (s0, s1, is_junction) in enumerate(bounds):
         sel = (g.sample_s >= s0 - 1e-6) & (g.sample_s <= s1 + 1e-6)
         width = float(2.0 * np.mean(g.half_width[sel])) if sel.any() else float(2.0 * np.mean(g.half_width))
+        width = max(width, MIN_LANE_WIDTH_M)
         pieces.append(Piece(g.id, k, s0, s1, is_junction, geo.cut(g.centerline, s0, s1), width))
     return pieces
 
@@ -416,11 +421,12 @@ def _connections(geoms: dict[int, LaneletGeometry], pieces: dict[int, list[Piece
         for start in pieces[lid]:
             if start.junction:
                 continue
-            stack: list[tuple[Piece, list[Piece]]] = [(nxt, [nxt]) for nxt in following(start)]
-            while stack:
-                cur, path = stack.pop()
+            # Breadth first, so that of several ways between the same two lanes the shortest is kept.
+            queue = deque((nxt, [nxt]) for nxt in following(start))
+            while queue:
+                cur, path = queue.popleft()
                 if cur.junction:
-                    stack.extend((n, path + [n]) for n in following(cur) if n not in path)
+                    queue.extend((n, path + [n]) for n in following(cur) if n not in path)
                     continue
                 key = (start.edge, start.lane, cur.edge, cur.lane)
                 if key in seen:
