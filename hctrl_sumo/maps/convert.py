@@ -15,19 +15,25 @@ How lanelets become SUMO elements (:mod:`hctrl_sumo.maps.sumo_topology`):
 - Edge and lane ids are made from the lanelet ids: ``30014`` is the lanelet's whole length, ``30017#1`` its
   second piece, ``30021+30014`` an edge whose lane 0 is lanelet 30021 and lane 1 is lanelet 30014.
 
-Right of way, at each junction node: where a ``right_of_way`` regulatory element names lanelets on (or leading
-to) two incoming edges, the edge of its yield lanelets gets priority 1 and the others keep theirs. Otherwise
-(the documented rule for maps without such elements) an edge's priority is 1 + its number of lanes: the wider
-road has right of way, and among equals netconvert's priority rule applies (the straightest pair of incoming
-and outgoing edges is the main road).
+Right of way, at each junction node. A ``right_of_way`` regulatory element applies to the ways through the node
+whose lanelets (including those upstream of the incoming edge, through plain nodes) it names: each way through
+one of its yield lanelets must wait for each conflicting way through one of its right-of-way lanelets (a
+``<prohibition>`` in the .con.xml), and an incoming edge named more often as right of way than as yield gets
+priority ``n_lanes + 3``, one named more often as yield priority 1. Without such elements (the documented rule
+for maps that have none) an incoming edge's priority is ``1 + n_lanes``: the wider road has right of way, and
+among equals netconvert's priority rule decides (the straightest pair of incoming and outgoing edges is the main
+road; turning traffic yields to it). No traffic lights are guessed.
+
+Lanelets that lanelet2's vehicle rules cannot pass (crosswalks, for instance) become lanes that allow only
+pedestrians and bicycles. Bidirectional lanelets are converted in their drawn direction only.
 
 No offset: netconvert runs with ``--offset.disable-normalization`` and no projection, so the network's x/y
 are the map's projected x/y, the frame of the INTERACTION recordings.
 
 Outputs in ``out_dir``: ``<stem>.nod.xml``, ``<stem>.edg.xml``, ``<stem>.con.xml`` (the plain input),
-``<stem>.net.xml`` (netconvert of the eclipse-sumo package) and ``<stem>.lanes.json`` (lanelet id -> SUMO lane
-ids, edge lanes first, then the internal lanes of the connections through it). All are staged and moved into
-``out_dir`` only when the conversion succeeds.
+``<stem>.net.xml`` (netconvert of the eclipse-sumo package; its messages in ``<stem>.netconvert.log``) and
+``<stem>.lanes.json`` (lanelet id -> SUMO lane ids, edge lanes first, then the internal lanes of the connections
+through it). All are staged and moved into ``out_dir`` only when the conversion succeeds.
 """
 
 from __future__ import annotations
@@ -55,7 +61,9 @@ class ConversionReport:
     :param lanelets_mapped: lanelets carried by at least one SUMO lane.
     :param routing_successors: successor pairs in lanelet2's routing graph.
     :param successors_connected: of those, pairs whose lanes are connected in SUMO.
-    :param max_centerline_deviation_m: largest distance between a lanelet centreline and its SUMO lane shapes, m.
+    :param max_centerline_deviation_m: largest distance between a lanelet centreline and its SUMO lane shapes,
+        metres, measured both ways on the written network (centreline to lanes, lanes to the centrelines they
+        carry), edge lanes and internal lanes together.
     :param netconvert_ok: netconvert wrote the network.
     :param net: the written ``.net.xml``.
     :param lanes: the written ``.lanes.json``.

@@ -81,7 +81,9 @@ def check_net(topo: Topology, net_path: Path) -> NetCheck:
         for lid in c.via_lanelets:
             lanes[lid].extend(x for x in chain if x not in lanes[lid])
 
-    shapes = {lid: [np.asarray(net.getLane(x).getShape(), dtype=float)[:, :2] for x in ids] for lid, ids in lanes.items()}
+    shapes = {
+        lid: [np.asarray(net.getLane(x).getShape(), dtype=float)[:, :2] for x in ids] for lid, ids in lanes.items()
+    }
     carried_by: dict[str, list[int]] = defaultdict(list)
     for lid, ids in lanes.items():
         for x in ids:

@@ -71,7 +71,7 @@ def polygon_distances(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
 
 
 def intervals_from_mask(s: np.ndarray, mask: np.ndarray) -> list[tuple[float, float]]:
-    """Arc-length intervals [s_first, s_last] of the runs where ``mask`` is true, widened to the neighbouring samples."""
+    """Arc-length intervals of the runs where ``mask`` is true, widened by one sample on each side."""
     out: list[tuple[float, float]] = []
     idx = np.flatnonzero(mask)
     if idx.size == 0:

@@ -501,5 +501,8 @@ def _right_of_way(
     for eid, edge in edges.items():
         n = len(edge.lanes)
         edge.priority = n + 3 if rows[eid] > yields[eid] else (1 if yields[eid] > rows[eid] else 1 + n)
-    by_id = {id(c): c for c in connections}
-    return [(by_id[a], by_id[b]) for a, b in sorted(pairs, key=lambda ab: (by_id[ab[0]].from_edge, by_id[ab[1]].from_edge)) if (b, a) not in pairs]
+    # Contradicting elements (each way waiting for the other) would deadlock the junction: leave such pairs out.
+    kept = [
+        (c, d) for c in connections for d in connections if (id(c), id(d)) in pairs and (id(d), id(c)) not in pairs
+    ]
+    return kept
