@@ -105,8 +105,9 @@ def convert_map(osm_path: str | Path, out_dir: str | Path) -> ConversionReport:
         net_path = stage / f"{stem}.net.xml"
         ok, messages = run_netconvert(nod, edg, con, net_path)
         if not ok:
-            last = messages.splitlines()[-1] if messages else "no output"
-            raise MapError(f"{osm_path}: netconvert failed: {last}")
+            lines = messages.splitlines() or ["no output"]
+            first_error = next((x for x in lines if x.startswith("Error")), lines[-1])
+            raise MapError(f"{osm_path}: netconvert failed: {first_error}")
         check = check_net(topo, net_path)
         atomic_write_text(stage / f"{stem}.netconvert.log", messages + "\n")
         atomic_write_json(stage / f"{stem}.lanes.json", {str(k): v for k, v in sorted(check.lanes.items())})

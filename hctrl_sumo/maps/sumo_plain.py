@@ -118,6 +118,9 @@ def run_netconvert(nod: Path, edg: Path, con: Path, net: Path, timeout_s: float 
         "--output-file", str(net),
         *NETCONVERT_OPTIONS,
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, check=False)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, check=False)
+    except subprocess.TimeoutExpired:
+        return False, f"Error: netconvert did not finish within {timeout_s:.0f} s"
     messages = (proc.stdout + proc.stderr).strip()
     return proc.returncode == 0 and net.is_file(), messages
