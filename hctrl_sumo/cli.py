@@ -40,6 +40,42 @@ def _cmd_convert(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    import dataclasses
+    import shlex
+
+    from hctrl_sumo.agents.envs import env_config_for, env_id_for
+    from hctrl_sumo.agents.runspec import load_run_spec
+    from hctrl_sumo.agents.train import resume, train
+    from hctrl_sumo.errors import ConfigError
+
+    command = shlex.join(["hctrl", *sys.argv[1:]])
+    if args.resume:
+        path = resume(args.resume, progress=not args.no_progress, timesteps=args.timesteps, command=command)
+    else:
+        missing = [f"--{k}" for k in ("scenario", "timesteps", "out") if getattr(args, k) is None]
+        if missing:
+            raise ConfigError(f"hctrl train needs {', '.join(missing)} (or --resume DIR)")
+        spec = load_run_spec(args.spec)
+        if args.algo:
+            spec = dataclasses.replace(spec, algo=args.algo)
+        path = train(env_id_for(args.scenario, args.dataset_dir),
+                     env_config_for(args.scenario, args.dataset_dir, args.agents), spec, args.timesteps,
+                     args.n_envs, args.seed, args.out, progress=not args.no_progress, command=command)
+    sys.stderr.write(f"{path}\n")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from hctrl_sumo.eval.evaluate import evaluate_scenario
+
+    result = evaluate_scenario(args.scenario, args.dataset_dir, args.policies, args.episodes, args.seed, args.out,
+                               agents=args.agents, progress=not args.no_progress)
+    if args.json:
+        _print_json(result)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="hctrl", description="Safe hierarchical behaviour planning in recorded traffic, on SUMO.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -49,6 +85,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder for <stem>.net.xml, plain XML and <stem>.lanes.json")
     p.add_argument("--json", action="store_true", help="print the conversion report as one JSON object")
     p.set_defaults(func=_cmd_convert)
+    p = sub.add_parser("train", help="train the coordinator (Double DQN) on a scenario")
+    p.add_argument("--scenario", help="bundled scenario (intersection, roundabout) or one of --dataset-dir")
+    p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
+    p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
+    p.add_argument("--spec", help="run spec TOML ([run] table; default: hctrl_sumo/agents/default_run.toml)")
+    p.add_argument("--algo", choices=("ddqn", "dqn"), help="override the spec's algorithm")
+    p.add_argument("--timesteps", type=int, help="total coordinator steps (with --resume: a new total)")
+    p.add_argument("--n-envs", type=int, default=1, help="parallel environments, one process each (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--out", help="run folder: model.zip, run.toml, command.txt, checkpoints/, tb/")
+    p.add_argument("--resume", metavar="DIR", help="continue the interrupted run in DIR from its last checkpoint")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_train)
+    p = sub.add_parser("evaluate", help="evaluate policies on the same seeded test episodes (Table I)")
+    p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
+    p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
+    p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
+    p.add_argument("--policies", required=True, help="comma-separated: hctrl:MODEL.zip, cilqr:K, random, sumo")
+    p.add_argument("--episodes", type=int, default=100, help="episodes per policy (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i (default 0)")
+    p.add_argument("--out", required=True, help="folder for results.{md,csv,json} and episodes/ journals")
+    p.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_evaluate)
     return parser
 
 

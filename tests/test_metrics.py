@@ -22,6 +22,7 @@ from hctrl_sumo.agents.envs import SubprocessEnv, make_env
 from hctrl_sumo.agents.policies import EnvDriverPolicy, make_policies
 from hctrl_sumo.agents.runspec import RunSpec
 from hctrl_sumo.agents.train import train
+from hctrl_sumo.cli import main
 from hctrl_sumo.errors import ConfigError
 from hctrl_sumo.eval.evaluate import evaluate, journal_path
 from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, episode_metrics, failed_episode, wilson_interval
@@ -285,3 +286,25 @@ def test_evaluation_killed_half_way_resumes_without_redoing_episodes(tmp_path):
         assert (killed / f).read_bytes() == (fresh / f).read_bytes()
     for n in names.split(","):
         assert _journal_lines(killed, n) == _journal_lines(fresh, n)
+
+
+@pytest.mark.parametrize(
+    ("policies", "message"),
+    [
+        ("hctrl:missing/model.zip,random", "hctrl: error: missing/model.zip: model file not found"),
+        ("cilqr:3,greedy", "hctrl: error: unknown policy 'greedy' (expected hctrl:PATH, cilqr:K, random or sumo)"),
+        ("random,random", "hctrl: error: policy 'random' given twice"),
+    ],
+)
+def test_evaluate_cli_bad_policies_one_line_no_output(tmp_path, capsys, policies, message):
+    out = tmp_path / "eval"
+    rc = main(["evaluate", "--scenario", "intersection", "--policies", policies, "--episodes", "2", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert (rc, err) == (2, message + "\n")
+    assert not out.exists()
+
+
+def test_evaluate_cli_unknown_scenario(tmp_path, capsys):
+    rc = main(["evaluate", "--scenario", "nowhere", "--policies", "random", "--out", str(tmp_path / "e")])
+    assert rc == 2 and capsys.readouterr().err.startswith("hctrl: error: unknown scenario 'nowhere'")
+    assert not (tmp_path / "e").exists()

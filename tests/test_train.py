@@ -19,6 +19,7 @@ from hctrl_sumo.agents.ddqn import DoubleDQN
 from hctrl_sumo.agents.policies import make_policies
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
 from hctrl_sumo.agents.train import resume, train
+from hctrl_sumo.cli import main
 from hctrl_sumo.errors import ConfigError, PolicyError, SpecError
 from tiny_env import CrossingEnv
 
@@ -242,3 +243,30 @@ def test_model_for_another_env_is_refused(tmp_path):
     (tmp_path / "junk.zip").write_bytes(b"not a model")
     with pytest.raises(PolicyError, match="junk.zip: not a stable-baselines3 model \\(not a zip file\\)$"):
         make_policies(f"hctrl:{tmp_path / 'junk.zip'}", *_spaces(), BANK)
+
+
+def test_train_cli_bad_input_one_line_no_output(tmp_path, capsys):
+    out = tmp_path / "run"
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[run]\nbatch_size = -1\n")
+    cases = [
+        (["--scenario", "intersection", "--timesteps", "10", "--out", str(out), "--spec", str(bad)],
+         f"hctrl: error: {bad}: run.batch_size: expected a positive value, got -1\n"),
+        (["--scenario", "nowhere", "--timesteps", "10", "--out", str(out)], "hctrl: error: unknown scenario 'nowhere'"),
+        (["--timesteps", "10"], "hctrl: error: hctrl train needs --scenario, --out (or --resume DIR)\n"),
+        (["--resume", str(tmp_path / "none")], f"hctrl: error: {tmp_path / 'none'}: not a training run folder"),
+    ]
+    for argv, message in cases:
+        assert main(["train", *argv]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(message) and err.count("\n") == 1
+        assert not out.exists()
+
+
+@pytest.mark.parametrize("n_envs", [1, 2])
+def test_bad_env_config_leaves_no_run_folder(tmp_path, n_envs):
+    out = tmp_path / "run"
+    spec = dataclasses.replace(SMALL, eval_every=0)
+    with pytest.raises(ConfigError, match="^config: unknown key 'bogus'$"):
+        train(TINY, {"bogus": 1}, spec, 100, n_envs, 0, out, progress=False)
+    assert not out.exists()

@@ -39,6 +39,30 @@ def env_id_for(scenario: str, dataset_dir: str | Path | None) -> str:
     return BUNDLED_ENV_IDS[scenario]
 
 
+def env_config_for(scenario: str, dataset_dir: str | Path | None, agents: str | None = None) -> dict[str, Any]:
+    """The env config selecting ``scenario`` (of ``dataset_dir`` when given) and the traffic mode.
+
+    :param agents: ``replay`` or ``reactive`` (the env's default when ``None``).
+    """
+    config: dict[str, Any] = {}
+    if dataset_dir is not None:
+        config.update(scenario=scenario, dataset_dir=str(dataset_dir))
+    if agents is not None:
+        config["agents"] = agents
+    return config
+
+
+def controller_v_refs(env: gym.Env) -> tuple[float, ...]:
+    """The reference speed (m/s) of each action of a coordinator env, from its controller bank.
+
+    :raises ConfigError: the env has no controller bank.
+    """
+    bank = getattr(env.unwrapped, "bank", None)
+    if bank is None:
+        raise ConfigError(f"environment {env.spec.id if env.spec else env!r} has no controller bank")
+    return tuple(float(v) for v in bank.spec.v_refs)
+
+
 def make_env(env_id: str, config: Mapping[str, Any] | None = None, **kwargs: Any) -> gym.Env:
     """``gymnasium.make(env_id, config=config)``, with the project's ids registered first.
 
@@ -67,7 +91,12 @@ def _worker(conn: multiprocessing.connection.Connection, payload: bytes) -> None
             if cmd == "close":
                 break
             try:
-                result = env.reset(**args) if cmd == "reset" else env.step(args)
+                if cmd == "reset":
+                    result = env.reset(**args)
+                elif cmd == "step":
+                    result = env.step(args)
+                else:
+                    result = cloudpickle.loads(args)(env)
                 conn.send(("ok", result))
             except HctrlError as exc:
                 conn.send(("error", exc))
@@ -130,6 +159,10 @@ class SubprocessEnv(gym.Env):
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         return self._call("step", action)
+
+    def call(self, fn: Callable[[gym.Env], Any]) -> Any:
+        """``fn(env)`` run in the child on the environment; its result must be picklable."""
+        return self._call("call", cloudpickle.dumps(fn))
 
     def close(self) -> None:
         if self._process.is_alive():

@@ -138,6 +138,39 @@ class ModelPolicy:
 SUMO_DRIVER_CONFIG: Mapping[str, Any] = {"ego_driver": "sumo"}
 
 
+def check_policy_name(name: str) -> None:
+    """Check what can be checked of a policy name without the environment (syntax, the model file exists).
+
+    :raises PolicyError: an unknown name, a malformed ``cilqr:K``, a missing model file.
+    """
+    kind, _, arg = name.partition(":")
+    if kind == "hctrl" and arg:
+        if not Path(arg).is_file():
+            raise PolicyError(f"{arg}: model file not found")
+    elif kind == "cilqr" and arg:
+        try:
+            float(arg)
+        except ValueError:
+            raise PolicyError(f"policy '{name}': expected cilqr:<reference speed in m/s>") from None
+    elif name not in ("random", "sumo"):
+        raise PolicyError(f"unknown policy '{name}' (expected hctrl:PATH, cilqr:K, random or sumo)")
+
+
+def split_policy_names(names: str) -> list[str]:
+    """The names of a comma-separated list, each checked with :func:`check_policy_name`.
+
+    :raises PolicyError: an empty list, a repeated name, or a bad name.
+    """
+    items = [n.strip() for n in names.split(",") if n.strip()]
+    if not items:
+        raise PolicyError("no policies given")
+    for k, n in enumerate(items):
+        if n in items[:k]:
+            raise PolicyError(f"policy '{n}' given twice")
+        check_policy_name(n)
+    return items
+
+
 def make_policy(
     name: str,
     observation_space: gym.Space,
@@ -153,14 +186,12 @@ def make_policy(
     :param controller_index: the bank's reference speed (m/s) -> action index.
     :raises PolicyError: an unknown name, an unknown v_ref, a bad model.
     """
+    check_policy_name(name)
     kind, _, arg = name.partition(":")
-    if kind == "hctrl" and arg:
+    if kind == "hctrl":
         return ModelPolicy(arg, observation_space, action_space, device=device)
-    if kind == "cilqr" and arg:
-        try:
-            v_ref = float(arg)
-        except ValueError:
-            raise PolicyError(f"policy '{name}': expected cilqr:<reference speed in m/s>") from None
+    if kind == "cilqr":
+        v_ref = float(arg)
         if v_ref not in controller_index:
             known = ", ".join(f"{v:g}" for v in sorted(controller_index))
             raise PolicyError(f"policy '{name}': no controller with v_ref {v_ref:g} m/s in the bank ({known})")
@@ -169,9 +200,7 @@ def make_policy(
         if not isinstance(action_space, gym.spaces.Discrete):
             raise PolicyError(f"policy 'random': needs a Discrete action space, got {_one_line(action_space)}")
         return RandomPolicy(int(action_space.n))
-    if name == "sumo":
-        return EnvDriverPolicy(SUMO_DRIVER_CONFIG)
-    raise PolicyError(f"unknown policy '{name}' (expected hctrl:PATH, cilqr:K, random or sumo)")
+    return EnvDriverPolicy(SUMO_DRIVER_CONFIG)
 
 
 def make_policies(
@@ -185,12 +214,5 @@ def make_policies(
 
     :raises PolicyError: an empty list, a repeated name, or any bad name (see :func:`make_policy`).
     """
-    items = [n.strip() for n in names.split(",") if n.strip()]
-    if not items:
-        raise PolicyError("no policies given")
-    out: dict[str, Any] = {}
-    for n in items:
-        if n in out:
-            raise PolicyError(f"policy '{n}' given twice")
-        out[n] = make_policy(n, observation_space, action_space, controller_index, device=device)
-    return out
+    return {n: make_policy(n, observation_space, action_space, controller_index, device=device)
+            for n in split_policy_names(names)}

@@ -15,9 +15,11 @@ Layout of a run folder ``out_dir``::
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import shlex
+import shutil
 import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -279,35 +281,46 @@ def train(
     checkpoint = latest_checkpoint(ckpt_dir) if resume else None
     if resume:
         _check_same_run(out, record, spec)
-        atomic_write_json(out / "run.json", record)
-        atomic_write_text(out / "command.txt", (out / "command.txt").read_text() + command + "\n")
-    else:
-        if (out / "run.json").exists():
-            raise ConfigError(f"{out}: already holds a training run; resume it or choose another folder")
-        atomic_write_text(out / "run.toml", run_spec_toml(spec))
-        atomic_write_json(out / "run.json", record)
-        atomic_write_text(out / "command.txt", command + "\n")
-
+    elif (out / "run.json").exists():
+        raise ConfigError(f"{out}: already holds a training run; resume it or choose another folder")
     start = 0 if checkpoint is None else int(checkpoint["num_timesteps"])
     if start >= timesteps and (out / "model.zip").is_file():
         return out / "model.zip"
+    created = not out.exists()
     cls = ALGOS[spec.algo]
-    venv = _vec_env(env_id, env_config, n_envs, out / "monitor" / f"from{start}")
+    venv: VecEnv | None = None
     eval_env: gym.Env | None = None
     try:
-        if checkpoint is None:
-            model = cls("MlpPolicy", venv, tensorboard_log=str(out / "tb"), seed=seed, device=device,
-                        **_algo_kwargs(spec))
+        try:
+            evaluation = None
+            if spec.eval_every > 0:
+                eval_config = eval_env_config if eval_env_config is not None else {**(env_config or {}),
+                                                                                   "split": "test"}
+                eval_env = SubprocessEnv(functools.partial(make_env, env_id, eval_config))
+            if n_envs > 1:  # a bad config raised in a SubprocVecEnv worker would only show as a broken pipe
+                SubprocessEnv(functools.partial(make_env, env_id, env_config)).close()
+            venv = _vec_env(env_id, env_config, n_envs, out / "monitor" / f"from{start}")
+            if checkpoint is None:
+                model = cls("MlpPolicy", venv, tensorboard_log=str(out / "tb"), seed=seed, device=device,
+                            **_algo_kwargs(spec))
+            else:
+                model = cls.load(ckpt_dir / checkpoint["model"], env=venv, device=device,
+                                 tensorboard_log=str(out / "tb"))
+                model.load_replay_buffer(ckpt_dir / checkpoint["replay_buffer"])
+                model.set_random_seed(seed + start)  # a resumed run is deterministic too
+        except BaseException:
+            if created:  # a run that could not start leaves nothing behind
+                shutil.rmtree(out, ignore_errors=True)
+            raise
+        if resume:
+            atomic_write_json(out / "run.json", record)
+            atomic_write_text(out / "command.txt", (out / "command.txt").read_text() + command + "\n")
         else:
-            model = cls.load(ckpt_dir / checkpoint["model"], env=venv, device=device,
-                             tensorboard_log=str(out / "tb"))
-            model.load_replay_buffer(ckpt_dir / checkpoint["replay_buffer"])
-            model.set_random_seed(seed + start)  # a resumed run is deterministic too
+            atomic_write_text(out / "run.toml", run_spec_toml(spec))
+            atomic_write_json(out / "run.json", record)
+            atomic_write_text(out / "command.txt", command + "\n")
         callbacks: list[BaseCallback] = [_Checkpoints(ckpt_dir, spec.checkpoint_every)]
-        evaluation = None
-        if spec.eval_every > 0:
-            eval_config = eval_env_config if eval_env_config is not None else {**(env_config or {}), "split": "test"}
-            eval_env = SubprocessEnv(lambda: make_env(env_id, eval_config))
+        if eval_env is not None:
             rows = _read_evaluations(out / "evaluations.csv", start)
             evaluation = _Evaluation(eval_env, spec, out / "evaluations.csv", rows)
             callbacks.append(evaluation)
@@ -319,7 +332,8 @@ def train(
         save_checkpoint(model, ckpt_dir)
         _save_model(model, out / "model.zip")
     finally:
-        venv.close()
+        if venv is not None:
+            venv.close()
         if eval_env is not None:
             eval_env.close()
     return out / "model.zip"

@@ -9,6 +9,7 @@ reason, and the next episode gets a fresh environment.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -21,10 +22,12 @@ import gymnasium as gym
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from hctrl_sumo.agents.policies import Policy
+from hctrl_sumo.agents.envs import SubprocessEnv, controller_v_refs, env_config_for, env_id_for
+from hctrl_sumo.agents.envs import make_env as make_gym_env
+from hctrl_sumo.agents.policies import Policy, make_policies, split_policy_names
 from hctrl_sumo.errors import ConfigError, SimulationError
 from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, episode_metrics, failed_episode
-from hctrl_sumo.eval.table import write_results
+from hctrl_sumo.eval.table import print_results, results_json, write_results
 from hctrl_sumo.fileio import atomic_write_text
 
 JOURNAL_DIR = "episodes"
@@ -177,3 +180,47 @@ def _close_quietly(env: gym.Env) -> None:
         env.close()
     except Exception:  # a failed simulator may fail again on close; the episode is already recorded
         pass
+
+
+def evaluate_scenario(
+    scenario: str,
+    dataset_dir: str | Path | None,
+    policies: str,
+    episodes: int,
+    seed: int,
+    out_dir: str | Path,
+    agents: str | None = None,
+    progress: bool = True,
+    show: bool = True,
+) -> dict[str, Any]:
+    """Evaluate comma-separated ``policies`` on a scenario's test split; return the results JSON object.
+
+    Every env runs in its own process, so a simulator that dies fails one episode, not the evaluation. Policy
+    names and models are checked before anything is written.
+
+    :param scenario: a bundled scenario, or one of ``dataset_dir``.
+    :param dataset_dir: an INTERACTION dataset folder, or ``None``.
+    :param policies: e.g. ``hctrl:runs/x/model.zip,cilqr:3,cilqr:9,random,sumo``.
+    :param agents: ``replay`` or ``reactive`` traffic (the env's default when ``None``).
+    :param show: print the table on stderr.
+    :raises PolicyError, ScenarioError, ConfigError: bad input, before any output.
+    """
+    env_id = env_id_for(scenario, dataset_dir)
+    split_policy_names(policies)  # names and model files first: no simulator started for a typo
+    config = {**env_config_for(scenario, dataset_dir, agents), "split": "test"}
+    probe = SubprocessEnv(functools.partial(make_gym_env, env_id, config))
+    try:
+        index = {v: i for i, v in enumerate(probe.call(controller_v_refs))}
+        named = make_policies(policies, probe.observation_space, probe.action_space, index)
+    finally:
+        probe.close()
+
+    def remote_env(overrides: Mapping[str, Any]) -> gym.Env:
+        return SubprocessEnv(functools.partial(make_gym_env, env_id, {**config, **overrides}))
+
+    meta = {"scenario": scenario, "env_id": env_id, "agents": agents}
+    results = evaluate(remote_env, named, episodes, seed, out_dir, progress=progress, meta=meta,
+                       title=f"{scenario}: {episodes} episodes, seed {seed}")
+    if show:
+        print_results(results, title=f"{scenario} ({episodes} episodes, seed {seed})")
+    return results_json(results, {"episodes": episodes, "seed": seed, **meta})
