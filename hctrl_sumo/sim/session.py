@@ -117,26 +117,28 @@ class SumoSession:
         if not self.net_file.is_file():
             raise SimulationError(f"{self.net_file}: SUMO network not found")
         cmd = self.command()
-        if self.gui:
-            import traci
+        if not self.gui:
+            import libsumo
 
-            try:
-                traci.start(cmd, label=self._label)
-            except (traci.exceptions.FatalTraCIError, traci.exceptions.TraCIException, OSError) as exc:
-                raise SimulationError(f"{self.net_file}: sumo-gui failed to start ({exc})") from None
-            self._api = traci.getConnection(self._label)
-            return self
-        import libsumo
+            with _lock:
+                free = _libsumo_owner is None
+                if free:
+                    try:
+                        libsumo.start(cmd)
+                    except libsumo.TraCIException as exc:
+                        raise SimulationError(f"{self.net_file}: SUMO failed to start ({exc})") from None
+                    _libsumo_owner = self
+            if free:
+                self._api = libsumo
+                return self
+        # sumo-gui, or a second simulation in this process (libsumo holds one): its own SUMO process via traci
+        import traci
 
-        with _lock:
-            if _libsumo_owner is not None:
-                raise SimulationError("a libsumo simulation is already running in this process (close it first)")
-            try:
-                libsumo.start(cmd)
-            except libsumo.TraCIException as exc:
-                raise SimulationError(f"{self.net_file}: SUMO failed to start ({exc})") from None
-            _libsumo_owner = self
-        self._api = libsumo
+        try:
+            traci.start(cmd, label=self._label)
+        except (traci.exceptions.FatalTraCIError, traci.exceptions.TraCIException, OSError) as exc:
+            raise SimulationError(f"{self.net_file}: {'sumo-gui' if self.gui else 'SUMO'} failed to start ({exc})") from None
+        self._api = traci.getConnection(self._label)
         return self
 
     def close(self) -> None:
@@ -146,8 +148,8 @@ class SumoSession:
             return
         api, self._api = self._api, None
         api.close()
-        if not self.gui:
-            with _lock:
+        with _lock:
+            if _libsumo_owner is self:
                 _libsumo_owner = None
 
     def __enter__(self) -> SumoSession:
@@ -201,6 +203,7 @@ class SumoSession:
         depart_lane: str | int = "best",
         depart_pos: str | float = "base",
         depart_speed: str | float = "0",
+        arrival_pos: str | float = "max",
         length: float | None = None,
         width: float | None = None,
         driver: dict[str, float] | None = None,
@@ -211,6 +214,7 @@ class SumoSession:
         :param depart_lane: lane index or SUMO keyword (default ``"best"``).
         :param depart_pos: front-bumper position on the first edge (m) or keyword (default ``"base"``).
         :param depart_speed: m/s or keyword (default ``"0"``).
+        :param arrival_pos: front-bumper position on the last edge where it arrives (m), default the edge's end.
         :param length: vehicle length (m); default the type's.
         :param width: vehicle width (m); default the type's.
         :param driver: per-vehicle model parameters among ``sigma``, ``tau`` (s), ``accel``, ``decel`` (m/s^2),
@@ -219,7 +223,8 @@ class SumoSession:
         api = self.api
         try:
             api.vehicle.add(veh_id, route_id, typeID=type_id, depart=str(depart), departLane=str(depart_lane),
-                            departPos=str(depart_pos), departSpeed=str(depart_speed))
+                            departPos=str(depart_pos), departSpeed=str(depart_speed),
+                            arrivalPos=str(arrival_pos))
             if length is not None:
                 api.vehicle.setLength(veh_id, float(length))
             if width is not None:
@@ -334,13 +339,13 @@ class SumoSession:
         return str(edge), float(pos), int(lane)
 
     def _errors(self) -> tuple[type[BaseException], ...]:
-        if self.gui:
-            import traci
-
-            return (traci.exceptions.TraCIException,)
         import libsumo
 
-        return (libsumo.TraCIException,)
+        if self._api is libsumo:
+            return (libsumo.TraCIException,)
+        import traci
+
+        return (traci.exceptions.TraCIException,)
 
 
 _DRIVER_SETTERS = {
