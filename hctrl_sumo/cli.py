@@ -76,6 +76,48 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _frames_arg(text: str) -> tuple[int, int]:
+    from hctrl_sumo.sim.runner import parse_frames
+
+    try:
+        return parse_frames(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from hctrl_sumo.sim.runner import run_recording
+
+    report = run_recording(args.scenario, args.track_file, dataset_dir=args.dataset_dir, agents=args.agents,
+                           frames=args.frames, seed=args.seed).as_dict()
+    if args.json:
+        _print_json(report)
+    else:
+        for key, value in report.items():
+            sys.stdout.write(f"{key}: {value}\n")
+    return 0
+
+
+def _cmd_scenarios_generate(args: argparse.Namespace) -> int:
+    from hctrl_sumo.sim.generate import generate_scenario
+
+    g = generate_scenario(args.scenario, args.out, dataset_dir=args.dataset_dir, track_file=args.track_file,
+                          seed=args.seed)
+    sys.stdout.write(f"{g.config}: {g.vehicles} vehicles ({g.unmatched} tracks unmatched), "
+                     f"{g.begin_s:.1f}-{g.end_s:.1f} s; run: sumo -c {g.config}\n")
+    return 0
+
+
+def _cmd_scenarios_record(args: argparse.Namespace) -> int:
+    from hctrl_sumo.sim.record import record_scenario
+
+    summary = record_scenario(args.scenario, seed=args.seed, count=args.count, duration_s=args.duration,
+                              out_dir=args.out, progress=not args.json)
+    if args.json:
+        _print_json(summary)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="hctrl", description="Safe hierarchical behaviour planning in recorded traffic, on SUMO.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -109,6 +151,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate)
+    p = sub.add_parser("replay", help="run a recording in SUMO (replayed or SUMO-driven) and measure it")
+    p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
+    p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
+    p.add_argument("--track-file", required=True, help="track-file number K (vehicle_tracks_K.csv) or file name")
+    p.add_argument("--agents", choices=("replay", "reactive"), default="replay",
+                   help="replay: moveToXY every step (default); reactive: SUMO's drivers drive the demand")
+    p.add_argument("--frames", type=_frames_arg, help="inclusive frame window A:B (default the whole recording)")
+    p.add_argument("--seed", type=int, default=0, help="SUMO seed (default 0)")
+    p.add_argument("--json", action="store_true", help="print the measurements as one JSON object")
+    p.set_defaults(func=_cmd_replay)
+    p = sub.add_parser("scenarios", help="bundled recordings and stand-alone SUMO scenarios")
+    ssub = p.add_subparsers(dest="scenarios_command", required=True, parser_class=_Parser)
+    q = ssub.add_parser("generate", help="write NAME.net.xml, NAME.rou.xml and NAME.sumocfg of a recording")
+    q.add_argument("--scenario", required=True, help="bundled scenario or one of --dataset-dir")
+    q.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
+    q.add_argument("--track-file", help="track-file number or name (default the scenario's first)")
+    q.add_argument("--seed", type=int, default=0, help="SUMO seed written into the configuration (default 0)")
+    q.add_argument("--out", required=True, help="output folder")
+    q.set_defaults(func=_cmd_scenarios_generate)
+    q = ssub.add_parser("record", help="record SUMO's default drivers on a bundled map in the INTERACTION format")
+    q.add_argument("--scenario", required=True, help="bundled scenario (its spec's [scenario.recording] gives defaults)")
+    q.add_argument("--seed", type=int, help="seed of vehicle_tracks_000 (file k gets seed + k)")
+    q.add_argument("--count", type=int, help="number of recordings")
+    q.add_argument("--duration", type=float, help="recorded seconds per file")
+    q.add_argument("--out", help="output folder (default the scenario's recordings folder)")
+    q.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    q.set_defaults(func=_cmd_scenarios_record)
     return parser
 
 

@@ -192,3 +192,66 @@ def record_traffic(
                              float(psi[i]), size[vid][0], size[vid][1])
     tracks = recorder.write(Path(out_csv))
     return RecordingResult(tracks, np.array(in_junction), routes)
+
+
+def record_scenario(
+    scenario: str,
+    *,
+    seed: int | None = None,
+    count: int | None = None,
+    duration_s: float | None = None,
+    out_dir: str | os.PathLike[str] | None = None,
+    progress: bool = False,
+) -> dict[str, object]:
+    """Make a bundled scenario's recordings: ``vehicle_tracks_000 .. count-1`` with seeds ``seed .. seed+count-1``.
+
+    Defaults come from the spec's ``[scenario.recording]`` table, so that ``hctrl scenarios record --scenario
+    NAME`` reproduces the shipped files. Also writes ``recordings.json`` beside them with the figures (tracks,
+    frames, size, vehicles in the junction area per frame) and the command.
+
+    :param scenario: a bundled scenario name or spec path.
+    :param out_dir: output folder (default the scenario's recordings folder).
+    :returns: the summary written to ``recordings.json``.
+    """
+    import json
+
+    from hctrl_sumo.dataset.scenario import RecordingSpec, load_scenario, track_file_name
+    from hctrl_sumo.errors import ScenarioError
+    from hctrl_sumo.fileio import atomic_write_text
+    from hctrl_sumo.sim.network import network_for
+
+    sc = load_scenario(scenario)
+    rec = sc.recording or RecordingSpec()
+    if sc.spec_path is None:
+        raise ScenarioError(f"scenario '{sc.name}' is a dataset scenario: only bundled scenarios are recorded")
+    seed = rec.seed if seed is None else int(seed)
+    count = rec.count if count is None else int(count)
+    duration_s = rec.duration_s if duration_s is None else float(duration_s)
+    if count < 1 or duration_s <= 0:
+        raise ScenarioError(f"scenario '{sc.name}': count must be >= 1 and duration > 0 s")
+    out = Path(out_dir) if out_dir is not None else sc.recordings_dir
+    net = network_for(sc.map_path)
+    demand = DemandSpec(entry_flow_veh_h=rec.entry_flow_veh_h, warmup_s=rec.warmup_s)
+    files = []
+    for k in range(count):
+        path = out / track_file_name(k)
+        res = record_traffic(net.net, path, seed=seed + k, duration_s=duration_s, spec=demand)
+        j = res.vehicles_in_junction
+        files.append({
+            "file": path.name, "seed": seed + k, "tracks": int(res.tracks.track_ids.shape[0]),
+            "frames": int(res.tracks.last_frame - res.tracks.first_frame + 1), "bytes": path.stat().st_size,
+            "vehicles_per_frame_mean": round(len(res.tracks) / max(j.shape[0], 1), 2),
+            "vehicles_in_junction_area_per_frame": {"mean": round(float(j.mean()), 2), "median": float(np.median(j)),
+                                                     "share_of_frames_with_any": round(float((j > 0).mean()), 3)},
+        })
+        if progress:
+            print(json.dumps(files[-1]), flush=True)
+    command = f"hctrl scenarios record --scenario {sc.name} --seed {seed} --count {count} --duration {duration_s:g}"
+    summary: dict[str, object] = {
+        "scenario": sc.name, "command": command, "duration_s": duration_s, "warmup_s": rec.warmup_s,
+        "entry_flow_veh_h": list(rec.entry_flow_veh_h),
+        "junction_area": "within 20 m of a junction node where 3 or more edges meet", "recordings": files,
+        "total_bytes": sum(int(f["bytes"]) for f in files),
+    }
+    atomic_write_text(out / "recordings.json", json.dumps(summary, indent=2) + "\n")
+    return summary

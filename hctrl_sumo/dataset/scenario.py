@@ -1,0 +1,208 @@
+"""Scenarios: which map, which recordings, how they split into train and test, where episodes may start.
+
+A scenario comes from one of two places (:func:`load_scenario`):
+
+- a spec in ``scenarios/<name>.toml`` (the bundled ``intersection`` and ``roundabout``), a ``[scenario]`` table
+  loaded with :func:`hctrl_sumo.spec.load_spec` into :class:`ScenarioSpec`; paths in it are relative to the
+  spec file;
+- an INTERACTION dataset folder in its official layout: ``maps/<name>.osm`` and
+  ``recorded_trackfiles/<name>/vehicle_tracks_NNN.csv``; its recordings split as the last fifth (at least
+  one) for test and the rest for train (a single recording serves both), episodes may start anywhere.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hctrl_sumo.dataset.tracks import FRAME_S, Tracks
+from hctrl_sumo.errors import ScenarioError, TrackFileError
+from hctrl_sumo.paths import SCENARIOS_DIR
+from hctrl_sumo.spec import load_spec
+
+_TRACK_FILE = re.compile(r"^vehicle_tracks_(\d+)\.csv$")
+
+
+@dataclass(frozen=True)
+class RecordingSpec:
+    """How the scenario's bundled recordings were made (``hctrl scenarios record``)."""
+
+    seed: int = field(default=0, metadata={"non_negative": True, "doc": "seed of vehicle_tracks_000; file k has seed + k"})
+    count: int = field(default=4, metadata={"min": 1, "doc": "number of recordings"})
+    duration_s: float = field(default=300.0, metadata={"positive": True, "doc": "recorded seconds per recording"})
+    warmup_s: float = field(default=60.0, metadata={"non_negative": True, "doc": "seconds simulated before recording starts"})
+    entry_flow_veh_h: tuple[float, float] = field(default=(250.0, 550.0), metadata={
+        "positive": True, "doc": "range (veh/h) of the flow entering at each entry, drawn per entry and recording"})
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """The ``[scenario]`` table of ``scenarios/<name>.toml``."""
+
+    name: str = field(metadata={"non_empty": True, "doc": "scenario name (the file's stem)"})
+    map: str = field(metadata={"doc": "Lanelet2 map, relative to the spec file"})
+    recordings: str = field(metadata={"doc": "folder of vehicle_tracks_NNN.csv, relative to the spec file"})
+    train: tuple[int, ...] = field(metadata={"non_empty": True, "non_negative": True, "doc": "track-file numbers for training"})
+    test: tuple[int, ...] = field(metadata={"non_empty": True, "non_negative": True, "doc": "track-file numbers for testing"})
+    start_frames: tuple[int, int] = field(metadata={"min": 1, "doc": "first and last frame an episode may start at"})
+    time_limit_s: float = field(default=50.0, metadata={"positive": True, "doc": "episode time limit (s)"})
+    recording: RecordingSpec = field(default_factory=RecordingSpec, metadata={"doc": "how the recordings were made"})
+
+    def __post_init__(self) -> None:
+        if self.start_frames[0] > self.start_frames[1]:
+            raise ValueError(f"start_frames: first {self.start_frames[0]} is after last {self.start_frames[1]}")
+
+
+def track_file_name(number: int) -> str:
+    """``vehicle_tracks_NNN.csv`` of a track-file number."""
+    return f"vehicle_tracks_{int(number):03d}.csv"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A resolved scenario.
+
+    :param name: scenario name. :param map_path: its Lanelet2 map. :param recordings_dir: folder of its track files.
+    :param train: track-file numbers for training. :param test: for testing.
+    :param start_frames: first and last allowed start frame, or ``None`` for anywhere in the recording.
+    :param time_limit_s: episode time limit (s). :param spec_path: the TOML it came from (``None`` for a dataset).
+    :param recording: how its recordings are made (bundled scenarios only).
+    """
+
+    name: str
+    map_path: Path
+    recordings_dir: Path
+    train: tuple[int, ...]
+    test: tuple[int, ...]
+    start_frames: tuple[int, int] | None
+    time_limit_s: float = 50.0
+    spec_path: Path | None = None
+    recording: RecordingSpec | None = None
+
+    def available(self) -> tuple[int, ...]:
+        """Numbers of the track files present in :attr:`recordings_dir`."""
+        if not self.recordings_dir.is_dir():
+            return ()
+        found = (_TRACK_FILE.match(p.name) for p in self.recordings_dir.iterdir())
+        return tuple(sorted(int(m.group(1)) for m in found if m))
+
+    def track_file(self, number: int | str) -> Path:
+        """The path of track file ``number`` (an integer, ``"003"`` or a file name); it must exist.
+
+        :raises TrackFileError: no such track file (the message lists the ones there are).
+        """
+        text = str(number)
+        m = _TRACK_FILE.match(text)
+        if m:
+            text = m.group(1)
+        if not text.isdigit():
+            raise TrackFileError(f"scenario '{self.name}': track file '{number}' is not a number or vehicle_tracks_NNN.csv")
+        path = self.recordings_dir / track_file_name(int(text))
+        if not path.is_file():
+            have = ", ".join(f"{k:03d}" for k in self.available()) or "none"
+            raise TrackFileError(f"{path}: track file not found (scenario '{self.name}' has: {have})")
+        return path
+
+    def pedestrian_file(self, number: int) -> Path | None:
+        """``pedestrian_tracks_NNN.csv`` beside track file ``number``, if the recording has one."""
+        path = self.recordings_dir / f"pedestrian_tracks_{int(number):03d}.csv"
+        return path if path.is_file() else None
+
+    def recordings(self, split: str = "train") -> list[Path]:
+        """The track files of ``split`` (``"train"``, ``"test"`` or ``"all"``).
+
+        :raises ScenarioError: an unknown split, or a listed track file that is missing.
+        """
+        if split not in ("train", "test", "all"):
+            raise ScenarioError(f"scenario '{self.name}': unknown split '{split}' (expected train, test or all)")
+        numbers = {"train": self.train, "test": self.test, "all": tuple(sorted(set(self.train) | set(self.test)))}[split]
+        if not numbers:
+            raise ScenarioError(f"scenario '{self.name}': no recordings in {self.recordings_dir}")
+        try:
+            return [self.track_file(k) for k in numbers]
+        except TrackFileError as exc:
+            raise ScenarioError(str(exc)) from None
+
+    def start_window(self, tracks: Tracks, horizon_frames: int | None = None) -> tuple[int, int]:
+        """The frames an episode may start at in ``tracks``: inside :attr:`start_frames` and early enough that
+        ``horizon_frames`` (default the time limit) still lie inside the recording.
+
+        :raises ScenarioError: the recording is shorter than one episode.
+        """
+        horizon = int(round(self.time_limit_s / FRAME_S)) if horizon_frames is None else int(horizon_frames)
+        lo, hi = tracks.first_frame, tracks.last_frame - horizon
+        if self.start_frames is not None:
+            lo, hi = max(lo, self.start_frames[0]), min(hi, self.start_frames[1])
+        if hi < lo:
+            raise ScenarioError(
+                f"{tracks.path}: frames {tracks.first_frame}:{tracks.last_frame} leave no start frame for an episode "
+                f"of {horizon} frames in scenario '{self.name}'")
+        return lo, hi
+
+
+def bundled_names() -> list[str]:
+    """Names of the scenario specs in ``scenarios/``."""
+    return sorted(p.stem for p in SCENARIOS_DIR.glob("*.toml"))
+
+
+def load_spec_file(path: str | os.PathLike[str]) -> Scenario:
+    """A scenario from a spec TOML (paths in it relative to the file)."""
+    p = Path(path)
+    spec = load_spec(ScenarioSpec, p, table="scenario", error=ScenarioError)
+    if spec.name != p.stem:
+        raise ScenarioError(f"{p}: scenario.name: '{spec.name}' differs from the file name '{p.stem}'")
+    base = p.resolve().parent
+    return Scenario(spec.name, (base / spec.map).resolve(), (base / spec.recordings).resolve(), spec.train, spec.test,
+                    spec.start_frames, spec.time_limit_s, p, spec.recording)
+
+
+def dataset_scenarios(dataset_dir: str | os.PathLike[str]) -> list[str]:
+    """Scenario names (map stems) of an INTERACTION dataset folder."""
+    maps = Path(dataset_dir) / "maps"
+    return sorted(p.stem for p in maps.glob("*.osm")) if maps.is_dir() else []
+
+
+def from_dataset(dataset_dir: str | os.PathLike[str], name: str, time_limit_s: float = 50.0) -> Scenario:
+    """A scenario of an INTERACTION dataset folder in the official layout.
+
+    :raises ScenarioError: the folder has no ``maps/<name>.osm``.
+    """
+    root = Path(dataset_dir)
+    osm = root / "maps" / f"{name}.osm"
+    if not osm.is_file():
+        have = ", ".join(dataset_scenarios(root)) or "none"
+        raise ScenarioError(f"{root}: unknown scenario '{name}' (no maps/{name}.osm; maps there: {have})")
+    rec = root / "recorded_trackfiles" / name
+    probe = Scenario(name, osm, rec, (), (), None, time_limit_s)
+    numbers = probe.available()
+    n_test = max(1, math.ceil(len(numbers) / 5)) if numbers else 0
+    test = numbers[len(numbers) - n_test:]
+    train = numbers[: len(numbers) - n_test] or test
+    return Scenario(name, osm, rec, train, test, None, time_limit_s)
+
+
+def load_scenario(name: str | os.PathLike[str], dataset_dir: str | os.PathLike[str] | None = None) -> Scenario:
+    """Resolve a scenario by name: a spec file path, a scenario of ``dataset_dir``, or a bundled spec.
+
+    :param name: ``intersection`` / ``roundabout`` (bundled), a map stem of ``dataset_dir``, or a ``.toml`` path.
+    :param dataset_dir: an INTERACTION dataset folder (official layout), or ``None``.
+    :raises ScenarioError: an unknown scenario (the message lists the known ones) or a malformed spec.
+    """
+    text = str(name)
+    if text.endswith(".toml"):
+        return load_spec_file(text)
+    if dataset_dir is not None:
+        root = Path(dataset_dir)
+        if not root.is_dir():
+            raise ScenarioError(f"{root}: dataset folder not found")
+        if (root / "maps" / f"{text}.osm").is_file() or text not in bundled_names():
+            return from_dataset(root, text)
+    spec = SCENARIOS_DIR / f"{text}.toml"
+    if not spec.is_file():
+        raise ScenarioError(
+            f"unknown scenario '{text}' (bundled: {', '.join(bundled_names()) or 'none'}; "
+            "for an INTERACTION scenario pass --dataset-dir)")
+    return load_spec_file(spec)

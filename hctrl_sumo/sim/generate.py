@@ -1,0 +1,120 @@
+"""Stand-alone SUMO scenarios from a recording: network, routes of the recorded vehicles, and a ``.sumocfg``.
+
+:func:`generate_scenario` writes ``NAME.net.xml`` (the converted map), ``NAME.rou.xml`` (one ``<vehicle>`` per
+recorded track, departing at its recorded time, lane, position and speed on its matched route and arriving
+where its recording ends, with its recorded length and width) and ``NAME.sumocfg``, which ``sumo`` and
+``sumo-gui`` open and run as they are, with the project's settings (0.1 s steps, collision checks, no
+teleporting). The simulation ends when every vehicle has had twice its recorded travel time.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+from hctrl_sumo.dataset.scenario import load_scenario
+from hctrl_sumo.dataset.tracks import FRAME_S, load_tracks
+from hctrl_sumo.fileio import atomic_copy, atomic_write_text, staging_dir
+from hctrl_sumo.sim.network import network_for
+from hctrl_sumo.sim.reactive import Departure, lane_index_for, plan_departures, routes_for
+from hctrl_sumo.sim.replay import vehicle_id
+
+
+@dataclass(frozen=True)
+class GeneratedScenario:
+    """The files written and what they hold.
+
+    :param vehicles: vehicles in the routes file. :param unmatched: tracks left out (no lane near them).
+    :param begin_s: simulation begin (s). :param end_s: simulation end (s).
+    """
+
+    net: Path
+    routes: Path
+    config: Path
+    vehicles: int
+    unmatched: int
+    begin_s: float
+    end_s: float
+
+
+def routes_xml(departures: list[Departure], prefix: str = "rec") -> str:
+    """A SUMO routes file of ``departures``, sorted by departure time (SUMO requires it)."""
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
+    for d in sorted(departures, key=lambda d: (d.frame, d.track_id)):
+        vid = vehicle_id(d.track_id, prefix)
+        lines.append(f'    <vType id="{vid}_type" length="{d.length:.2f}" width="{d.width:.2f}"/>')
+        lines.append(
+            f'    <vehicle id="{vid}" type="{vid}_type" depart="{d.frame * FRAME_S:.1f}" departLane="{d.lane}" '
+            f'departPos="{d.pos:.3f}" departSpeed="{d.speed:.3f}" arrivalPos="{d.arrival_pos:.3f}">')
+        lines.append(f"        <route edges={quoteattr(' '.join(d.edges))}/>")
+        lines.append("    </vehicle>")
+    lines.append("</routes>")
+    return "\n".join(lines) + "\n"
+
+
+def sumocfg_xml(net_name: str, routes_name: str, begin_s: float, end_s: float, seed: int = 0) -> str:
+    """A ``.sumocfg`` with the project's simulation settings (the ones :class:`SumoSession` uses)."""
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<configuration>
+    <input>
+        <net-file value="{net_name}"/>
+        <route-files value="{routes_name}"/>
+    </input>
+    <time>
+        <begin value="{begin_s:.1f}"/>
+        <end value="{end_s:.1f}"/>
+        <step-length value="0.1"/>
+    </time>
+    <processing>
+        <collision.action value="warn"/>
+        <collision.check-junctions value="true"/>
+        <collision.mingap-factor value="0"/>
+        <time-to-teleport value="-1"/>
+    </processing>
+    <random_number>
+        <seed value="{seed}"/>
+    </random_number>
+    <report>
+        <no-step-log value="true"/>
+    </report>
+</configuration>
+"""
+
+
+def generate_scenario(
+    scenario: str,
+    out_dir: str | os.PathLike[str],
+    *,
+    dataset_dir: str | os.PathLike[str] | None = None,
+    track_file: int | str | None = None,
+    seed: int = 0,
+) -> GeneratedScenario:
+    """Write ``NAME.net.xml``, ``NAME.rou.xml`` and ``NAME.sumocfg`` for one recording of ``scenario``.
+
+    :param scenario: a bundled scenario or one of ``dataset_dir`` (official layout).
+    :param out_dir: output folder (files are staged and moved in only on success).
+    :param track_file: the recording (number or file name; default the scenario's first one).
+    :param seed: SUMO's seed written into the configuration (default 0).
+    """
+    sc = load_scenario(scenario, dataset_dir)
+    if track_file is None:
+        have = sc.available()
+        track_file = have[0] if have else 0
+    tracks = load_tracks(sc.track_file(track_file))
+    net = network_for(sc.map_path)
+    index = lane_index_for(net.net)
+    routes = routes_for(index, tracks)
+    departures = [d for ds in plan_departures(tracks, index, routes, tracks.first_frame).values() for d in ds]
+    begin = (tracks.first_frame - 1) * FRAME_S
+    end = max([d.frame * FRAME_S + 2.0 * d.travel_time_s for d in departures], default=tracks.last_frame * FRAME_S)
+    end = max(end, tracks.last_frame * FRAME_S) + 1.0
+    name = sc.name.lstrip(".") or "scenario"
+    out = Path(out_dir)
+    with staging_dir(out) as stage:
+        atomic_copy(net.net, stage / f"{name}.net.xml")
+        atomic_write_text(stage / f"{name}.rou.xml", routes_xml(departures))
+        atomic_write_text(stage / f"{name}.sumocfg", sumocfg_xml(f"{name}.net.xml", f"{name}.rou.xml", begin, end, seed))
+    return GeneratedScenario(out / f"{name}.net.xml", out / f"{name}.rou.xml", out / f"{name}.sumocfg",
+                             len(departures), sum(1 for r in routes.values() if r is None), begin, end)

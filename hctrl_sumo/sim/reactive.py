@@ -1,0 +1,230 @@
+"""Reactive agents: the recorded demand driven by SUMO's default car-following and junction models.
+
+Each recorded vehicle is inserted at its recorded first pose, time and speed (front bumper on the matched lane),
+on the route matched from its track (:func:`~hctrl_sumo.sim.matching.match_route`), arriving where its
+recording ends; from there SUMO drives it. Vehicles already under way at the start frame are inserted at
+their pose of that frame on the rest of their route. The protocol is the replay's::
+
+    traffic = ReactiveTraffic(sim, tracks, net_file, start_frame=a)
+    for frame in range(a, b + 1):
+        traffic.apply(frame)
+        sim.step()
+        traffic.observe()
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hctrl_sumo.dataset.tracks import FRAME_S, Tracks
+from hctrl_sumo.sim.coords import centre_to_front
+from hctrl_sumo.sim.matching import LaneIndex, MatchedRoute, match_route
+from hctrl_sumo.sim.network import NetworkFiles
+from hctrl_sumo.sim.replay import VEHICLE_PREFIX, RunReport, bare_steps_per_s, check_frames, vehicle_id
+from hctrl_sumo.sim.session import SumoSession
+
+_DEFAULT_DECEL = 4.5
+"""SUMO's default comfortable deceleration of a passenger car (m/s^2)."""
+
+
+@dataclass(frozen=True)
+class Departure:
+    """When and where a recorded vehicle enters SUMO in reactive mode.
+
+    :param frame: the frame it departs at. :param edges: its route from the departure edge on.
+    :param lane: departure lane index. :param pos: front-bumper position on the first edge (m).
+    :param speed: departure speed (m/s). :param arrival_pos: front-bumper position on the last edge (m).
+    :param travel_time_s: its recorded time from departure to the end of its recording (s).
+    """
+
+    track_id: int
+    frame: int
+    edges: tuple[str, ...]
+    lane: int
+    pos: float
+    speed: float
+    arrival_pos: float
+    travel_time_s: float
+    length: float
+    width: float
+
+
+def match_tracks(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | None]:
+    """The matched route of every track of a recording (``None`` for a track that never lies on a lane)."""
+    out: dict[int, MatchedRoute | None] = {}
+    for tid in tracks.track_ids.tolist():
+        s = tracks.track_rows(tid)
+        out[tid] = match_route(index, tracks.x[s], tracks.y[s], tracks.psi_rad[s], float(tracks.length[s.start]))
+    return out
+
+
+def plan_departure(tracks: Tracks, index: LaneIndex, tid: int, route: MatchedRoute, start_frame: int) -> Departure | None:
+    """Where and when track ``tid`` enters SUMO when the simulation starts at ``start_frame`` (``None``: its
+    recording ends before the start, or it cannot be placed on its route)."""
+    t = tracks
+    s = t.track_rows(tid)
+    f0 = int(t.frame_id[s.start])
+    first, last = f0 + route.depart_row, f0 + route.arrival_row
+    if last < start_frame:
+        return None
+    edges, lane, pos = route.edges, route.depart_lane, route.depart_pos
+    if first < start_frame:
+        # Under way at the start: depart from its pose at the start frame on the rest of its route.
+        r = s.start + start_frame - f0
+        on_route = set(edges)
+        lanes = np.array([i for i, ln in enumerate(index.lanes) if ln.getEdge().getID() in on_route])
+        xf, yf = centre_to_front(t.x[r], t.y[r], t.psi_rad[r], t.length[r])
+        li, dist, p = index.nearest(np.atleast_1d(xf), np.atleast_1d(yf), np.atleast_1d(t.psi_rad[r]),
+                                    lanes=lanes, max_heading_rad=np.pi / 2)
+        if not np.isfinite(dist[0]):
+            return None
+        lane_obj = index.lanes[int(li[0])]
+        k = edges.index(lane_obj.getEdge().getID())
+        edges, lane, pos, first = edges[k:], int(lane_obj.getIndex()), float(p[0]), start_frame
+    r0 = s.start + first - f0
+    first_edge = index.net.getEdge(edges[0])
+    pos = min(pos, first_edge.getLength())
+    # SUMO refuses a departure speed it could not brake from before a junction it may have to yield at.
+    braking = np.sqrt(2.0 * _DEFAULT_DECEL * max(first_edge.getLength() - pos - 0.5, 0.0))
+    speed = min(float(np.hypot(t.vx[r0], t.vy[r0])), 0.95 * first_edge.getSpeed(), 0.95 * float(braking))
+    arrival = route.arrival_pos if len(edges) > 1 else max(route.arrival_pos, pos)
+    return Departure(int(tid), first, tuple(edges), lane, pos, speed, arrival, (last - first) * FRAME_S,
+                     float(t.length[r0]), float(t.width[r0]))
+
+
+def plan_departures(tracks: Tracks, index: LaneIndex, routes: dict[int, MatchedRoute | None],
+                    start_frame: int) -> dict[int, list[Departure]]:
+    """Departures by frame of every matched track still recorded at ``start_frame`` or later."""
+    out: dict[int, list[Departure]] = {}
+    for tid, route in routes.items():
+        dep = None if route is None else plan_departure(tracks, index, tid, route, start_frame)
+        if dep is not None:
+            out.setdefault(dep.frame, []).append(dep)
+    return out
+
+
+_INDEX_CACHE: dict[tuple[str, float], LaneIndex] = {}
+_ROUTE_CACHE: dict[tuple[str, str, int, int, int], dict[int, MatchedRoute | None]] = {}
+
+
+def lane_index_for(net: LaneIndex | NetworkFiles | str | os.PathLike[str]) -> LaneIndex:
+    """The :class:`LaneIndex` of a network (file path or :class:`NetworkFiles`), built once per process."""
+    if isinstance(net, LaneIndex):
+        return net
+    path = Path(net.net if isinstance(net, NetworkFiles) else net)
+    key = (str(path.resolve()), path.stat().st_mtime)
+    if key not in _INDEX_CACHE:
+        _INDEX_CACHE[key] = LaneIndex.from_file(path)
+    return _INDEX_CACHE[key]
+
+
+def routes_for(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | None]:
+    """:func:`match_tracks`, remembered per network and recording for the rest of the process."""
+    key = (str(index.net_file), str(tracks.path), len(tracks), tracks.first_frame, tracks.last_frame)
+    if key not in _ROUTE_CACHE:
+        _ROUTE_CACHE[key] = match_tracks(index, tracks)
+    return _ROUTE_CACHE[key]
+
+
+class ReactiveTraffic:
+    """Inserts the recorded demand into SUMO and leaves the driving to SUMO.
+
+    :param session: a started session on the recording's network.
+    :param tracks: the recording.
+    :param network: the network: a :class:`LaneIndex`, :class:`NetworkFiles` or ``.net.xml`` path.
+    :param start_frame: the first frame to be simulated (vehicles under way then are inserted at their pose
+        of that frame); default the recording's first frame.
+    :param routes: matched routes per track (default :func:`routes_for`, matched once per process).
+    :param prefix: prefix of the SUMO vehicle ids. :param exclude: track ids never to insert.
+    """
+
+    def __init__(self, session: SumoSession, tracks: Tracks, network: LaneIndex | NetworkFiles | str | os.PathLike[str],
+                 *, start_frame: int | None = None, routes: dict[int, MatchedRoute | None] | None = None,
+                 prefix: str = VEHICLE_PREFIX, exclude: Iterable[int] = ()) -> None:
+        self.session = session
+        self.tracks = tracks
+        self.index = lane_index_for(network)
+        self.prefix = prefix
+        self.excluded = {int(t) for t in exclude}
+        self.start_frame = tracks.first_frame if start_frame is None else int(start_frame)
+        self.routes = routes if routes is not None else routes_for(self.index, tracks)
+        self.unmatched = sorted(t for t, r in self.routes.items() if r is None)
+        self.departures = plan_departures(tracks, self.index, self.routes, self.start_frame)
+        self.inserted: dict[str, Departure] = {}
+        self.departed_at: dict[str, float] = {}
+        self.arrived_at: dict[str, float] = {}
+
+    def apply(self, frame: int) -> None:
+        """Add the vehicles departing at ``frame`` (call before the step that shows it)."""
+        for dep in self.departures.get(int(frame), []):
+            if dep.track_id in self.excluded:
+                continue
+            vid = vehicle_id(dep.track_id, self.prefix)
+            rid = f"{vid}_route"
+            self.session.add_route(rid, dep.edges)
+            self.session.add_vehicle(vid, rid, depart_lane=dep.lane, depart_pos=round(dep.pos, 3),
+                                     depart_speed=round(dep.speed, 3), arrival_pos=round(dep.arrival_pos, 3),
+                                     length=dep.length, width=dep.width)
+            self.inserted[vid] = dep
+
+    def observe(self) -> None:
+        """Record departures and arrivals of the last step (call after each step)."""
+        t = self.session.time
+        for vid in self.session.departed_ids():
+            if vid in self.inserted:
+                self.departed_at[vid] = t
+        for vid in self.session.arrived_ids():
+            if vid in self.inserted:
+                self.arrived_at[vid] = t
+
+    def deadline(self, vid: str) -> float:
+        """The time (s) by which a vehicle must arrive: its recorded departure plus twice its travel time."""
+        dep = self.inserted[vid]
+        return dep.frame * FRAME_S + 2.0 * dep.travel_time_s
+
+    def on_time(self) -> list[str]:
+        """Inserted vehicles that arrived by their deadline."""
+        return [v for v, t in self.arrived_at.items() if t <= self.deadline(v) + 1e-6]
+
+
+def run_reactive(net_file: str | os.PathLike[str], tracks: Tracks, frames: tuple[int, int] | None = None,
+                 seed: int = 0) -> RunReport:
+    """Run the recorded demand with SUMO's drivers over ``frames`` (then on until every inserted vehicle has
+    arrived or passed its deadline) and report collisions and how many arrived within twice their recorded time."""
+    a, b = check_frames(tracks, frames)
+    index = lane_index_for(net_file)
+    pairs: set[frozenset[str]] = set()
+    teleports = 0
+    with SumoSession(net_file, seed=seed, begin=(a - 1) * FRAME_S) as sim:
+        traffic = ReactiveTraffic(sim, tracks, index, start_frame=a)
+        frame = a
+        t0 = time.perf_counter()
+        while True:
+            if frame <= b:
+                traffic.apply(frame)
+            sim.step()
+            traffic.observe()
+            pairs.update(frozenset((c.collider, c.victim)) for c in sim.collisions())
+            teleports += len(sim.teleported_ids())
+            if frame >= b:
+                waiting = [v for v in traffic.inserted if v not in traffic.arrived_at]
+                if not waiting or sim.time > max(traffic.deadline(v) for v in waiting):
+                    break
+            frame += 1
+        steps = frame - a + 1
+        elapsed = time.perf_counter() - t0
+    n = len(traffic.inserted)
+    on_time = len(traffic.on_time())
+    return RunReport(
+        "reactive", steps, n, {"median": None, "max": None}, 0, len(pairs), steps / max(elapsed, 1e-9),
+        bare_steps_per_s(str(net_file), steps, seed),
+        {"arrived": len(traffic.arrived_at), "arrived_on_time": on_time,
+         "arrived_on_time_share": round(on_time / n, 4) if n else None, "unmatched_tracks": len(traffic.unmatched),
+         "teleports": teleports},
+    )
