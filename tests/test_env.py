@@ -1,0 +1,171 @@
+"""The coordinator environment: API checks, determinism, episode starts and ends, replay fidelity, rendering."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import hctrl_sumo.envs  # noqa: F401  (registers the ids)
+from hctrl_sumo.envs.coordinator import CoordinatorEnv
+from hctrl_sumo.errors import ConfigError, ScenarioError, SpecError
+from hctrl_sumo.paths import SCENARIOS_DIR
+from hctrl_sumo.sim.collision import overlaps
+
+
+def sr_config(interaction_dir, **extra):
+    return {"scenario": "DR_USA_Roundabout_SR", "dataset_dir": str(interaction_dir), **extra}
+
+
+def bundled(name: str) -> None:
+    if not (SCENARIOS_DIR / f"{name}.toml").is_file():
+        pytest.fail(f"bundled scenario {name} is missing")
+
+
+def run_episode(env, seed, action=5, max_steps=100):
+    obs, info = env.reset(seed=seed)
+    trace = [(obs.copy(), 0.0, info)]
+    for _ in range(max_steps):
+        obs, reward, terminated, truncated, info = env.step(action)
+        trace.append((obs.copy(), reward, info))
+        if terminated or truncated:
+            break
+    return trace
+
+
+def assert_same_trace(a, b):
+    assert len(a) == len(b)
+    for (oa, ra, ia), (ob, rb, ib) in zip(a, b):
+        assert np.array_equal(oa, ob)
+        assert ra == rb
+        assert ia.keys() == ib.keys()
+        for key in ia:
+            va, vb = ia[key], ib[key]
+            if key == "substeps":
+                assert all(np.array_equal(va[k], vb[k]) for k in va)
+            elif isinstance(va, np.ndarray):
+                assert np.array_equal(va, vb)
+            else:
+                assert va == vb, key
+
+
+@pytest.mark.parametrize("env_id", ["hctrl/Roundabout-v0", "hctrl/Intersection-v0"])
+def test_bundled_envs_pass_both_checkers(env_id):
+    bundled(env_id.split("/")[1].split("-")[0].lower())
+    env = gym.make(env_id, config={"duration": 5.0}, render_mode="rgb_array")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(env.unwrapped)
+        sb3_check_env(env.unwrapped)
+    env.close()
+
+
+def test_interaction_env_passes_both_checkers(interaction_dir):
+    env = gym.make("hctrl/INTERACTION-v0", config=sr_config(interaction_dir, duration=5.0), render_mode="rgb_array")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(env.unwrapped)
+        sb3_check_env(env.unwrapped)
+    env.close()
+
+
+@pytest.mark.parametrize("agents", ["replay", "reactive"])
+def test_same_seed_same_episode_bit_for_bit(interaction_dir, agents):
+    env = CoordinatorEnv(sr_config(interaction_dir, agents=agents, duration=8.0))
+    first = run_episode(env, seed=11, action=6)
+    run_episode(env, seed=3, action=2)  # something else in between
+    again = run_episode(env, seed=11, action=6)
+    env.close()
+    assert_same_trace(first, again)
+    assert len(first) > 2
+
+
+def test_hundred_episodes_start_clear_end_with_a_reason_and_replay_stays_faithful(interaction_dir):
+    env = CoordinatorEnv(sr_config(interaction_dir, duration=6.0))
+    reasons = set()
+    worst_error = 0.0
+    for seed in range(100):
+        obs, info = env.reset(seed=seed)
+        x, y, v, h = env.ego_state
+        box = np.array([x, y, h, *env.ego_size])
+        others = env.others_state
+        assert not overlaps(box, np.ascontiguousarray(others[:, [0, 1, 3, 4, 5]])).any(), f"seed {seed} starts in a collision"
+        while True:
+            obs, reward, terminated, truncated, info = env.step(4)
+            errors, missing = env.traffic.position_errors(env.frame)
+            assert missing == 0
+            if errors.size:
+                worst_error = max(worst_error, float(errors.max()))
+            if terminated or truncated:
+                break
+        assert terminated != truncated
+        reason = info["failure"] if info["failure"] else ("completed" if info["completed"] else None)
+        assert reason is not None, f"seed {seed} ended without a reason"
+        if truncated:
+            assert reason == "time limit"
+        reasons.add(reason.split(":")[0])
+    env.close()
+    assert worst_error <= 0.3
+    assert "time limit" in reasons or "completed" in reasons
+
+
+def test_reward_terms_add_up_and_progress_is_monotone(interaction_dir):
+    env = CoordinatorEnv(sr_config(interaction_dir, duration=20.0))
+    trace = run_episode(env, seed=5, action=6)
+    env.close()
+    progress = [info["progress"] for _, _, info in trace]
+    assert all(b >= a for a, b in zip(progress, progress[1:]))
+    for _, reward, info in trace[1:]:
+        assert reward == pytest.approx(sum(info["rewards"].values()))
+        assert set(info["rewards"]) == {"progress", "completion", "collision", "failure", "offroad"}
+        assert len(info["substeps"]["t"]) <= 10
+    assert sum(info["rewards"]["progress"] for _, _, info in trace[1:]) == pytest.approx(10.0 * progress[-1])
+
+
+def _colour_centroid(img: np.ndarray, colour: tuple[int, int, int]) -> np.ndarray:
+    mask = np.all(np.abs(img.astype(int) - np.array(colour)) <= 8, axis=2)
+    rows, cols = np.nonzero(mask)
+    assert rows.size > 0, f"no pixel of colour {colour}"
+    return np.array([cols.mean(), rows.mean()])
+
+
+def test_rgb_array_shows_the_ego_and_recorded_vehicles_where_their_poses_say(interaction_dir):
+    env = CoordinatorEnv(sr_config(interaction_dir, duration=5.0), render_mode="rgb_array")
+    env.reset(seed=2)
+    env.step(5)
+    img = env.render()
+    h, w, _ = img.shape
+    assert (h, w) == (600, 600)
+    scaling = env.config["scaling"]
+    surface = env.viewer.sim_surface
+    def to_pixel(xy):  # world -> north-up image pixel
+        col = (xy[0] - surface.origin[0]) * scaling
+        row = h - 1 - (xy[1] - surface.origin[1]) * scaling
+        return np.array([col, row])
+    ego_px = _colour_centroid(img, (50, 200, 0))
+    assert np.linalg.norm(ego_px - to_pixel(env.ego_state[:2])) < 3.0
+    # A recorded vehicle in view, drawn alone in its colour near its pose.
+    visible = [o for o in env.others_state if np.all((to_pixel(o[:2]) > 20) & (to_pixel(o[:2]) < 580))]
+    assert visible, "no recorded vehicle in view"
+    px = to_pixel(visible[0][:2]).astype(int)
+    patch = img[px[1] - 4: px[1] + 5, px[0] - 4: px[0] + 5].astype(int)
+    assert np.any(np.all(np.abs(patch - np.array([100, 200, 255])) <= 8, axis=2))
+    env.close()
+
+
+def test_bad_config_names_the_key(interaction_dir):
+    with pytest.raises(ConfigError, match="unknown key 'speeed'"):
+        CoordinatorEnv(sr_config(interaction_dir, speeed=3))
+    with pytest.raises(ConfigError, match="'agents'"):
+        CoordinatorEnv(sr_config(interaction_dir, agents="ghosts"))
+    with pytest.raises(ConfigError, match="reward.bonus"):
+        CoordinatorEnv(sr_config(interaction_dir, reward={"bonus": 1.0}))
+    with pytest.raises(ScenarioError, match="unknown scenario 'Nowhere'"):
+        CoordinatorEnv({"scenario": "Nowhere", "dataset_dir": str(interaction_dir)})
+    with pytest.raises(SpecError, match="no_such_bank"):
+        CoordinatorEnv(sr_config(interaction_dir, controllers="no_such_bank"))
