@@ -16,8 +16,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from rich.console import Console
 
+from hctrl_sumo.agents.ddqn import DoubleDQN
 from hctrl_sumo.agents.envs import SubprocessEnv, make_env
 from hctrl_sumo.agents.policies import EnvDriverPolicy, make_policies
 from hctrl_sumo.agents.runspec import RunSpec
@@ -134,6 +136,7 @@ class FirstObservations:
 
     def __init__(self, inner):
         self.inner, self.env_config, self.first = inner, inner.env_config, {}
+        self.identity = getattr(inner, "identity", None)
         self._seed = None
 
     def reset(self, seed):
@@ -167,7 +170,8 @@ def test_evaluate_end_to_end_with_a_trained_model(tmp_path):
         assert {"avg_return", "collision_rate", "completion_rate", "collision_ci_low"} <= set(row)
         assert row["avg_return"] == pytest.approx(results[name]["avg_return"])
         lines = _journal_lines(out, name)
-        assert json.loads(lines[0]) == {"policy": name, "seed": 50} and len(lines) == 5
+        assert json.loads(lines[0]) == {"policy": name, "seed": 50, "identity": policies[name].identity}
+        assert len(lines) == 5
         assert [json.loads(ln)["seed"] for ln in lines[1:]] == [50, 51, 52, 53]
     # the same four episodes for every policy
     for seed in range(50, 54):
@@ -184,8 +188,17 @@ def test_evaluate_end_to_end_with_a_trained_model(tmp_path):
     before = (out / "results.json").read_bytes()
     evaluate(lambda cfg: pytest.fail("no episode should run again"), policies, 4, 50, out, progress=False)
     assert (out / "results.json").read_bytes() == before
-    with pytest.raises(ConfigError, match="with seed 50, not 'cilqr:0' with seed 7|use the same --seed"):
+    with pytest.raises(ConfigError, match="with seed 50, not .* with seed 7; use the same --seed or another --out"):
         evaluate(tiny_env, policies, 4, 7, out, progress=False)
+    # a retrained model at the same path is not mistaken for the one journaled
+    model_name = names.split(",")[0]
+    model = DoubleDQN.load(run / "model.zip", device="cpu")
+    with torch.no_grad():
+        next(model.q_net.parameters()).add_(1.0)
+    model.save(run / "model.zip")
+    retrained = make_policies(model_name, env.observation_space, env.action_space, BANK)
+    with pytest.raises(ConfigError, match="holds episodes of another 'hctrl:.*model.zip' \\(sha256:"):
+        evaluate(tiny_env, retrained, 4, 50, out, progress=False)
 
 
 class KillEnvAt:

@@ -13,6 +13,7 @@ A policy may need the environment configured its own way: its ``env_config`` hol
 
 from __future__ import annotations
 
+import hashlib
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -103,6 +104,10 @@ class ModelPolicy:
     :param observation_space: the env's; the model's must equal it.
     :param action_space: the env's; the model's must equal it.
     :param device: torch device for inference.
+
+    ``identity`` is the file's SHA-256, so that episodes journaled for another model under the same path are
+    not taken for this one's.
+
     :raises PolicyError: a missing or unreadable file, or spaces that do not match (one line).
     """
 
@@ -126,6 +131,7 @@ class ModelPolicy:
                     f"the environment's {_one_line(env_space)}"
                 )
         self.model = DoubleDQN.load(self.path, device=device)
+        self.identity = "sha256:" + hashlib.sha256(self.path.read_bytes()).hexdigest()
 
     def reset(self, seed: int | None) -> None:
         pass

@@ -40,11 +40,12 @@ def journal_path(out_dir: str | Path, name: str) -> Path:
     return Path(out_dir) / JOURNAL_DIR / f"{slug}-{digest}.jsonl"
 
 
-def read_journal(path: Path, name: str, seed: int) -> dict[int, EpisodeMetrics]:
+def read_journal(path: Path, name: str, seed: int, identity: str | None = None) -> dict[int, EpisodeMetrics]:
     """The episodes recorded in ``path``, by index; a line cut short by a kill is dropped and the file repaired
     (removed when not even its header line is whole).
 
-    :raises ConfigError: the journal belongs to another policy or another seed.
+    :param identity: what identifies the policy beyond its name (a model file's hash), or None.
+    :raises ConfigError: the journal belongs to another policy, model or seed.
     """
     if not path.is_file():
         return {}
@@ -65,6 +66,9 @@ def read_journal(path: Path, name: str, seed: int) -> dict[int, EpisodeMetrics]:
                     f"{path}: holds policy {data.get('policy')!r} with seed {data.get('seed')!r}, not {name!r} "
                     f"with seed {seed}; use the same --seed or another --out"
                 )
+            if data.get("identity") != identity:
+                raise ConfigError(f"{path}: holds episodes of another {name!r} ({data.get('identity')}); "
+                                  f"use another --out")
         else:
             m = EpisodeMetrics.from_json(data)
             records[m.episode] = m
@@ -120,7 +124,8 @@ def evaluate(
 
     :param make_env: builds the evaluation env from a policy's config overrides (``policy.env_config``, e.g.
         ``{"ego_driver": "sumo"}``; ``{}`` for most). It should set the test split itself.
-    :param policies: name (as written on the command line) -> policy, in table order.
+    :param policies: name (as written on the command line) -> policy, in table order; a policy's optional
+        ``identity`` attribute (a model's hash) is journaled and checked on resume.
     :param episodes: episodes per policy.
     :param seed: seed of episode 0.
     :param out_dir: gets ``episodes/*.jsonl`` journals and ``results.{md,csv,json}``.
@@ -140,9 +145,10 @@ def evaluate(
         path = journal_path(out, name)
         if not resume and path.exists():
             path.unlink()
-        done[name] = read_journal(path, name, seed)
+        identity = getattr(policies[name], "identity", None)
+        done[name] = read_journal(path, name, seed, identity)
         if not path.exists():
-            _append(path, {"policy": name, "seed": seed})
+            _append(path, {"policy": name, "seed": seed, "identity": identity})
     todo = sum(1 for name in policies for i in range(episodes) if i not in done[name])
     bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                    console=Console(stderr=True), disable=not progress, transient=True)
