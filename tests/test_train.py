@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import os
 import signal
 import subprocess
@@ -270,3 +271,13 @@ def test_bad_env_config_leaves_no_run_folder(tmp_path, n_envs):
     with pytest.raises(ConfigError, match="^config: unknown key 'bogus'$"):
         train(TINY, {"bogus": 1}, spec, 100, n_envs, 0, out, progress=False)
     assert not out.exists()
+
+
+def test_evaluation_during_training_survives_a_failing_simulator(tmp_path):
+    out = tmp_path / "run"
+    failing = {"split": "test", "fail_seeds": [SMALL.eval_seed + 1]}
+    train(TINY, None, SMALL, 200, 1, 0, out, progress=False, eval_env_config=failing)
+    with (out / "evaluations.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r["timesteps"], r["episodes"], r["failed"]) for r in rows] == [("100", "3", "1"), ("200", "3", "1")]
+    assert all(math.isfinite(float(r["mean_return"])) for r in rows)

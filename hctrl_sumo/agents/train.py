@@ -39,7 +39,7 @@ from hctrl_sumo.errors import ConfigError, SimulationError
 from hctrl_sumo.fileio import atomic_open, atomic_write_json, atomic_write_text
 
 ALGOS: dict[str, type[DQN]] = {"ddqn": DoubleDQN, "dqn": DQN}
-EVAL_COLUMNS = ("timesteps", "episodes", "mean_return", "std_return", "completion_rate", "collision_rate",
+EVAL_COLUMNS = ("timesteps", "episodes", "failed", "mean_return", "std_return", "completion_rate", "collision_rate",
                 "mean_length")
 
 
@@ -135,31 +135,25 @@ def latest_checkpoint(folder: Path) -> dict[str, Any] | None:
     return json.loads(path.read_text())
 
 
-def run_episode_stats(
-    model: DQN, env: gym.Env, episodes: int, seed: int
-) -> dict[str, float]:
-    """Greedy episodes ``reset(seed=seed + i)``: mean/std return, completion and collision rates, mean length.
+def greedy_episode(model: DQN, env: gym.Env, seed: int) -> tuple[float, int, dict[str, Any]]:
+    """One greedy episode ``env.reset(seed=seed)``: its return, its length (steps) and its last info."""
+    obs, _ = env.reset(seed=seed)
+    total, length, done, info = 0.0, 0, False, {}
+    while not done:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, reward, terminated, truncated, info = env.step(action)
+        total += float(reward)
+        length += 1
+        done = terminated or truncated
+    return total, length, info
 
-    Completion and collision come from the last step's ``info["completed"]`` / ``info["crashed"]``
-    (counted as false where the env has no such keys).
-    """
-    returns, lengths, completed, crashed = [], [], 0, 0
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        total, length, done, info = 0.0, 0, False, {}
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, info = env.step(action)
-            total += float(reward)
-            length += 1
-            done = terminated or truncated
-        returns.append(total)
-        lengths.append(length)
-        completed += bool(info.get("completed", False))
-        crashed += bool(info.get("crashed", False))
-    return {"episodes": episodes, "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)),
-            "completion_rate": completed / episodes, "collision_rate": crashed / episodes,
-            "mean_length": float(np.mean(lengths))}
+
+def _stats(returns: list[float], lengths: list[int], completed: int, crashed: int, failed: int) -> dict[str, Any]:
+    n = len(returns)
+    nan = float("nan")
+    return {"episodes": n + failed, "failed": failed, "mean_return": float(np.mean(returns)) if n else nan,
+            "std_return": float(np.std(returns)) if n else nan, "completion_rate": completed / n if n else nan,
+            "collision_rate": crashed / n if n else nan, "mean_length": float(np.mean(lengths)) if n else nan}
 
 
 def _read_evaluations(path: Path, up_to: int) -> list[dict[str, str]]:
@@ -178,22 +172,51 @@ def _write_evaluations(path: Path, rows: list[dict[str, Any]]) -> None:
 
 
 class _Evaluation(BaseCallback):
-    """Every ``every`` steps, greedy episodes on a separate env; logged to TensorBoard and evaluations.csv."""
+    """Every ``every`` steps, greedy episodes on a separate env; logged to TensorBoard and evaluations.csv.
 
-    def __init__(self, env: gym.Env, spec: RunSpec, csv_path: Path, rows: list[dict[str, Any]]) -> None:
+    Episode i is ``reset(seed=eval_seed + i)`` at every evaluation, so the curve compares like with like.
+    Completion and collision come from the last step's ``info["completed"]`` / ``info["crashed"]`` (false
+    where the env has no such keys). An episode whose simulator fails is counted in ``failed`` and left out;
+    the env is rebuilt with ``env_fn``.
+    """
+
+    def __init__(self, env_fn: Callable[[], gym.Env], spec: RunSpec, csv_path: Path,
+                 rows: list[dict[str, Any]]) -> None:
         super().__init__()
-        self.env, self.spec, self.csv_path, self.rows = env, spec, csv_path, rows
+        self.env_fn, self.spec, self.csv_path, self.rows = env_fn, spec, csv_path, rows
+        self.env: gym.Env | None = env_fn()
         self._next = spec.eval_every
 
     def _on_training_start(self) -> None:
         self._next = (self.num_timesteps // self.spec.eval_every + 1) * self.spec.eval_every
 
     def evaluate_now(self) -> None:
-        stats = run_episode_stats(self.model, self.env, self.spec.eval_episodes, self.spec.eval_seed)
+        returns, lengths, completed, crashed, failed = [], [], 0, 0, 0
+        for i in range(self.spec.eval_episodes):
+            try:
+                if self.env is None:
+                    self.env = self.env_fn()
+                total, length, info = greedy_episode(self.model, self.env, self.spec.eval_seed + i)
+            except SimulationError:
+                failed += 1
+                if self.env is not None:
+                    self.env.close()
+                self.env = None
+                continue
+            returns.append(total)
+            lengths.append(length)
+            completed += bool(info.get("completed", False))
+            crashed += bool(info.get("crashed", False))
+        stats = _stats(returns, lengths, completed, crashed, failed)
         for key in ("mean_return", "completion_rate", "collision_rate"):
             self.logger.record(f"eval/{key}", stats[key])
         self.rows.append({"timesteps": self.num_timesteps, **stats})
         _write_evaluations(self.csv_path, self.rows)
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+            self.env = None
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self._next:
@@ -276,7 +299,7 @@ def train(
         raise ConfigError(f"timesteps and n_envs must be positive, got {timesteps} and {n_envs}")
     out = Path(out_dir)
     ckpt_dir = out / "checkpoints"
-    record = _run_record(env_id, env_config, timesteps, n_envs, seed)
+    record = json.loads(json.dumps(_run_record(env_id, env_config, timesteps, n_envs, seed)))  # as stored
     command = command if command is not None else shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])
     checkpoint = latest_checkpoint(ckpt_dir) if resume else None
     if resume:
@@ -289,14 +312,15 @@ def train(
     created = not out.exists()
     cls = ALGOS[spec.algo]
     venv: VecEnv | None = None
-    eval_env: gym.Env | None = None
+    evaluation: _Evaluation | None = None
     try:
         try:
-            evaluation = None
             if spec.eval_every > 0:
                 eval_config = eval_env_config if eval_env_config is not None else {**(env_config or {}),
                                                                                    "split": "test"}
-                eval_env = SubprocessEnv(functools.partial(make_env, env_id, eval_config))
+                eval_fn = functools.partial(SubprocessEnv, functools.partial(make_env, env_id, eval_config))
+                evaluation = _Evaluation(eval_fn, spec, out / "evaluations.csv",
+                                         _read_evaluations(out / "evaluations.csv", start))
             if n_envs > 1:  # a bad config raised in a SubprocVecEnv worker would only show as a broken pipe
                 SubprocessEnv(functools.partial(make_env, env_id, env_config)).close()
             venv = _vec_env(env_id, env_config, n_envs, out / "monitor" / f"from{start}")
@@ -320,9 +344,7 @@ def train(
             atomic_write_json(out / "run.json", record)
             atomic_write_text(out / "command.txt", command + "\n")
         callbacks: list[BaseCallback] = [_Checkpoints(ckpt_dir, spec.checkpoint_every)]
-        if eval_env is not None:
-            rows = _read_evaluations(out / "evaluations.csv", start)
-            evaluation = _Evaluation(eval_env, spec, out / "evaluations.csv", rows)
+        if evaluation is not None:
             callbacks.append(evaluation)
         model.learn(timesteps - start, callback=callbacks, reset_num_timesteps=checkpoint is None,
                     tb_log_name="run", progress_bar=progress)
@@ -334,8 +356,8 @@ def train(
     finally:
         if venv is not None:
             venv.close()
-        if eval_env is not None:
-            eval_env.close()
+        if evaluation is not None:
+            evaluation.close()
     return out / "model.zip"
 
 
@@ -351,5 +373,5 @@ def resume(out_dir: str | Path, progress: bool = True, timesteps: int | None = N
                  stored["n_envs"], stored["seed"], out_dir, resume=True, progress=progress, command=command)
 
 
-__all__ = ["ALGOS", "RestartOnSimulationError", "latest_checkpoint", "load_run", "resume", "run_episode_stats",
+__all__ = ["ALGOS", "RestartOnSimulationError", "greedy_episode", "latest_checkpoint", "load_run", "resume",
            "save_checkpoint", "train"]
