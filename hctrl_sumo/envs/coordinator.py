@@ -59,6 +59,9 @@ from hctrl_sumo.vehicle.bicycle import step as bicycle_step
 EGO_ID = "ego"
 TASK_NAMES = ("left", "right", "straight", "uturn")
 SUBSTEP_KEYS = ("t", "x", "y", "v", "psi", "accel", "steer", "ttc")
+TTC_HORIZON_S = 5.0
+"""Time-to-collision looks this far ahead (s); beyond it the TTC is ``inf``."""
+TTC_RESOLUTION_S = 0.1
 
 _NESTED = ("observation", "action", "reward", "ego_noise")
 _REWARD_KEYS = ("progress", "completion", "collision", "failure", "offroad")
@@ -502,7 +505,8 @@ class CoordinatorEnv(AbstractEnv):
             if overlaps(box, boxes).any():
                 self.crashed = True
             vel = np.column_stack([others[:, 2] * np.cos(others[:, 3]), others[:, 2] * np.sin(others[:, 3])])
-            ttc = float(time_to_collision(box, np.array([v * math.cos(h), v * math.sin(h)]), boxes, vel))
+            ttc = float(time_to_collision(box, np.array([v * math.cos(h), v * math.sin(h)]), boxes, vel,
+                                          TTC_HORIZON_S, TTC_RESOLUTION_S))
         s, lateral = self.route.project(self.ego_state[:2], s_hint=self.s_progress)
         self.s_progress = max(self.s_progress, s)
         self.lateral = lateral
