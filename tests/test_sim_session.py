@@ -66,11 +66,15 @@ def test_command_line_has_the_fixed_settings(grid_net: Path) -> None:
 def test_missing_network_and_second_session(tmp_path: Path, grid_net: Path) -> None:
     with pytest.raises(SimulationError, match="SUMO network not found"):
         SumoSession(tmp_path / "none.net.xml").start()
-    with SumoSession(grid_net):
-        with pytest.raises(SimulationError, match="already running"):
-            SumoSession(grid_net).start()
+    import libsumo
+
+    with SumoSession(grid_net) as first:
+        # libsumo holds one simulation per process: a second one runs its own SUMO through traci.
+        with SumoSession(grid_net, begin=5.0) as second:
+            assert first.api is libsumo and second.api is not libsumo
+            assert first.step() == pytest.approx(0.1) and second.step() == pytest.approx(5.1)
     with SumoSession(grid_net) as sim:  # closing frees libsumo for the next session
-        assert sim.step() == pytest.approx(0.1)
+        assert sim.api is libsumo and sim.step() == pytest.approx(0.1)
 
 
 def test_move_to_xy_places_the_front_bumper_exactly(grid_net: Path) -> None:

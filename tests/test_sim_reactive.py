@@ -1,0 +1,114 @@
+"""Reactive agents: the recorded demand on map-matched routes, driven by SUMO's default models."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hctrl_sumo.dataset.scenario import load_scenario
+from hctrl_sumo.dataset.tracks import load_tracks
+from hctrl_sumo.sim.matching import LaneIndex, match_route
+from hctrl_sumo.sim.network import network_for
+from hctrl_sumo.sim.reactive import ReactiveTraffic, lane_index_for, plan_departures, routes_for, run_reactive
+from hctrl_sumo.sim.replay import vehicle_id
+from hctrl_sumo.sim.session import SumoSession
+
+
+def _connected(index: LaneIndex, edges: tuple[str, ...]) -> bool:
+    net = index.net
+    return all(net.getEdge(b) in net.getEdge(a).getOutgoing() for a, b in zip(edges[:-1], edges[1:]))
+
+
+def _check(report: dict) -> None:
+    assert report["collisions"] == 0
+    assert report["teleports"] == 0
+    assert report["unmatched_tracks"] == 0
+    assert report["arrived_on_time_share"] >= 0.95, report
+
+
+@pytest.fixture(scope="module")
+def roundabout() -> tuple[Path, Path]:
+    sc = load_scenario("roundabout")
+    return network_for(sc.map_path).net, sc.track_file(0)
+
+
+def test_matched_routes_are_connected_and_follow_the_track(roundabout: tuple[Path, Path]) -> None:
+    net, rec = roundabout
+    index = lane_index_for(net)
+    tracks = load_tracks(rec)
+    routes = routes_for(index, tracks)
+    assert all(r is not None for r in routes.values())
+    for tid, r in routes.items():
+        assert r is not None and _connected(index, r.edges), (tid, r)
+        s = tracks.track_rows(tid)
+        n = s.stop - s.start
+        # The whole track is matched: departure at its start, arrival at its end.
+        assert r.depart_row <= 5 and r.arrival_row >= n - 6, (tid, r, n)
+
+
+def test_a_lane_of_the_opposite_direction_never_matches(roundabout: tuple[Path, Path]) -> None:
+    net, rec = roundabout
+    index = lane_index_for(net)
+    tracks = load_tracks(rec)
+    tid = int(tracks.track_ids[0])
+    s = tracks.track_rows(tid)
+    forward = match_route(index, tracks.x[s], tracks.y[s], tracks.psi_rad[s], 4.5)
+    backward = match_route(index, tracks.x[s], tracks.y[s], tracks.psi_rad[s] + np.pi, 4.5)
+    assert forward is not None
+    assert backward is None or not set(backward.edges) & set(forward.edges)
+
+
+def test_vehicles_depart_at_their_recorded_pose_and_time(roundabout: tuple[Path, Path]) -> None:
+    net, rec = roundabout
+    tracks = load_tracks(rec)
+    start = 600
+    with SumoSession(net, begin=(start - 1) * 0.1) as sim:
+        traffic = ReactiveTraffic(sim, tracks, net, start_frame=start)
+        under_way = {int(t) for t in tracks.frame(start).track_id}
+        starting = {d.track_id for d in traffic.departures.get(start, [])}
+        assert under_way <= starting
+        traffic.apply(start)
+        sim.step()
+        traffic.observe()
+        fr = tracks.frame(start)
+        inserted = [t for t in fr.track_id.tolist() if vehicle_id(t) in sim.vehicle_ids()]
+        # A few in a tight queue wait for SUMO's insertion gap; none is dropped.
+        pending = set(sim.pending_ids())
+        assert all(vehicle_id(t) in pending for t in fr.track_id.tolist() if t not in inserted)
+        assert len(inserted) >= 0.8 * len(fr)
+        pose = sim.poses([vehicle_id(t) for t in inserted])
+        from hctrl_sumo.sim.coords import front_to_centre
+
+        k = np.searchsorted(fr.track_id, inserted)
+        xc, yc = front_to_centre(pose[:, 0], pose[:, 1], pose[:, 2], fr.length[k])
+        # On the lane centre line, where the recording put them (SUMO drives lane centres).
+        assert np.median(np.hypot(xc - fr.x[k], yc - fr.y[k])) < 1.0
+
+
+def test_departures_of_a_later_start_leave_out_finished_tracks(roundabout: tuple[Path, Path]) -> None:
+    net, rec = roundabout
+    index = lane_index_for(net)
+    tracks = load_tracks(rec)
+    plan = plan_departures(tracks, index, routes_for(index, tracks), 1200)
+    assert min(plan) == 1200
+    ends = {int(t): int(tracks.frame_id[tracks.track_rows(int(t)).stop - 1]) for t in tracks.track_ids}
+    assert all(ends[d.track_id] >= 1200 for ds in plan.values() for d in ds)
+
+
+@pytest.mark.parametrize("scenario", ["roundabout", "intersection"])
+@pytest.mark.parametrize("number", [0, 1, 2, 3])
+def test_bundled_recordings_drive_without_collision_or_gridlock(scenario: str, number: int) -> None:
+    sc = load_scenario(scenario)
+    report = run_reactive(network_for(sc.map_path).net, load_tracks(sc.track_file(number))).as_dict()
+    _check(report)
+
+
+def test_real_sr_recording_drives_without_collision_or_gridlock(interaction_dir: Path) -> None:
+    net = network_for(interaction_dir / "maps" / "DR_USA_Roundabout_SR.osm")
+    tracks = load_tracks(interaction_dir / "recorded_trackfiles" / "DR_USA_Roundabout_SR" / "vehicle_tracks_000.csv")
+    report = run_reactive(net.net, tracks).as_dict()
+    print("\nSR reactive:", report)
+    assert report["vehicles"] == 128
+    _check(report)
