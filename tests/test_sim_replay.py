@@ -83,3 +83,31 @@ def test_real_sr_recording_replays_faithfully(interaction_dir: Path) -> None:
     assert report.position_error_m["median"] <= 0.05 and report.position_error_m["max"] <= 0.3
     # Nearly all recorded vehicle-frames sit on a SUMO lane, where SUMO's drivers see them.
     assert report.extra["off_network_vehicle_frames"] <= 0.02 * len(tracks)
+
+
+def test_pedestrian_file_is_replayed_alongside(grid: tuple[Path, Path], tmp_path: Path) -> None:
+    from hctrl_sumo.dataset.tracks import tracks_from_rows, write_tracks
+
+    net, rec = grid
+    tracks = load_tracks(rec)
+    f = np.arange(10, 200)
+    x = 20.0 + 0.12 * (f - 10)  # 1.2 m/s along the first road
+    ped = tracks_from_rows(tmp_path / "pedestrian_tracks_000.csv", np.full(f.shape, 3), f,
+                           np.array(["pedestrian/bicycle"] * f.size), x, np.full(f.shape, -6.0),
+                           np.full(f.shape, 1.2), np.zeros(f.shape), np.zeros(f.shape), np.full(f.shape, 0.5),
+                           np.full(f.shape, 0.5), kind="pedestrian")
+    write_tracks(ped.path, ped)
+    ped = load_tracks(ped.path)
+    alone = run_replay(str(net), tracks, frames=(1, 300))
+    both = run_replay(str(net), tracks, frames=(1, 300), pedestrians=ped)
+    assert both.vehicles == alone.vehicles + 1
+    assert both.missing_vehicle_frames == 0 and both.position_error_m["max"] <= 0.3
+    with SumoSession(net) as sim:
+        from hctrl_sumo.sim.replay import ReplayTraffic as RT
+
+        walkers = RT(sim, ped)
+        for frame in range(1, 12):
+            walkers.apply(frame)
+            sim.step()
+        assert sim.api.vehicle.getVehicleClass("ped3") == "bicycle"
+        assert sim.poses(["ped3"])[0, 3] == pytest.approx(1.2)

@@ -29,6 +29,10 @@ from hctrl_sumo.sim.session import SumoSession
 
 VEHICLE_PREFIX = "rec"
 """SUMO ids of recorded vehicles are ``rec<track_id>``."""
+PEDESTRIAN_PREFIX = "ped"
+"""SUMO ids of recorded pedestrians/bicycles are ``ped<track_id>``."""
+VRU_TYPE = "hctrl_vru"
+"""SUMO vehicle type of replayed pedestrians/bicycles: SUMO's bicycle, so its drivers see them on the road."""
 
 _PLACEHOLDER_ROUTE = "hctrl_placeholder"
 
@@ -43,15 +47,21 @@ class ReplayTraffic:
 
     :param session: a started session on the recording's network.
     :param tracks: the recording.
-    :param prefix: prefix of the SUMO vehicle ids (default ``"rec"``).
+    :param prefix: prefix of the SUMO vehicle ids (default ``"rec"`` for vehicles, ``"ped"`` for a pedestrian file).
     :param exclude: track ids never to insert (e.g. a vehicle overlapping the ego's start pose).
+
+    A pedestrian file's agents are replayed as SUMO bicycles (type :data:`VRU_TYPE`) of their recorded size.
     """
 
-    def __init__(self, session: SumoSession, tracks: Tracks, *, prefix: str = VEHICLE_PREFIX,
+    def __init__(self, session: SumoSession, tracks: Tracks, *, prefix: str | None = None,
                  exclude: Iterable[int] = ()) -> None:
         self.session = session
         self.tracks = tracks
-        self.prefix = prefix
+        pedestrians = tracks.kind == "pedestrian"
+        self.prefix = prefix if prefix is not None else (PEDESTRIAN_PREFIX if pedestrians else VEHICLE_PREFIX)
+        self.type_id = VRU_TYPE if pedestrians else "DEFAULT_VEHTYPE"
+        if pedestrians and VRU_TYPE not in session.api.vehicletype.getIDList():
+            session.api.vehicletype.copy("DEFAULT_BIKETYPE", VRU_TYPE)
         self.excluded: set[int] = {int(t) for t in exclude}
         self._present: dict[int, str] = {}
         # Everything SUMO needs per row, computed once for the whole file.
@@ -98,7 +108,7 @@ class ReplayTraffic:
                 if alive is None:
                     alive = set(sim.vehicle_ids()) | set(sim.pending_ids())
                 if vid not in alive:
-                    sim.add_vehicle(vid, _PLACEHOLDER_ROUTE, depart_speed=float(self._speed[r]),
+                    sim.add_vehicle(vid, _PLACEHOLDER_ROUTE, type_id=self.type_id, depart_speed=float(self._speed[r]),
                                     length=float(self.tracks.length[r]), width=float(self.tracks.width[r]))
                 self._present[tid] = vid
             sim.move_to_xy(vid, self._xf[r], self._yf[r], self._angle[r], speed=self._speed[r])
@@ -175,24 +185,34 @@ def check_frames(tracks: Tracks, frames: tuple[int, int] | None) -> tuple[int, i
     return a, b
 
 
-def run_replay(net_file: str, tracks: Tracks, frames: tuple[int, int] | None = None, seed: int = 0) -> RunReport:
-    """Replay ``tracks`` on ``net_file`` over ``frames`` (inclusive; default all) and measure fidelity and speed."""
+def run_replay(net_file: str, tracks: Tracks, frames: tuple[int, int] | None = None, seed: int = 0,
+               pedestrians: Tracks | None = None) -> RunReport:
+    """Replay ``tracks`` on ``net_file`` over ``frames`` (inclusive; default all) and measure fidelity and speed.
+
+    :param pedestrians: the recording's pedestrian/bicycle file, replayed alongside when given; its agents
+        count in ``vehicles``, the position errors and the missing frames.
+    """
     a, b = check_frames(tracks, frames)
     errors: list[np.ndarray] = []
     missing = off_road = 0
     pairs: set[frozenset[str]] = set()
-    seen: set[int] = set()
+    seen: set[str] = set()
     with SumoSession(net_file, seed=seed, begin=(a - 1) * 0.1) as sim:
-        traffic = ReplayTraffic(sim, tracks)
+        groups = [ReplayTraffic(sim, tracks)]
+        if pedestrians is not None:
+            groups.append(ReplayTraffic(sim, pedestrians))
         t0 = time.perf_counter()
         for frame in range(a, b + 1):
-            traffic.apply(frame)
+            for traffic in groups:
+                traffic.apply(frame)
             sim.step()
-            err, miss = traffic.position_errors(frame)
-            errors.append(err)
-            missing += miss
-            off_road += sum(1 for lane in sim.lane_ids(traffic.present.values()) if not lane)
-            seen.update(traffic.present)
+            for traffic in groups:
+                err, miss = traffic.position_errors(frame)
+                errors.append(err)
+                missing += miss
+                present = traffic.present.values()
+                off_road += sum(1 for lane in sim.lane_ids(present) if not lane)
+                seen.update(present)
             pairs.update(frozenset((c.collider, c.victim)) for c in sim.collisions())
         elapsed = time.perf_counter() - t0
     steps = b - a + 1

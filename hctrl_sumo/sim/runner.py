@@ -35,7 +35,8 @@ def run_recording(
 
     :param scenario: a bundled scenario, a spec path, or a scenario of ``dataset_dir`` (official layout).
     :param track_file: the track-file number (``3``, ``"003"``) or name (``vehicle_tracks_003.csv``).
-    :param agents: ``"replay"`` (moveToXY every step, default) or ``"reactive"`` (SUMO drives the demand).
+    :param agents: ``"replay"`` (moveToXY every step, default; a ``pedestrian_tracks_NNN.csv`` beside the
+        track file is replayed too) or ``"reactive"`` (SUMO drives the vehicle demand).
     :param frames: inclusive frame window (default the whole recording).
     :param seed: SUMO's seed (default 0).
     :raises ScenarioError, TrackFileError, MapError, SimulationError: bad input, one line each.
@@ -43,8 +44,10 @@ def run_recording(
     if agents not in AGENTS:
         raise SimulationError(f"unknown agents '{agents}' (expected {' or '.join(AGENTS)})")
     sc = load_scenario(scenario, dataset_dir)
-    tracks = load_tracks(sc.track_file(track_file))
+    path = sc.track_file(track_file)
+    tracks = load_tracks(path)
+    ped_file = sc.pedestrian_file(int(path.stem.rsplit("_", 1)[1]))
     net = network_for(sc.map_path)
     if agents == "replay":
-        return run_replay(str(net.net), tracks, frames, seed)
+        return run_replay(str(net.net), tracks, frames, seed, None if ped_file is None else load_tracks(ped_file))
     return run_reactive(net.net, tracks, frames, seed)

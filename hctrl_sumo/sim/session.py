@@ -259,7 +259,7 @@ class SumoSession:
         edge: str = "",
         lane: int = -1,
         keep_route: int = 2,
-        match_threshold: float = 10.0,
+        match_threshold: float = 5.0,
     ) -> None:
         """Place a vehicle at its front-bumper point (x, y) with SUMO angle ``angle_deg``, from the next step on.
 
