@@ -38,13 +38,20 @@ def read_toml(path: str | Path, error: type[Exception] = SpecError) -> dict[str,
         raise error(f"{p}: not valid TOML ({exc})") from None
     except UnicodeDecodeError:
         raise error(f"{p}: not valid TOML (not UTF-8 text)") from None
+    except ValueError as exc:  # tomllib parses integers with int(), which refuses more than 4300 digits
+        raise error(f"{p}: not valid TOML ({exc})") from None
+    except RecursionError:  # tomllib recurses once per level of nested arrays and inline tables
+        raise error(f"{p}: not valid TOML (arrays or inline tables nested too deeply)") from None
 
 
 def _check_scalar(value: Any, tp: Any, where: str, error: type[Exception]) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise error(f"{where}: expected a number, got {value!r}")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            raise error(f"{where}: expected a finite number, got an integer too large for a float") from None
         if not math.isfinite(value):
             raise error(f"{where}: expected a finite number, got {value!r}")
         return value
@@ -109,7 +116,7 @@ def from_dict(cls: type[T], data: dict[str, Any], where: str, error: type[Except
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise error(f"{where}: unknown key '{unknown[0]}' (expected one of: {', '.join(fields)})")
+        raise error(f"{where}: unknown key {unknown[0]!r} (expected one of: {', '.join(fields)})")
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         key = f"{where}.{name}" if where else name
@@ -136,7 +143,7 @@ def load_spec(cls: type[T], path: str | Path, table: str | None = None, error: t
             raise error(f"{path}: missing table [{table}]")
         extra = sorted(set(data) - {table})
         if extra:
-            raise error(f"{path}: unknown key '{extra[0]}' (expected only [{table}])")
+            raise error(f"{path}: unknown key {extra[0]!r} (expected only [{table}])")
         data = data[table]
         where = f"{path}: {table}"
     return from_dict(cls, data, where, error)
