@@ -118,6 +118,48 @@ def _cmd_scenarios_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_plot_episode(args: argparse.Namespace) -> int:
+    from hctrl_sumo.eval.figures import plot_episode
+
+    path = plot_episode(args.scenario, args.policy, args.seed, args.out, dataset_dir=args.dataset_dir,
+                        agents=args.agents, duration=args.duration)
+    sys.stdout.write(f"{path}\n")
+    return 0
+
+
+def _cmd_plot_speed(args: argparse.Namespace) -> int:
+    from hctrl_sumo.eval.figures import plot_speed
+
+    path = plot_speed(args.scenario, args.policies, args.seed, args.out, dataset_dir=args.dataset_dir,
+                      agents=args.agents, duration=args.duration)
+    sys.stdout.write(f"{path}\n")
+    return 0
+
+
+def _cmd_plot_training(args: argparse.Namespace) -> int:
+    from hctrl_sumo.eval.figures import plot_training
+
+    sys.stdout.write(f"{plot_training(args.run_dir, args.out)}\n")
+    return 0
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from hctrl_sumo.eval.video import render_episode
+
+    path, trace = render_episode(args.scenario, args.policy, args.seed, args.out, dataset_dir=args.dataset_dir,
+                                 agents=args.agents, duration=args.duration, fps=args.fps)
+    sys.stdout.write(f"{path}: {len(trace.frames)} frames, {trace.steps} steps, {trace.outcome}\n")
+    return 0
+
+
+def _episode_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
+    p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
+    p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
+    p.add_argument("--seed", type=int, default=0, help="the episode's reset seed, test split (default 0)")
+    p.add_argument("--duration", type=float, help="episode time limit in s (default the environment's)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="hctrl", description="Safe hierarchical behaviour planning in recorded traffic, on SUMO.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -178,6 +220,28 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", help="output folder (default the scenario's recordings folder)")
     q.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     q.set_defaults(func=_cmd_scenarios_record)
+    p = sub.add_parser("plot", help="figures of an episode, of several policies' speeds, of a training run")
+    psub = p.add_subparsers(dest="plot_command", required=True, parser_class=_Parser)
+    q = psub.add_parser("episode", help="map, traffic and the ego's path coloured by the chosen controller")
+    _episode_args(q)
+    q.add_argument("--policy", required=True, help="hctrl:MODEL.zip, cilqr:K, random or sumo")
+    q.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
+    q.set_defaults(func=_cmd_plot_episode)
+    q = psub.add_parser("speed", help="speed along the route and progress over time, one curve per policy")
+    _episode_args(q)
+    q.add_argument("--policies", required=True, help="comma-separated: hctrl:MODEL.zip, cilqr:K, random, sumo")
+    q.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
+    q.set_defaults(func=_cmd_plot_speed)
+    q = psub.add_parser("training", help="evaluation return, completion and collision rate against training steps")
+    q.add_argument("run_dir", metavar="DIR", help="training run folder (with evaluations.csv)")
+    q.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
+    q.set_defaults(func=_cmd_plot_training)
+    p = sub.add_parser("render", help="a video of an episode with the chosen controller and speed on each frame")
+    _episode_args(p)
+    p.add_argument("--policy", required=True, help="hctrl:MODEL.zip, cilqr:K, random or sumo")
+    p.add_argument("--fps", type=float, default=2.0, help="frames (coordinator steps) per second (default 2)")
+    p.add_argument("--out", required=True, help="video file (.gif or .mp4)")
+    p.set_defaults(func=_cmd_render)
     return parser
 
 
