@@ -46,7 +46,8 @@ def make_controller(spec: BankSpec, v_ref: float) -> Controller:
     if spec.planner == "ipopt":
         from hctrl_sumo.planning.mpc_ipopt import IpoptController  # casadi is only imported when asked for
 
-        return IpoptController(v_ref, spec.vehicle, spec.weights, spec.safety, spec.solver, spec.dt, spec.horizon)
+        return IpoptController(v_ref, spec.vehicle, spec.weights, spec.barrier, spec.safety, spec.solver, spec.dt,
+                               spec.horizon)
     return CilqrController(v_ref, spec.vehicle, spec.weights, spec.barrier, spec.safety, spec.solver, spec.dt,
                            spec.horizon)
 

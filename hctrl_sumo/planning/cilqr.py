@@ -14,12 +14,23 @@ import numpy as np
 
 from hctrl_sumo.planning import ilqr_kernels as kern
 from hctrl_sumo.planning.params import BarrierParams, CostWeights, SafetyParams, SolverParams
-from hctrl_sumo.planning.problem import Problem, build_problem, constraint_values
+from hctrl_sumo.planning.problem import (P_Q1_ACC, P_Q1_OBS, P_Q1_ROAD, P_Q1_SPEED, P_Q1_STEER, Problem,
+                                         build_problem, constraint_values, make_params)
 from hctrl_sumo.planning.scene import ControlOutput, ObservationError, Scene
 from hctrl_sumo.vehicle.bicycle import VehicleParams
 
 # a first-step constraint value above this counts as broken (metres for road edges, 1 for ellipses)
 FIRST_STEP_TOLERANCE = 1e-6
+# soft-constraint escalation (see CilqrController.solve)
+ESCALATIONS = 3
+BARRIER_ESCALATION = 10.0
+BARRIER_DECAY = 0.8
+MAX_SCALE = 1e4
+_BARRIER_SCALE = np.array([P_Q1_ACC, P_Q1_STEER, P_Q1_SPEED, P_Q1_OBS, P_Q1_ROAD])  # by ilqr_kernels.KIND_*
+# cold-start guess: pure-pursuit look-ahead [s of travel], its minimum [m], speed controller gain [1/s]
+PURSUIT_LOOKAHEAD_TIME = 1.0
+PURSUIT_LOOKAHEAD_MIN = 4.0
+PURSUIT_SPEED_GAIN = 0.5
 
 
 def shift_controls(controls: np.ndarray, horizon: int) -> np.ndarray:
@@ -77,33 +88,86 @@ class CilqrController:
         self.dt = float(dt)
         self.horizon = int(horizon)
         self.name = name or f"cilqr:{self.v_ref:g}"
+        self._prm = make_params(vehicle, weights, barrier, safety, self.dt, self.v_ref)
         self._controls: np.ndarray | None = None
         self._u_prev = np.zeros(2)
+        self._scale = np.ones(len(_BARRIER_SCALE))
 
     def reset(self) -> None:
-        """Forget the previous plan and control."""
+        """Forget the previous plan, control and barrier escalation."""
         self._controls = None
         self._u_prev = np.zeros(2)
+        self._scale = np.ones(len(_BARRIER_SCALE))
 
     def problem(self, scene: Scene, u_prev: np.ndarray | None = None) -> Problem:
         """The local problem this controller solves for ``scene``."""
         prev = self._u_prev if u_prev is None else np.asarray(u_prev, dtype=np.float64)
         return build_problem(scene, self.v_ref, prev, self.vehicle, self.weights, self.barrier, self.safety,
-                             self.solver, self.dt, self.horizon)
+                             self.solver, self.dt, self.horizon, self._prm)
+
+    def initial_guess(self, problem: Problem, warm: np.ndarray | None) -> np.ndarray:
+        """The controls to start from: among ``warm`` (H, 2) and three path-following guesses (pure pursuit with
+        a speed controller towards v_ref, a gentle stop, and a stop at full braking), the cheapest (barriers
+        included) of those that break no constraint, else the cheapest; so a warm start stuck on the wrong side
+        of an obstacle can be left."""
+        return self._initial_guess(problem, warm)[0]
+
+    def _initial_guess(self, problem: Problem, warm: np.ndarray | None) -> tuple[np.ndarray, bool]:
+        z0 = np.concatenate([problem.x0, problem.u_prev])
+        has_warm = warm is not None
+        w = np.ascontiguousarray(warm, dtype=np.float64) if has_warm else np.zeros((self.horizon, 2))
+        return kern.best_guess(z0, w, has_warm, problem.prm, problem.path, problem.obs_xy, problem.obs_cs,
+                               problem.obs_ab, problem.left, problem.right, PURSUIT_LOOKAHEAD_TIME,
+                               PURSUIT_LOOKAHEAD_MIN, PURSUIT_SPEED_GAIN)
 
     def solve(self, problem: Problem, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, int, int]:
         """Run CILQR on ``problem`` from ``controls`` (H, 2).
+
+        Exponential barriers are soft: when the converged plan still breaks a constraint somewhere along the
+        horizon, the scale ``q1`` of the broken kinds is multiplied by ``BARRIER_ESCALATION`` and the solve goes
+        on from that plan, at most ``ESCALATIONS`` times. The controller keeps the escalated scales for its next
+        replans and lets them decay back by ``BARRIER_DECAY`` per replan that needed none. If the plan still
+        breaks a constraint while the start did not, the start is returned instead (a feasible plan is preferred
+        to a cheaper infeasible one).
 
         :returns: states (H+1, 4), controls (H, 2), objective (no barriers), iterations, status code
             (``ilqr_kernels.STATUS_*``).
         """
         z0 = np.concatenate([problem.x0, problem.u_prev])
         sp = self.solver
-        Z, U, jt, _, it, status = kern.solve(z0, np.ascontiguousarray(controls, dtype=np.float64), problem.prm,
-                                             problem.path, problem.obs_xy, problem.obs_cs, problem.obs_ab,
-                                             problem.left, problem.right, sp.max_iterations, sp.tolerance,
-                                             sp.mu_init, sp.mu_min, sp.mu_max, sp.mu_factor, sp.line_search_steps)
-        return Z[:, :4], U, float(jt), int(it), int(status)
+        prm = problem.prm.copy()
+        prm[_BARRIER_SCALE] *= self._scale
+        start = np.ascontiguousarray(controls, dtype=np.float64)
+        U = start
+        total = 0
+        escalated = False
+        worst = np.zeros(len(_BARRIER_SCALE))
+        for round_ in range(ESCALATIONS + 1):
+            Z, U, jt, _, it, status = kern.solve(z0, U, prm, problem.path, problem.obs_xy, problem.obs_cs,
+                                                 problem.obs_ab, problem.left, problem.right, sp.max_iterations,
+                                                 sp.tolerance, sp.mu_init, sp.mu_min, sp.mu_max, sp.mu_factor,
+                                                 sp.line_search_steps)
+            total += it
+            if status == kern.STATUS_NONFINITE:
+                break
+            worst = kern.max_constraints(Z, U, prm, problem.obs_xy, problem.obs_cs, problem.obs_ab, problem.left,
+                                         problem.right, problem.path)
+            if not np.any(worst > 0) or round_ == ESCALATIONS:
+                break
+            escalated = True
+            prm[_BARRIER_SCALE[worst > 0]] *= BARRIER_ESCALATION
+            self._scale[worst > 0] = np.minimum(self._scale[worst > 0] * BARRIER_ESCALATION, MAX_SCALE)
+        if not escalated:
+            self._scale = np.maximum(self._scale * BARRIER_DECAY, 1.0)
+        if status != kern.STATUS_NONFINITE and np.any(worst > 0):
+            Zs = np.empty_like(Z)
+            kern.rollout(z0, start, prm, Zs)
+            if not np.any(kern.max_constraints(Zs, start, prm, problem.obs_xy, problem.obs_cs, problem.obs_ab,
+                                               problem.left, problem.right, problem.path) > 0):
+                Z, U = Zs, start
+                jt = kern.total_cost(Z, U, prm, problem.path, problem.obs_xy, problem.obs_cs, problem.obs_ab,
+                                     problem.left, problem.right)[0]
+        return Z[:, :4], U, float(jt), int(total), int(status)
 
     def act(self, scene: Scene, warm_start: np.ndarray | None = None,
             u_prev: np.ndarray | None = None) -> ControlOutput:
@@ -122,9 +186,9 @@ class CilqrController:
                 raise ObservationError(f"u_prev: expected 2 finite values, got {u_prev!r}")
         problem = self.problem(scene, u_prev)
         init = check_warm_start(warm_start, self.horizon)
-        if init is None:
-            init = (np.zeros((self.horizon, 2)) if self._controls is None
-                    else shift_controls(self._controls, self.horizon))
+        if init is None and self._controls is not None:
+            init = shift_controls(self._controls, self.horizon)
+        init = self.initial_guess(problem, init)
         states, controls, cost, iterations, status = self.solve(problem, init)
         finite = np.all(np.isfinite(states)) and np.all(np.isfinite(controls)) and np.isfinite(cost)
         if status == kern.STATUS_NONFINITE or not finite:

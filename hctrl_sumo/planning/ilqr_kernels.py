@@ -16,7 +16,7 @@ import numpy as np
 
 from hctrl_sumo.planning.problem import (P_ACCEL_MAX, P_BRAKE_MAX, P_DT, P_LR, P_OFFSET, P_Q1_ACC, P_Q1_OBS,
                                          P_Q1_ROAD, P_Q1_SPEED, P_Q1_STEER, P_Q2_ACC, P_Q2_OBS, P_Q2_ROAD,
-                                         P_Q2_SPEED, P_Q2_STEER, P_RADIUS, P_ROAD_MARGIN, P_SPEED_MAX,
+                                         P_Q2_SPEED, P_Q2_STEER, P_HALF_WIDTH, P_ROAD_MARGIN, P_SPEED_MAX,
                                          P_STEER_MAX, P_VREF, P_W_ACCEL, P_W_ACCEL_RATE, P_W_LAT, P_W_SPEED,
                                          P_W_STEER, P_W_STEER_RATE, P_WHEELBASE)
 from hctrl_sumo.vehicle.bicycle import advance, advance_jac
@@ -32,39 +32,87 @@ STATUS_STALLED = 2
 STATUS_NONFINITE = 3
 
 
-@numba.njit(cache=True)
-def nearest_on_polyline(px: float, py: float, poly: np.ndarray) -> tuple[float, float, float, bool, int]:
-    """Nearest point (qx, qy) on a polyline whose end segments are extended, its squared distance, whether it
-    lies on a vertex (the projection was clamped), and the segment index."""
+@numba.njit(cache=True, inline="always")
+def _segment(px: float, py: float, poly: np.ndarray, i: int) -> tuple[float, float, float, bool]:
     n = poly.shape[0] - 1
+    ax = poly[i, 0]
+    ay = poly[i, 1]
+    dx = poly[i + 1, 0] - ax
+    dy = poly[i + 1, 1] - ay
+    t = ((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy)
+    vert = False
+    if t < 0.0 and i > 0:
+        t = 0.0
+        vert = True
+    elif t > 1.0 and i < n - 1:
+        t = 1.0
+        vert = True
+    qx = ax + t * dx
+    qy = ay + t * dy
+    return qx, qy, (px - qx) * (px - qx) + (py - qy) * (py - qy), vert
+
+
+@numba.njit(cache=True)
+def nearest_on_polyline(px: float, py: float, poly: np.ndarray, hint: int) -> tuple[float, float, float, bool, int]:
+    """Nearest point (qx, qy) on a polyline whose end segments are extended, its squared distance, whether it
+    lies on a vertex (the projection was clamped), and the segment index.
+
+    The search walks from segment ``hint`` to neighbours while they come closer: the windows it is used on are
+    short and smooth, so the distance along them has one minimum and the walk finds the global nearest point.
+    """
+    n = poly.shape[0] - 1
+    i = min(max(hint, 0), n - 1)
+    qx, qy, d2, vert = _segment(px, py, poly, i)
+    moved = False
+    while i < n - 1:
+        ax, ay, a2, av = _segment(px, py, poly, i + 1)
+        if a2 >= d2:
+            break
+        i += 1
+        qx, qy, d2, vert = ax, ay, a2, av
+        moved = True
+    if not moved:
+        while i > 0:
+            ax, ay, a2, av = _segment(px, py, poly, i - 1)
+            if a2 >= d2:
+                break
+            i -= 1
+            qx, qy, d2, vert = ax, ay, a2, av
+    return qx, qy, d2, vert, i
+
+
+@numba.njit(cache=True)
+def nearest_segment(px: float, py: float, poly: np.ndarray) -> int:
+    """Index of the polyline segment nearest to (px, py), by a full search."""
     best = 1e300
-    bqx = 0.0
-    bqy = 0.0
-    bvert = False
     bi = 0
-    for i in range(n):
-        ax = poly[i, 0]
-        ay = poly[i, 1]
-        dx = poly[i + 1, 0] - ax
-        dy = poly[i + 1, 1] - ay
-        t = ((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy)
-        vert = False
-        if t < 0.0 and i > 0:
-            t = 0.0
-            vert = True
-        elif t > 1.0 and i < n - 1:
-            t = 1.0
-            vert = True
-        qx = ax + t * dx
-        qy = ay + t * dy
-        d2 = (px - qx) * (px - qx) + (py - qy) * (py - qy)
+    for i in range(poly.shape[0] - 1):
+        d2 = _segment(px, py, poly, i)[2]
         if d2 < best:
             best = d2
-            bqx = qx
-            bqy = qy
-            bvert = vert
             bi = i
-    return bqx, bqy, best, bvert, bi
+    return bi
+
+
+@numba.njit(cache=True)
+def start_hints(z0: np.ndarray, prm: np.ndarray, path: np.ndarray, left: np.ndarray, right: np.ndarray,
+                hints: np.ndarray) -> None:
+    """Search hints for a trajectory from z0: nearest path segment, then each (edge, circle) pair's segment."""
+    hints[0] = nearest_segment(z0[0], z0[1], path)
+    c = math.cos(z0[3])
+    s = math.sin(z0[3])
+    off = prm[P_OFFSET]
+    for ci in range(2):
+        side = 1.0 if ci == 0 else -1.0
+        for b in range(2):
+            poly = left if b == 0 else right
+            if poly.shape[0] >= 2:
+                hints[1 + 2 * b + ci] = nearest_segment(z0[0] + side * off * c, z0[1] + side * off * s, poly)
+
+
+@numba.njit(cache=True, inline="always")
+def _exp_barrier(q1: float, exponent: float) -> float:
+    return q1 * math.exp(exponent) if exponent > -BARRIER_CUTOFF else 0.0
 
 
 @numba.njit(cache=True, inline="always")
@@ -83,15 +131,17 @@ def _add_barrier(q1: float, q2: float, g: float, gz: np.ndarray, derive: bool, l
 @numba.njit(cache=True)
 def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs_xy: np.ndarray, obs_cs: np.ndarray,
                obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray, derive: bool, lx: np.ndarray,
-               lxx: np.ndarray, gz: np.ndarray) -> tuple[float, float]:
-    """(objective, barrier) cost of state ``z`` at step ``k``; with ``derive`` adds gradient/Hessian to lx, lxx."""
+               lxx: np.ndarray, gz: np.ndarray, hints: np.ndarray) -> tuple[float, float]:
+    """(objective, barrier) cost of state ``z`` at step ``k``; with ``derive`` adds gradient/Hessian to lx, lxx.
+    ``hints`` (5,) are the polyline search hints (see :func:`start_hints`), updated for the next step."""
     px = z[0]
     py = z[1]
     v = z[2]
     psi = z[3]
     # reference path
     w = prm[P_W_LAT]
-    qx, qy, d2, vert, si = nearest_on_polyline(px, py, path)
+    qx, qy, d2, vert, si = nearest_on_polyline(px, py, path, hints[0])
+    hints[0] = si
     true_cost = w * d2
     if derive:
         lx[0] += 2.0 * w * (px - qx)
@@ -130,8 +180,9 @@ def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs_xy:
     q2o = prm[P_Q2_OBS]
     q1r = prm[P_Q1_ROAD]
     q2r = prm[P_Q2_ROAD]
-    need = prm[P_RADIUS] + prm[P_ROAD_MARGIN]
-    for side in (1.0, -1.0):
+    need = prm[P_HALF_WIDTH] + prm[P_ROAD_MARGIN]
+    for ci in range(2):
+        side = 1.0 if ci == 0 else -1.0
         cx = px + side * off * c
         cy = py + side * off * s
         dcx = -side * off * s  # d(circle centre)/d(heading)
@@ -159,7 +210,8 @@ def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs_xy:
             if poly.shape[0] < 2:
                 continue
             road_side = -1.0 if b == 0 else 1.0
-            bqx, bqy, bd2, _, bi = nearest_on_polyline(cx, cy, poly)
+            bqx, bqy, bd2, _, bi = nearest_on_polyline(cx, cy, poly, hints[1 + 2 * b + ci])
+            hints[1 + 2 * b + ci] = bi
             ex = poly[bi + 1, 0] - poly[bi, 0]
             ey = poly[bi + 1, 1] - poly[bi, 1]
             cross = ex * (cy - poly[bi, 1]) - ey * (cx - poly[bi, 0])
@@ -203,10 +255,10 @@ def control_cost(z: np.ndarray, u: np.ndarray, prm: np.ndarray, derive: bool, lx
     q2a = prm[P_Q2_ACC]
     q1d = prm[P_Q1_STEER]
     q2d = prm[P_Q2_STEER]
-    ba_hi = q1a * math.exp(q2a * (a - prm[P_ACCEL_MAX]))
-    ba_lo = q1a * math.exp(q2a * (-prm[P_BRAKE_MAX] - a))
-    bd_hi = q1d * math.exp(q2d * (d - prm[P_STEER_MAX]))
-    bd_lo = q1d * math.exp(q2d * (-prm[P_STEER_MAX] - d))
+    ba_hi = _exp_barrier(q1a, q2a * (a - prm[P_ACCEL_MAX]))
+    ba_lo = _exp_barrier(q1a, q2a * (-prm[P_BRAKE_MAX] - a))
+    bd_hi = _exp_barrier(q1d, q2d * (d - prm[P_STEER_MAX]))
+    bd_lo = _exp_barrier(q1d, q2d * (-prm[P_STEER_MAX] - d))
     if derive:
         lu[0] += 2.0 * wa * a + 2.0 * wja * ja + q2a * (ba_hi - ba_lo)
         lu[1] += 2.0 * wd * d + 2.0 * wjd * jd + q2d * (bd_hi - bd_lo)
@@ -240,6 +292,8 @@ def total_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndarray, 
                obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray) -> tuple[float, float]:
     """(objective, barrier) cost of a trajectory Z (H+1, 6), U (H, 2)."""
     H = U.shape[0]
+    hints = np.zeros(5, dtype=np.int64)
+    start_hints(Z[0], prm, path, left, right, hints)
     dummy6 = np.zeros(NX)
     dummy66 = np.zeros((NX, NX))
     dummy2 = np.zeros(NU)
@@ -250,7 +304,7 @@ def total_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndarray, 
     for k in range(H + 1):
         if k > 0:
             t, b = state_cost(Z[k], k, prm, path, obs_xy, obs_cs, obs_ab, left, right, False, dummy6, dummy66,
-                              dummy6)
+                              dummy6, hints)
             jt += t
             jb += b
         if k < H:
@@ -267,6 +321,120 @@ def rollout(z0: np.ndarray, U: np.ndarray, prm: np.ndarray, Z: np.ndarray) -> No
     for k in range(U.shape[0]):
         _clip_control(U[k], prm)
         _dyn(Z[k], U[k], prm, Z[k + 1])
+
+
+KIND_ACCEL, KIND_STEER, KIND_SPEED, KIND_OBSTACLE, KIND_ROAD = 0, 1, 2, 3, 4
+
+
+@numba.njit(cache=True)
+def max_constraints(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, obs_xy: np.ndarray, obs_cs: np.ndarray,
+                    obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Largest value of each kind of constraint ``g <= 0`` along a trajectory (the ``KIND_*`` order); the same
+    geometry as the barriers, so a value above 0 is a broken constraint."""
+    out = np.full(5, -1e300)
+    H = U.shape[0]
+    hints = np.zeros(5, dtype=np.int64)
+    start_hints(Z[0], prm, path, left, right, hints)
+    for k in range(H):
+        out[KIND_ACCEL] = max(out[KIND_ACCEL], U[k, 0] - prm[P_ACCEL_MAX], -prm[P_BRAKE_MAX] - U[k, 0])
+        out[KIND_STEER] = max(out[KIND_STEER], abs(U[k, 1]) - prm[P_STEER_MAX])
+    off = prm[P_OFFSET]
+    need = prm[P_HALF_WIDTH] + prm[P_ROAD_MARGIN]
+    for k in range(1, H + 1):
+        z = Z[k]
+        out[KIND_SPEED] = max(out[KIND_SPEED], z[2] - prm[P_SPEED_MAX], -z[2])
+        c = math.cos(z[3])
+        s = math.sin(z[3])
+        for ci in range(2):
+            side = 1.0 if ci == 0 else -1.0
+            cx = z[0] + side * off * c
+            cy = z[1] + side * off * s
+            for j in range(obs_ab.shape[0]):
+                rx = cx - obs_xy[j, k, 0]
+                ry = cy - obs_xy[j, k, 1]
+                lon = rx * obs_cs[j, k, 0] + ry * obs_cs[j, k, 1]
+                lat = -rx * obs_cs[j, k, 1] + ry * obs_cs[j, k, 0]
+                g = 1.0 - (lon / obs_ab[j, 0]) ** 2 - (lat / obs_ab[j, 1]) ** 2
+                out[KIND_OBSTACLE] = max(out[KIND_OBSTACLE], g)
+            for b in range(2):
+                poly = left if b == 0 else right
+                if poly.shape[0] < 2:
+                    continue
+                road_side = -1.0 if b == 0 else 1.0
+                _, _, bd2, _, bi = nearest_on_polyline(cx, cy, poly, hints[1 + 2 * b + ci])
+                hints[1 + 2 * b + ci] = bi
+                ex = poly[bi + 1, 0] - poly[bi, 0]
+                ey = poly[bi + 1, 1] - poly[bi, 1]
+                cross = ex * (cy - poly[bi, 1]) - ey * (cx - poly[bi, 0])
+                sgn = 1.0 if road_side * cross >= 0.0 else -1.0
+                out[KIND_ROAD] = max(out[KIND_ROAD], need - sgn * math.sqrt(bd2))
+    return out
+
+
+@numba.njit(cache=True)
+def pursuit_guess(z0: np.ndarray, prm: np.ndarray, path: np.ndarray, H: int, lookahead_time: float,
+                  lookahead_min: float, v_target: float, speed_gain: float) -> np.ndarray:
+    """A cold-start guess (H, 2): pure pursuit of the path (look-ahead ``max(lookahead_min, lookahead_time*v)`` m
+    from the rear axle) and a proportional speed controller towards ``v_target`` (gain ``speed_gain`` 1/s)."""
+    U = np.zeros((H, 2))
+    z = z0.copy()
+    nxt = np.empty(NX)
+    L = prm[P_WHEELBASE]
+    lr = prm[P_LR]
+    hint = nearest_segment(z[0], z[1], path)
+    n = path.shape[0] - 1
+    for k in range(H):
+        rx = z[0] - lr * math.cos(z[3])
+        ry = z[1] - lr * math.sin(z[3])
+        _, _, _, _, hint = nearest_on_polyline(z[0], z[1], path, hint)
+        ld = max(lookahead_min, lookahead_time * z[2])
+        # walk along the window from the nearest segment to the first vertex beyond the look-ahead circle
+        j = hint + 1
+        while j < n and (path[j, 0] - rx) ** 2 + (path[j, 1] - ry) ** 2 < ld * ld:
+            j += 1
+        tx = path[j, 0] - rx
+        ty = path[j, 1] - ry
+        alpha = math.atan2(ty, tx) - z[3]
+        dist = math.sqrt(tx * tx + ty * ty)
+        U[k, 1] = math.atan2(2.0 * L * math.sin(alpha), max(dist, 1e-3))
+        U[k, 0] = speed_gain * (v_target - z[2])
+        _clip_control(U[k], prm)
+        _dyn(z, U[k], prm, nxt)
+        z[:] = nxt
+    return U
+
+
+@numba.njit(cache=True)
+def best_guess(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray, path: np.ndarray,
+               obs_xy: np.ndarray, obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray,
+               lookahead_time: float, lookahead_min: float, speed_gain: float) -> tuple[np.ndarray, bool]:
+    """The best start among ``warm`` (when ``has_warm``) and pursuit guesses towards v_ref, a gentle stop and a
+    full-braking stop: the cheapest (barriers included) of those that break no constraint, else the cheapest.
+    Returns the controls (clipped to the limits) and whether they break no constraint."""
+    H = warm.shape[0]
+    Z = np.empty((H + 1, NX))
+    best = warm.copy()
+    best_cost = 1e300
+    best_feasible = False
+    for c in range(4):
+        if c == 0:
+            if not has_warm:
+                continue
+            U = warm.copy()
+        elif c == 1:
+            U = pursuit_guess(z0, prm, path, H, lookahead_time, lookahead_min, prm[P_VREF], speed_gain)
+        elif c == 2:
+            U = pursuit_guess(z0, prm, path, H, lookahead_time, lookahead_min, 0.0, speed_gain)
+        else:
+            U = pursuit_guess(z0, prm, path, H, lookahead_time, lookahead_min, 0.0, 1e3)
+        rollout(z0, U, prm, Z)
+        jt, jb = total_cost(Z, U, prm, path, obs_xy, obs_cs, obs_ab, left, right)
+        feasible = np.max(max_constraints(Z, U, prm, obs_xy, obs_cs, obs_ab, left, right, path)) <= 0.0
+        if (feasible and not best_feasible) or (feasible == best_feasible and jt + jb < best_cost):
+            best_cost = jt + jb
+            best = U
+            best_feasible = feasible
+    return best, best_feasible
 
 
 @numba.njit(cache=True)
@@ -295,6 +463,7 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
     Zn = np.empty_like(Z)
     Un = np.empty_like(U)
     gz = np.zeros(NX)
+    hints = np.zeros(5, dtype=np.int64)
     out4 = np.zeros(4)
     fx = np.zeros((4, 4))
     fu = np.zeros((4, 2))
@@ -319,9 +488,11 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
             lu[:] = 0.0
             luu[:] = 0.0
             lux[:] = 0.0
+            start_hints(z0, prm, path, left, right, hints)
             for k in range(H + 1):
                 if k > 0:
-                    state_cost(Z[k], k, prm, path, obs_xy, obs_cs, obs_ab, left, right, True, lx[k], lxx[k], gz)
+                    state_cost(Z[k], k, prm, path, obs_xy, obs_cs, obs_ab, left, right, True, lx[k], lxx[k], gz,
+                               hints)
                 if k < H:
                     control_cost(Z[k], U[k], prm, True, lx[k], lxx[k], lu[k], luu[k], lux[k])
                     advance_jac(Z[k, 0], Z[k, 1], Z[k, 2], Z[k, 3], U[k, 0], U[k, 1], prm[P_WHEELBASE],

@@ -7,7 +7,7 @@ The problem, solved by CILQR (soft exponential barriers) and by the IPOPT refere
                              + accel_rate * ((a_k - a_{k-1}) / dt)^2 + steer_rate * ((delta_k - delta_{k-1}) / dt)^2
     subject to the bicycle model, -brake_max <= a_k <= accel_max, |delta_k| <= steer_max, 0 <= v_k <= speed_max,
                for every predicted obstacle j and both ego circles c:  (dx/A_j)^2 + (dy/B_j)^2 >= 1,
-               for every road edge:  signed distance of each ego circle to it >= circle radius + road_margin,
+               for every road edge:  signed distance of each ego circle's centre to it >= width/2 + road_margin,
 
 where ``d_k`` is the distance from the ego centre to the reference polyline, ``(dx, dy)`` an ego circle's centre in
 the obstacle's frame, ``A_j = length_j/2 + r + margin + time_gap * v_j`` and ``B_j = width_j/2 + r + margin`` with
@@ -58,7 +58,8 @@ class SafetyParams:
     margin: float = field(metadata={"positive": True, "doc": "clearance added to both ellipse semi-axes [m]"})
     time_gap: float = field(metadata={"non_negative": True,
                                       "doc": "longitudinal semi-axis grows by time_gap * obstacle speed [s]"})
-    road_margin: float = field(metadata={"non_negative": True, "doc": "clearance kept from road edges [m]"})
+    road_margin: float = field(metadata={"non_negative": True,
+                                         "doc": "clearance between the ego's side and a road edge [m]"})
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from hctrl_sumo.planning.params import BarrierParams, CostWeights, SafetyParams, SolverParams
@@ -23,8 +24,8 @@ P_DT, P_WHEELBASE, P_LR, P_OFFSET, P_RADIUS = 0, 1, 2, 3, 4
 P_ACCEL_MAX, P_BRAKE_MAX, P_STEER_MAX, P_SPEED_MAX, P_VREF = 5, 6, 7, 8, 9
 P_W_LAT, P_W_SPEED, P_W_ACCEL, P_W_STEER, P_W_ACCEL_RATE, P_W_STEER_RATE = 10, 11, 12, 13, 14, 15
 P_Q1_OBS, P_Q2_OBS, P_Q1_ROAD, P_Q2_ROAD, P_Q1_ACC, P_Q2_ACC = 16, 17, 18, 19, 20, 21
-P_Q1_STEER, P_Q2_STEER, P_Q1_SPEED, P_Q2_SPEED, P_ROAD_MARGIN = 22, 23, 24, 25, 26
-N_PARAMS = 27
+P_Q1_STEER, P_Q2_STEER, P_Q1_SPEED, P_Q2_SPEED, P_ROAD_MARGIN, P_HALF_WIDTH = 22, 23, 24, 25, 26, 27
+N_PARAMS = 28
 
 
 @dataclass(frozen=True)
@@ -78,36 +79,89 @@ def make_params(vehicle: VehicleParams, weights: CostWeights, barrier: BarrierPa
                                     barrier.accel_q1, barrier.accel_q2, barrier.steer_q1, barrier.steer_q2,
                                     barrier.speed_q1, barrier.speed_q2)
     prm[P_ROAD_MARGIN] = safety.road_margin
+    prm[P_HALF_WIDTH] = vehicle.width / 2.0
     return prm
 
 
-def _resample(xy: np.ndarray, n: int) -> np.ndarray:
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
-    si = np.linspace(0.0, s[-1], n)
-    return np.column_stack([np.interp(si, s, xy[:, 0]), np.interp(si, s, xy[:, 1])])
+@numba.njit(cache=True)
+def _arc_position(xy: np.ndarray, s: np.ndarray, p: np.ndarray) -> float:
+    """Arc length of the point of polyline (xy, s) nearest to p (end segments extended)."""
+    n = xy.shape[0] - 1
+    best = 1e300
+    best_s = 0.0
+    for i in range(n):
+        dx = xy[i + 1, 0] - xy[i, 0]
+        dy = xy[i + 1, 1] - xy[i, 1]
+        t = ((p[0] - xy[i, 0]) * dx + (p[1] - xy[i, 1]) * dy) / (dx * dx + dy * dy)
+        if i > 0:
+            t = max(t, 0.0)
+        if i < n - 1:
+            t = min(t, 1.0)
+        ex = p[0] - xy[i, 0] - t * dx
+        ey = p[1] - xy[i, 1] - t * dy
+        d2 = ex * ex + ey * ey
+        if d2 < best:
+            best = d2
+            best_s = s[i] + t * (s[i + 1] - s[i])
+    return best_s
+
+
+@numba.njit(cache=True)
+def _points_at(xy: np.ndarray, s: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Points of polyline (xy, s) at arc lengths ``at`` (increasing), end segments extended."""
+    out = np.empty((at.shape[0], 2))
+    i = 0
+    n = xy.shape[0] - 1
+    for k in range(at.shape[0]):
+        while i < n - 1 and at[k] > s[i + 1]:
+            i += 1
+        while i > 0 and at[k] < s[i]:
+            i -= 1
+        t = (at[k] - s[i]) / (s[i + 1] - s[i])
+        out[k, 0] = xy[i, 0] + t * (xy[i + 1, 0] - xy[i, 0])
+        out[k, 1] = xy[i, 1] + t * (xy[i + 1, 1] - xy[i, 1])
+    return out
+
+
+@numba.njit(cache=True)
+def _bound_window(bound: np.ndarray, cx: float, cy: float, radius: float, n: int) -> np.ndarray:
+    m = bound.shape[0]
+    i0 = 0
+    best = 1e300
+    for i in range(m):
+        d2 = (bound[i, 0] - cx) ** 2 + (bound[i, 1] - cy) ** 2
+        if d2 < best:
+            best = d2
+            i0 = i
+    r2 = radius * radius
+    if best > r2:
+        return np.zeros((0, 2))
+    lo = i0
+    hi = i0
+    while lo > 0 and (bound[lo - 1, 0] - cx) ** 2 + (bound[lo - 1, 1] - cy) ** 2 <= r2:
+        lo -= 1
+    while hi < m - 1 and (bound[hi + 1, 0] - cx) ** 2 + (bound[hi + 1, 1] - cy) ** 2 <= r2:
+        hi += 1
+    lo = max(lo - 1, 0)
+    hi = min(hi + 1, m - 1)
+    s = np.zeros(hi - lo + 1)
+    for i in range(lo + 1, hi + 1):
+        s[i - lo] = s[i - lo - 1] + math.hypot(bound[i, 0] - bound[i - 1, 0], bound[i, 1] - bound[i - 1, 1])
+    if s[-1] <= 1e-9:
+        return np.zeros((0, 2))
+    piece = bound[lo:hi + 1]
+    keep = np.ones(piece.shape[0], dtype=np.bool_)
+    for i in range(1, piece.shape[0]):
+        keep[i] = s[i] - s[i - 1] > 1e-9
+    return _points_at(piece[keep], s[keep], np.linspace(0.0, s[-1], n))
 
 
 def bound_window(bound: np.ndarray | None, centre: np.ndarray, radius: float, n: int) -> np.ndarray:
-    """The contiguous part of a road edge within ``radius`` [m] of ``centre`` around its nearest vertex,
-    resampled to ``n`` points; (0, 2) when there is no edge or none of it is that close."""
+    """The contiguous part of a road edge within ``radius`` [m] of ``centre`` around its nearest vertex (plus
+    one vertex each side), resampled to ``n`` points; (0, 2) when there is no edge or none of it is that close."""
     if bound is None:
         return np.zeros((0, 2))
-    d = np.hypot(bound[:, 0] - centre[0], bound[:, 1] - centre[1])
-    i0 = int(np.argmin(d))
-    if d[i0] > radius:
-        return np.zeros((0, 2))
-    lo, hi = i0, i0
-    while lo > 0 and d[lo - 1] <= radius:
-        lo -= 1
-    while hi < len(bound) - 1 and d[hi + 1] <= radius:
-        hi += 1
-    lo, hi = max(lo - 1, 0), min(hi + 1, len(bound) - 1)
-    piece = bound[lo:hi + 1]
-    keep = np.concatenate([[True], np.hypot(*np.diff(piece, axis=0).T) > 1e-9])
-    piece = piece[keep]
-    if len(piece) < 2:
-        return np.zeros((0, 2))
-    return _resample(piece, n)
+    return _bound_window(bound, float(centre[0]), float(centre[1]), float(radius), int(n))
 
 
 def ellipse_axes(obstacles: np.ndarray, vehicle: VehicleParams, safety: SafetyParams) -> np.ndarray:
@@ -120,19 +174,23 @@ def ellipse_axes(obstacles: np.ndarray, vehicle: VehicleParams, safety: SafetyPa
 
 def build_problem(scene: Scene, v_ref: float, u_prev: np.ndarray, vehicle: VehicleParams, weights: CostWeights,
                   barrier: BarrierParams, safety: SafetyParams, solver: SolverParams, dt: float,
-                  horizon: int) -> Problem:
-    """Assemble the local problem for one replan of a controller with reference speed ``v_ref`` [m/s]."""
+                  horizon: int, prm: np.ndarray | None = None) -> Problem:
+    """Assemble the local problem for one replan of a controller with reference speed ``v_ref`` [m/s].
+
+    :param prm: the flat parameters when already made by :func:`make_params` with the same arguments.
+    """
     ego = scene.ego
-    s0, _ = scene.path.project(ego[:2])
+    s0 = _arc_position(scene.path.xy, scene.path.s, ego)
     n_path = max(2, int(round((solver.path_behind + solver.path_ahead) / solver.path_spacing)) + 1)
-    window = scene.path.point_at(np.linspace(s0 - solver.path_behind, s0 + solver.path_ahead, n_path))
+    window = _points_at(scene.path.xy, scene.path.s,
+                        np.linspace(s0 - solver.path_behind, s0 + solver.path_ahead, n_path))
     xy, heading = predict(scene, horizon, dt, solver.predictor)
     reach = solver.path_ahead + vehicle.length
     return Problem(
         x0=ego.copy(),
         u_prev=np.asarray(u_prev, dtype=np.float64).copy(),
-        prm=make_params(vehicle, weights, barrier, safety, dt, v_ref),
-        path=np.ascontiguousarray(window),
+        prm=make_params(vehicle, weights, barrier, safety, dt, v_ref) if prm is None else prm,
+        path=window,
         obs_xy=np.ascontiguousarray(xy),
         obs_cs=np.ascontiguousarray(np.stack([np.cos(heading), np.sin(heading)], axis=-1)),
         obs_ab=np.ascontiguousarray(ellipse_axes(scene.obstacles, vehicle, safety)),
@@ -213,7 +271,7 @@ def constraint_values(problem: Problem, states: np.ndarray, controls: np.ndarray
         out["obstacle"] = 1.0 - (dx / problem.obs_ab[:, 0]) ** 2 - (dy / problem.obs_ab[:, 1]) ** 2
     else:
         out["obstacle"] = np.zeros((len(x), 2, 0))
-    need = prm[P_RADIUS] + prm[P_ROAD_MARGIN]
+    need = prm[P_HALF_WIDTH] + prm[P_ROAD_MARGIN]
     road = []
     for poly, side in ((problem.left, -1.0), (problem.right, 1.0)):
         if len(poly):
