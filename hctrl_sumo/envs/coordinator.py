@@ -16,7 +16,10 @@ among the configured ones that the map offers, one of that task's routes, and th
 the map's edge with Gaussian noise on position, heading and speed. The start speed is the median speed of the
 recorded vehicles entering on that route's entry lanelet in that recording. Recorded vehicles that overlap the
 ego's start box (inflated by ``start_clearance`` metres) at any frame of the first ``start_clearance_s`` seconds
-are removed from the episode, so no episode starts in (or straight into) a collision. The controllers are not
+are removed from the episode, so no episode starts in (or straight into) a collision. A replayed vehicle cannot
+see the ego: one that closes in on it from behind in its lane would drive into it, so (``reactive_followers``,
+default on) such a follower is handed to SUMO's car-following model on its matched route from then on, as
+log-replay simulators hand followers to a car-following model. The controllers are not
 given followers (vehicles behind the ego's rear heading its way) as obstacles: avoiding the ego is theirs to do,
 and a replayed follower that does not is still a collision.
 """
@@ -62,10 +65,16 @@ SUBSTEP_KEYS = ("t", "x", "y", "v", "psi", "accel", "steer", "ttc")
 TTC_HORIZON_S = 5.0
 """Time-to-collision looks this far ahead (s); beyond it the TTC is ``inf``."""
 TTC_RESOLUTION_S = 0.1
+FOLLOWER_RANGE_M = 25.0
+"""A recorded vehicle this close behind the ego (m), in its lane and faster, is handed to SUMO's drivers."""
+FOLLOWER_LATERAL_M = 2.5
+FOLLOWER_HEADING_DEG = 60.0
 
 _NESTED = ("observation", "action", "reward", "ego_noise")
 _REWARD_KEYS = ("progress", "completion", "collision", "failure", "offroad")
-_NOISE_KEYS = ("position_std", "heading_std", "speed_std")
+_NOISE_KEYS = ("lateral_std", "longitudinal_std", "heading_std", "speed_std")
+MAX_START_LATERAL_M = 0.4
+"""The start's lateral noise is clipped to this (m), so the ego starts inside its lane."""
 
 
 @dataclass
@@ -130,8 +139,11 @@ class CoordinatorEnv(AbstractEnv):
         - ``observation``: :class:`~hctrl_sumo.envs.observation.CoordinatorObservation` or any highway-env type.
         - ``reward``: ``progress`` (for the whole route), ``completion`` bonus, penalties ``collision``,
           ``failure`` (controller failure), ``offroad``.
-        - ``ego_noise``: start perturbation std: ``position_std`` [m], ``heading_std`` [rad], ``speed_std`` [m/s].
+        - ``ego_noise``: start perturbation std: ``lateral_std`` [m] (clipped to +-0.4 m, inside the lane),
+          ``longitudinal_std`` [m] (folded forward, into the map), ``heading_std`` [rad], ``speed_std`` [m/s].
         - ``planner_obstacles``: nearest vehicles given to the controller (default 8).
+        - ``reactive_followers``: in replay mode, hand a recorded vehicle that closes in on the ego from behind
+          in its lane to SUMO's car-following model (on its matched route) instead of replaying it into the ego.
         - ``offroad_distance`` [m]: lateral distance from the route centreline that counts as leaving the road.
         - ``completion_distance`` [m]: the episode completes this close to the route's end.
         - ``start_clearance`` [m], ``start_clearance_s`` [s]: recorded vehicles that overlap the ego's start box
@@ -155,10 +167,11 @@ class CoordinatorEnv(AbstractEnv):
             "action": {"type": "ControllerBank"},
             "reward": {"progress": 10.0, "completion": 5.0, "collision": -10.0, "failure": -10.0,
                        "offroad": -10.0},
-            "ego_noise": {"position_std": 0.5, "heading_std": 0.05, "speed_std": 0.5},
+            "ego_noise": {"lateral_std": 0.2, "longitudinal_std": 1.0, "heading_std": 0.03, "speed_std": 0.5},
             "planner_obstacles": 8,
             "offroad_distance": 3.0,
             "completion_distance": 2.0,
+            "reactive_followers": True,
             "start_clearance": 1.0,
             "start_clearance_s": 3.0,
             "default_start_speed": 5.0,
@@ -327,8 +340,8 @@ class CoordinatorEnv(AbstractEnv):
 
         noise = c["ego_noise"]
         x0, y0, h0 = start_pose(route)
-        lateral = float(rng.normal(0.0, noise["position_std"]))
-        longitudinal = abs(float(rng.normal(0.0, noise["position_std"])))
+        lateral = float(np.clip(rng.normal(0.0, noise["lateral_std"]), -MAX_START_LATERAL_M, MAX_START_LATERAL_M))
+        longitudinal = abs(float(rng.normal(0.0, noise["longitudinal_std"])))
         x0 += longitudinal * math.cos(h0) - lateral * math.sin(h0)
         y0 += longitudinal * math.sin(h0) + lateral * math.cos(h0)
         h0 += float(rng.normal(0.0, noise["heading_std"]))
@@ -400,23 +413,54 @@ class CoordinatorEnv(AbstractEnv):
         session.move_to_xy(EGO_ID, float(xf), float(yf), float(psi_to_sumo_angle(h)), speed=float(v))
 
     def _read_others(self) -> None:
-        """Current poses of every other vehicle: (M, 6) x, y, v, heading, length, width (centres)."""
+        """Current poses of every other vehicle: (M, 6) x, y, v, heading, length, width (centres).
+
+        Replayed vehicles are where their recording says; SUMO-driven ones (reactive mode, released followers)
+        where SUMO has them."""
         if self.config["agents"] == "replay":
             fr = self.traffic.tracks.frame(self.frame)
-            keep = np.array([t not in self.traffic.excluded for t in fr.track_id.tolist()], dtype=bool)
-            keep = keep if keep.size else np.zeros(0, dtype=bool)
-            self.others_ids = [f"rec{t}" for t in fr.track_id[keep].tolist()]
-            self.others_state = np.column_stack([fr.x[keep], fr.y[keep], fr.speed[keep], fr.psi_rad[keep],
-                                                 fr.length[keep], fr.width[keep]]) if keep.any() else np.zeros((0, 6))
+            skip = self.traffic.excluded | set(self.traffic.released)
+            keep = np.array([t not in skip for t in fr.track_id.tolist()], dtype=bool)
+            ids = [f"{VEHICLE_PREFIX}{t}" for t in fr.track_id[keep].tolist()]
+            state = np.column_stack([fr.x[keep], fr.y[keep], fr.speed[keep], fr.psi_rad[keep],
+                                     fr.length[keep], fr.width[keep]]) if keep.any() else np.zeros((0, 6))
+            driven = list(self.traffic.released.values())
+            if driven:
+                in_sim = set(self._world.session.vehicle_ids())
+                driven_ids, driven_state = self._sumo_states([v for v in driven if v in in_sim])
+                ids, state = ids + driven_ids, np.vstack([state, driven_state])
+            self.others_ids, self.others_state = ids, state
         else:
             session = self._world.session
-            ids = [v for v in session.vehicle_ids() if v != EGO_ID]
-            tracks = self.traffic.tracks
-            sizes = np.array([self._track_size(tracks, v) for v in ids]).reshape(-1, 2)
-            pose = session.poses(ids)
-            x, y = front_to_centre(pose[:, 0], pose[:, 1], pose[:, 2], sizes[:, 0])
-            self.others_ids = ids
-            self.others_state = np.column_stack([x, y, pose[:, 3], sumo_angle_to_psi(pose[:, 2]), sizes])
+            self.others_ids, self.others_state = self._sumo_states([v for v in session.vehicle_ids() if v != EGO_ID])
+
+    def _sumo_states(self, ids: list[str]) -> tuple[list[str], np.ndarray]:
+        tracks = self.traffic.tracks
+        sizes = np.array([self._track_size(tracks, v) for v in ids]).reshape(-1, 2)
+        pose = self._world.session.poses(ids)
+        x, y = front_to_centre(pose[:, 0], pose[:, 1], pose[:, 2], sizes[:, 0])
+        return ids, np.column_stack([x, y, pose[:, 3], sumo_angle_to_psi(pose[:, 2]), sizes])
+
+    def _release_followers(self) -> None:
+        """Hand replayed vehicles closing in on the ego from behind in its lane to SUMO's car-following model."""
+        if not self.config["reactive_followers"] or not len(self.others_state):
+            return
+        x, y, v, h = self.ego_state
+        c, s = math.cos(h), math.sin(h)
+        o = self.others_state
+        dx, dy = o[:, 0] - x, o[:, 1] - y
+        lon, lat = c * dx + s * dy, -s * dx + c * dy
+        follower = (lon < -0.5 * self.ego_size[0]) & (lon > -FOLLOWER_RANGE_M) & (np.abs(lat) < FOLLOWER_LATERAL_M) \
+            & (np.cos(o[:, 3] - h) > math.cos(math.radians(FOLLOWER_HEADING_DEG))) & (o[:, 2] > v)
+        if not follower.any():
+            return
+        routes = self._matched_routes(self.recording, self.traffic.tracks)
+        for j in np.flatnonzero(follower):
+            vid = self.others_ids[j]
+            tid = int(vid[len(VEHICLE_PREFIX):])
+            route = routes.get(tid)
+            if route is not None and tid not in self.traffic.released:
+                self.traffic.release(tid, route.edges)
 
     @staticmethod
     def _track_size(tracks: Tracks, vid: str) -> tuple[float, float]:
@@ -476,6 +520,8 @@ class CoordinatorEnv(AbstractEnv):
                     self.completed = True
                 control = np.array([(self.ego_state[2] - prev_v) / dt, 0.0])
             self._read_others()
+            if c["agents"] == "replay":
+                self._release_followers()
             self.elapsed += dt
             rows.append(self._check_step(control))
             if self.crashed or self.offroad or self.completed:

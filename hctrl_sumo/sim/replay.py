@@ -63,6 +63,7 @@ class ReplayTraffic:
         if pedestrians and VRU_TYPE not in session.api.vehicletype.getIDList():
             session.api.vehicletype.copy("DEFAULT_BIKETYPE", VRU_TYPE)
         self.excluded: set[int] = {int(t) for t in exclude}
+        self.released: dict[int, str] = {}
         self._present: dict[int, str] = {}
         # Everything SUMO needs per row, computed once for the whole file.
         self._xf, self._yf = centre_to_front(tracks.x, tracks.y, tracks.psi_rad, tracks.length)
@@ -90,17 +91,42 @@ class ReplayTraffic:
         if vid is not None:
             self.session.remove_vehicle(vid, missing_ok=True)
 
+    def release(self, track_id: int, edges: tuple[str, ...] | list[str]) -> bool:
+        """Hand a replayed vehicle to SUMO's driver models from now on, on the rest of ``edges`` (its matched route).
+
+        It is no longer placed, and stays until SUMO has driven it to its route's end. Returns False (and changes
+        nothing) while the vehicle is inside a junction or off ``edges``; try again at a later step.
+        """
+        tid = int(track_id)
+        vid = self._present.get(tid)
+        if vid is None or tid in self.released:
+            return False
+        api = self.session.api
+        edge = api.vehicle.getRoadID(vid)
+        if edge.startswith(":"):  # inside a junction: its route's current edge is the one it came from
+            route, index = api.vehicle.getRoute(vid), api.vehicle.getRouteIndex(vid)
+            edge = route[index] if 0 <= index < len(route) else ""
+        if edge not in edges:
+            return False
+        try:
+            api.vehicle.setRoute(vid, list(edges[list(edges).index(edge):]))
+        except self.session._errors():
+            return False
+        self.session.release_speed(vid)
+        self.released[tid] = self._present.pop(tid)
+        return True
+
     def apply(self, frame: int) -> None:
         """Make SUMO show ``frame`` after the next step: insert, place and remove the recorded vehicles."""
         rows = self.tracks.rows_at(frame)
         tids = self.tracks.track_id[rows]
-        now = set(tids.tolist()) - self.excluded
+        now = set(tids.tolist()) - self.excluded - set(self.released)
         sim = self.session
         for tid in [t for t in self._present if t not in now]:
             sim.remove_vehicle(self._present.pop(tid), missing_ok=True)
         alive = None
         for r, tid in zip(rows.tolist(), tids.tolist()):
-            if tid in self.excluded:
+            if tid in self.excluded or tid in self.released:
                 continue
             vid = self._present.get(tid)
             if vid is None:
@@ -117,7 +143,8 @@ class ReplayTraffic:
         """Distances (m) between SUMO's centre and the recorded centre of each vehicle of ``frame``, and how many
         vehicles of the frame are absent from SUMO. Call after the step that shows ``frame``."""
         rows = self.tracks.rows_at(frame)
-        keep = np.array([t not in self.excluded for t in self.tracks.track_id[rows].tolist()], dtype=bool)
+        keep = np.array([t not in self.excluded and t not in self.released
+                         for t in self.tracks.track_id[rows].tolist()], dtype=bool)
         rows = rows[keep] if rows.size else rows
         in_sim = set(self.session.vehicle_ids())
         vids = [vehicle_id(t, self.prefix) for t in self.tracks.track_id[rows].tolist()]
