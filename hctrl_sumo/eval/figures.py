@@ -177,7 +177,9 @@ def trace_episode(env: Any, policy: Any, name: str, seed: int, render: bool = Fa
         done = bool(terminated or truncated)
         total += float(reward)
         controllers.append(-1 if drives_itself else int(info["controller"]))
-        t.append(float(u.time))
+        step_t = np.asarray(info["substeps"]["t"], dtype=float)
+        # An episode can end part-way through a step (a collision), or before its first sub-step (a failure).
+        t.append(float(step_t[-1]) if len(step_t) else t[-1])
         ego.append(np.asarray(info["ego"], dtype=float).copy())
         progress.append(float(info["progress"]))
         others.append(u.others_state.copy())
@@ -361,14 +363,15 @@ def vref_norm(v_refs: Sequence[float]) -> BoundaryNorm:
 
 
 def snapshot_steps(trace: EpisodeTrace) -> list[tuple[str, int]]:
-    """Three coordinator-step states to show: entering (the start), the slowest in between, exiting (the end)."""
+    """Three coordinator-step states to show: entering (the start), the slowest in between, and the last one
+    (``exiting`` when the task was completed, else ``end``)."""
     last = len(trace.t) - 1
     if last >= 2:
         slowest = 1 + int(np.argmin(trace.ego[1:last, 2]))
     else:
         slowest = min(1, last)
-    return [("entering", 0), ("slowest" if last >= 2 else "middle", slowest), ("exiting" if trace.end_reason is None
-                                                                              else "end", last)]
+    return [("entering", 0), ("slowest" if last >= 2 else "middle", slowest),
+            ("exiting" if trace.end_reason is None else "end", last)]
 
 
 def _other_paths(trace: EpisodeTrace) -> dict[str, np.ndarray]:
@@ -456,12 +459,13 @@ def episode_figure(trace: EpisodeTrace, map_path: str | Path, title: str | None 
     fig = Figure(figsize=(15.5, 10.5))
     grid = fig.add_gridspec(3, 2, width_ratios=[2.45, 1.0], hspace=0.28, wspace=0.08,
                             left=0.05, right=0.98, bottom=0.05, top=0.93)
-    ax = fig.add_subplot(grid[:, 0])
+    ax = fig.add_subplot(grid[:, 0], gid="overview")
     scatter = _draw_overview(ax, trace, lines)
     bar = fig.colorbar(scatter, ax=ax, fraction=0.035, pad=0.015, ticks=sorted(set(trace.v_refs)))
     bar.set_label("chosen controller's reference speed v_ref [m/s]")
+    bar.ax.set_gid("colourbar")
     for col, (label, k) in enumerate(snapshot_steps(trace)):
-        _draw_snapshot(fig.add_subplot(grid[col, 1]), trace, lines, label, k)
+        _draw_snapshot(fig.add_subplot(grid[col, 1], gid=f"snapshot_{label}"), trace, lines, label, k)
     fig.suptitle(title or f"{trace.policy}, seed {trace.seed}: {trace.task} turn, {trace.outcome} after "
                  f"{trace.t[-1]:.0f} s (return {trace.total_reward:.2f})", fontsize=13)
     return fig
