@@ -125,7 +125,8 @@ def compare(world: World, controller: CilqrController, ipopt: IpoptSolver, steps
     for k in range(steps):
         scene = world.scene()
         problem = controller.problem(scene)
-        warm = None if controller._controls is None else shift_controls(controller._controls, controller.horizon)
+        last = controller.last_controls
+        warm = None if last is None else shift_controls(last, controller.horizon)
         init = controller.initial_guess(problem, warm)
         t = time.perf_counter()
         out = controller.act(scene, warm_start=init)

@@ -93,6 +93,11 @@ class CilqrController:
         self._u_prev = np.zeros(2)
         self._scale = np.ones(len(_BARRIER_SCALE))
 
+    @property
+    def last_controls(self) -> np.ndarray | None:
+        """The controls (H, 2) of the last plan, or None (before the first plan or after a failed solve)."""
+        return self._controls
+
     def reset(self) -> None:
         """Forget the previous plan, control and barrier escalation."""
         self._controls = None

@@ -15,9 +15,10 @@ import numpy as np
 
 from hctrl_sumo.planning.cilqr import check_warm_start, first_step_failure, shift_controls
 from hctrl_sumo.planning.params import BarrierParams, CostWeights, SafetyParams, SolverParams
-from hctrl_sumo.planning.problem import (P_ACCEL_MAX, P_BRAKE_MAX, P_DT, P_LR, P_HALF_WIDTH, P_OFFSET, P_ROAD_MARGIN,
-                                         P_SPEED_MAX, P_STEER_MAX, P_W_ACCEL, P_W_ACCEL_RATE, P_W_LAT, P_W_SPEED,
-                                         P_W_STEER, P_W_STEER_RATE, P_WHEELBASE, P_VREF, Problem, build_problem, objective, simulate)
+from hctrl_sumo.planning.problem import (P_ACCEL_MAX, P_BRAKE_MAX, P_DT, P_HALF_WIDTH, P_LR, P_OFFSET,
+                                         P_ROAD_MARGIN, P_SPEED_MAX, P_STEER_MAX, P_VREF, P_W_ACCEL, P_W_ACCEL_RATE,
+                                         P_W_LAT, P_W_SPEED, P_W_STEER, P_W_STEER_RATE, P_WHEELBASE, Problem,
+                                         build_problem, objective, simulate)
 from hctrl_sumo.planning.scene import ControlOutput, ObservationError, Scene
 from hctrl_sumo.vehicle.bicycle import VehicleParams
 

@@ -22,7 +22,8 @@ def constant_velocity(obstacles: np.ndarray, horizon: int, dt: float) -> tuple[n
     return xy, np.repeat(obstacles[:, 3:4], horizon + 1, axis=1)
 
 
-def predict(scene: Scene, horizon: int, dt: float, predictor: str = "constant_velocity") -> tuple[np.ndarray, np.ndarray]:
+def predict(scene: Scene, horizon: int, dt: float,
+            predictor: str = "constant_velocity") -> tuple[np.ndarray, np.ndarray]:
     """Predicted obstacle centres (M, H+1, 2) and headings (M, H+1) by the named predictor."""
     if predictor == "constant_velocity":
         return constant_velocity(scene.obstacles, horizon, dt)
