@@ -3,24 +3,23 @@ written on each frame.
 
 There is one frame for the start and one after every coordinator step (the environment's vehicles are
 synchronised for drawing once per coordinator step), so a ``K``-step episode gives ``K + 1`` frames. GIF is
-written with Pillow, MP4 (H.264) with imageio-ffmpeg; either is written to a temporary file and renamed.
+encoded with Pillow, MP4 (H.264) with imageio-ffmpeg, in memory, then written atomically.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
-import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
-import imageio.v2 as imageio
+import imageio.v3 as iio
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from hctrl_sumo.errors import ConfigError
 from hctrl_sumo.eval.figures import EpisodeTrace, trace_episodes
+from hctrl_sumo.fileio import atomic_open
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
 TEXT_BAND_PX = 46  # height of the dark band at the top of each frame that carries the text
@@ -85,21 +84,6 @@ def annotated_frames(trace: EpisodeTrace) -> list[np.ndarray]:
     return [annotate(f, frame_caption(trace, k)) for k, f in enumerate(trace.frames)]
 
 
-@contextlib.contextmanager
-def _atomic_path(out: Path) -> Iterator[Path]:
-    """A temporary path beside ``out`` (same suffix, for the writer's format) renamed to ``out`` on success."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=out.suffix, dir=out.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, out)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
 def write_video(frames: list[np.ndarray], out: str | Path, fps: float = 2.0) -> Path:
     """Write ``frames`` as a GIF (looping) or an MP4 to ``out``, atomically.
 
@@ -113,15 +97,14 @@ def write_video(frames: list[np.ndarray], out: str | Path, fps: float = 2.0) -> 
         raise ConfigError(f"{path}: no frames to write")
     if not (fps > 0 and math.isfinite(fps)):
         raise ConfigError(f"fps must be a positive number, got {fps!r}")
-    with _atomic_path(path) as tmp:
-        if path.suffix.lower() == ".gif":
-            imageio.mimsave(tmp, frames, format="GIF", duration=1000.0 / fps, loop=0)
-        else:
-            # H.264 in yuv420p plays everywhere; 8-pixel blocks keep the env's 600 x 600 frames unscaled.
-            with imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
-                                    pixelformat="yuv420p", macro_block_size=8, quality=8) as writer:
-                for frame in frames:
-                    writer.append_data(frame)
+    if path.suffix.lower() == ".gif":
+        data = iio.imwrite("<bytes>", frames, extension=".gif", duration=1000.0 / fps, loop=0)
+    else:
+        # H.264 in yuv420p plays everywhere; 8-pixel blocks keep the env's 600 x 600 frames unscaled.
+        data = iio.imwrite("<bytes>", frames, extension=".mp4", plugin="FFMPEG", fps=fps, codec="libx264",
+                           pixelformat="yuv420p", macro_block_size=8, quality=8)
+    with atomic_open(path, "wb") as fh:
+        fh.write(data)
     return path
 
 
