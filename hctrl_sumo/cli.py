@@ -122,7 +122,7 @@ def _cmd_plot_episode(args: argparse.Namespace) -> int:
     from hctrl_sumo.eval.figures import plot_episode
 
     path = plot_episode(args.scenario, args.policy, args.seed, args.out, dataset_dir=args.dataset_dir,
-                        agents=args.agents, duration=args.duration)
+                        agents=args.agents, duration=args.duration, progress=not args.no_progress)
     sys.stdout.write(f"{path}\n")
     return 0
 
@@ -131,7 +131,7 @@ def _cmd_plot_speed(args: argparse.Namespace) -> int:
     from hctrl_sumo.eval.figures import plot_speed
 
     path = plot_speed(args.scenario, args.policies, args.seed, args.out, dataset_dir=args.dataset_dir,
-                      agents=args.agents, duration=args.duration)
+                      agents=args.agents, duration=args.duration, progress=not args.no_progress)
     sys.stdout.write(f"{path}\n")
     return 0
 
@@ -147,7 +147,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from hctrl_sumo.eval.video import render_episode
 
     path, trace = render_episode(args.scenario, args.policy, args.seed, args.out, dataset_dir=args.dataset_dir,
-                                 agents=args.agents, duration=args.duration, fps=args.fps)
+                                 agents=args.agents, duration=args.duration, fps=args.fps,
+                                 progress=not args.no_progress)
     sys.stdout.write(f"{path}: {len(trace.frames)} frames, {trace.steps} steps, {trace.outcome}\n")
     return 0
 
@@ -158,6 +159,7 @@ def _episode_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
     p.add_argument("--seed", type=int, default=0, help="the episode's reset seed, test split (default 0)")
     p.add_argument("--duration", type=float, help="episode time limit in s (default the environment's)")
+    p.add_argument("--no-progress", action="store_true", help="no progress display")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -29,6 +29,8 @@ from matplotlib.axes import Axes
 from matplotlib.colors import BoundaryNorm, Colormap, LinearSegmentedColormap
 from matplotlib.figure import Figure
 from matplotlib.patches import Polygon
+from rich.console import Console
+from rich.progress import Progress, TextColumn
 
 from hctrl_sumo.agents.envs import controller_v_refs, env_config_for, env_id_for, make_env
 from hctrl_sumo.agents.policies import make_policy, split_policy_names
@@ -216,7 +218,7 @@ def episode_config(scenario: str, dataset_dir: str | Path | None = None, agents:
 
 def trace_episodes(scenario: str, policies: str | Sequence[str], seed: int, dataset_dir: str | Path | None = None,
                    agents: str | None = None, duration: float | None = None, render: bool = False,
-                   on_step: Callable[[str, int], None] | None = None) -> list[EpisodeTrace]:
+                   progress: bool = False) -> list[EpisodeTrace]:
     """Run every policy on the same episode (``reset(seed=seed)`` of the scenario's test split) and trace it.
 
     Policies that need the same env config share one environment; each environment is closed before the next
@@ -229,25 +231,30 @@ def trace_episodes(scenario: str, policies: str | Sequence[str], seed: int, data
     :param agents: ``replay`` or ``reactive`` traffic (the env's default when ``None``).
     :param duration: episode time limit (s), the env's default when ``None``.
     :param render: keep ``rgb_array`` frames.
-    :param on_step: called with the policy name and step count after each coordinator step.
+    :param progress: show the policy and its step count on stderr while the episodes run.
     :raises PolicyError, ScenarioError, ConfigError: bad input (names are checked before any env starts).
     """
     names = split_policy_names(policies if isinstance(policies, str) else ",".join(policies))
     env_id, config = episode_config(scenario, dataset_dir, agents, duration)
     render_mode = "rgb_array" if render else None
     traces: list[EpisodeTrace] = []
+    bar = Progress(TextColumn("{task.description}"), TextColumn("step {task.completed:.0f}"),
+                   console=Console(stderr=True), disable=not progress, transient=True)
     env = make_env(env_id, config, render_mode=render_mode)
     overrides: dict[str, Any] = {}
     try:
         # Every policy is built (and a model checked against the env's spaces) before the first episode runs.
         made = {name: _policy(name, env) for name in names}
-        for name, policy in made.items():
-            if dict(policy.env_config) != overrides:
-                env.close()
-                overrides = dict(policy.env_config)
-                env = make_env(env_id, {**config, **overrides}, render_mode=render_mode)
-            step_cb = None if on_step is None else (lambda k, n=name: on_step(n, k))
-            traces.append(trace_episode(env, policy, name, seed, render=render, on_step=step_cb))
+        with bar:
+            for name, policy in made.items():
+                if dict(policy.env_config) != overrides:
+                    env.close()
+                    overrides = dict(policy.env_config)
+                    env = make_env(env_id, {**config, **overrides}, render_mode=render_mode)
+                task = bar.add_task(f"{name}, seed {seed}", total=None)
+                traces.append(trace_episode(env, policy, name, seed, render=render,
+                                            on_step=lambda k, task=task: bar.update(task, completed=k)))
+                bar.remove_task(task)
     finally:
         env.close()
     return traces
@@ -472,14 +479,15 @@ def episode_figure(trace: EpisodeTrace, map_path: str | Path, title: str | None 
 
 
 def plot_episode(scenario: str, policy: str, seed: int, out: str | Path, dataset_dir: str | Path | None = None,
-                 agents: str | None = None, duration: float | None = None) -> Path:
+                 agents: str | None = None, duration: float | None = None, progress: bool = False) -> Path:
     """Run ``policy`` on the seeded episode and write its :func:`episode_figure` to ``out``.
 
     :param out: ``.png``, ``.pdf`` or ``.svg``.
+    :param progress: show the episode's progress on stderr.
     :raises PolicyError, ScenarioError, ConfigError: bad input, before anything is written.
     """
     path = check_figure_path(out)
-    (trace,) = trace_episodes(scenario, [policy], seed, dataset_dir, agents, duration)
+    (trace,) = trace_episodes(scenario, [policy], seed, dataset_dir, agents, duration, progress=progress)
     return _save(episode_figure(trace, load_scenario(scenario, dataset_dir).map_path), path)
 
 
@@ -522,13 +530,15 @@ def speed_figure(traces: Sequence[EpisodeTrace], title: str | None = None) -> Fi
 
 def plot_speed(scenario: str, policies: str | Sequence[str], seed: int, out: str | Path,
                dataset_dir: str | Path | None = None, agents: str | None = None,
-               duration: float | None = None) -> Path:
+               duration: float | None = None, progress: bool = False) -> Path:
     """Run every policy on the seeded episode and write their :func:`speed_figure` to ``out``.
 
+    :param progress: show the episodes' progress on stderr.
     :raises PolicyError, ScenarioError, ConfigError: bad input, before anything is written.
     """
     path = check_figure_path(out)
-    return _save(speed_figure(trace_episodes(scenario, policies, seed, dataset_dir, agents, duration)), path)
+    traces = trace_episodes(scenario, policies, seed, dataset_dir, agents, duration, progress=progress)
+    return _save(speed_figure(traces), path)
 
 
 # -- training figure -----------------------------------------------------------------------------------------
@@ -605,17 +615,20 @@ def plot_training(run_dir: str | Path, out: str | Path) -> Path:
 
 def demo_figures(out_dir: str | Path, scenario: str, policies: str | Sequence[str], seed: int,
                  dataset_dir: str | Path | None = None, training_dir: str | Path | None = None,
-                 agents: str | None = None, duration: float | None = None) -> dict[str, Path]:
+                 agents: str | None = None, duration: float | None = None,
+                 progress: bool = False) -> dict[str, Path]:
     """One figure of each kind: ``episode.png`` (the first policy), ``speed.png`` (all policies on the seeded
     episode) and, with ``training_dir``, ``training.png``.
 
     :param out_dir: the folder to write them in.
+    :param training_dir: a training run folder (with ``evaluations.csv``), or ``None`` for no training figure.
+    :param progress: show the episodes' progress on stderr.
     :return: kind (``episode``, ``speed``, ``training``) -> path written.
     :raises PolicyError, ScenarioError, ConfigError: bad input, before anything is written.
     """
     out = Path(out_dir)
     data = read_evaluations(training_dir) if training_dir is not None else None
-    traces = trace_episodes(scenario, policies, seed, dataset_dir, agents, duration)
+    traces = trace_episodes(scenario, policies, seed, dataset_dir, agents, duration, progress=progress)
     written = {
         "episode": _save(episode_figure(traces[0], load_scenario(scenario, dataset_dir).map_path),
                          out / "episode.png"),

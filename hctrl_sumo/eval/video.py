@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable
 from pathlib import Path
 
 import imageio.v3 as iio
@@ -110,12 +109,13 @@ def write_video(frames: list[np.ndarray], out: str | Path, fps: float = 2.0) -> 
 
 def render_episode(scenario: str, policy: str, seed: int, out: str | Path, dataset_dir: str | Path | None = None,
                    agents: str | None = None, duration: float | None = None, fps: float = 2.0,
-                   on_step: Callable[[str, int], None] | None = None) -> tuple[Path, EpisodeTrace]:
+                   progress: bool = False) -> tuple[Path, EpisodeTrace]:
     """Run ``policy`` on the seeded episode (test split) and write its annotated video to ``out``.
 
     :param out: ``.gif`` or ``.mp4``.
     :param fps: frames per second of the video.
     :param duration: episode time limit (s), the env's default when ``None``.
+    :param progress: show the episode's progress on stderr.
     :return: the path written and the episode's trace.
     :raises PolicyError, ScenarioError, ConfigError: bad input, before anything is written.
     """
@@ -124,5 +124,6 @@ def render_episode(scenario: str, policy: str, seed: int, out: str | Path, datas
         raise ConfigError(f"fps must be a positive number, got {fps!r}")
     # Frames are drawn off screen; without a display SDL would otherwise probe for one and complain on stderr.
     os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
-    (trace,) = trace_episodes(scenario, [policy], seed, dataset_dir, agents, duration, render=True, on_step=on_step)
+    (trace,) = trace_episodes(scenario, [policy], seed, dataset_dir, agents, duration, render=True,
+                              progress=progress)
     return write_video(annotated_frames(trace), path, fps=fps), trace
