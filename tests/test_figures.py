@@ -21,6 +21,7 @@ from hctrl_sumo.errors import ConfigError
 from hctrl_sumo.eval.figures import (
     VREF_CMAP,
     demo_figures,
+    display_name,
     episode_figure,
     read_evaluations,
     snapshot_steps,
@@ -176,6 +177,11 @@ def test_speed_figure_one_curve_per_policy_and_a_cross_where_it_ended_early(trac
         assert len(_by_gid(ax, "end_cross")) == len(early)
     crosses = [line.get_data() for line in _by_gid(ax_p, "end_cross")]
     np.testing.assert_allclose([[x[0], y[0]] for x, y in crosses], [[t.t[-1], t.progress[-1]] for t in early])
+
+
+def test_display_name_shortens_model_paths():
+    assert display_name("hctrl:/data/runs/roundabout/model.zip") == "hctrl:roundabout/model.zip"
+    assert display_name("cilqr:3") == "cilqr:3" and display_name("sumo") == "sumo"
 
 
 def _write_evaluations(path, rows):

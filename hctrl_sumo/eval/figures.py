@@ -124,6 +124,15 @@ class EpisodeTrace:
         return s_out
 
 
+def display_name(name: str) -> str:
+    """A policy name as figures show it: ``hctrl:PATH`` keeps only the model's folder and file name."""
+    kind, _, arg = name.partition(":")
+    if kind == "hctrl" and arg:
+        parts = Path(arg).parts[-2:]
+        return f"hctrl:{'/'.join(parts)}"
+    return name
+
+
 def check_figure_path(out: str | Path, suffixes: Sequence[str] = FIGURE_SUFFIXES) -> Path:
     """``out`` as a path, checked to end with one of ``suffixes``.
 
@@ -473,8 +482,8 @@ def episode_figure(trace: EpisodeTrace, map_path: str | Path, title: str | None 
     bar.ax.set_gid("colourbar")
     for col, (label, k) in enumerate(snapshot_steps(trace)):
         _draw_snapshot(fig.add_subplot(grid[col, 1], gid=f"snapshot_{label}"), trace, lines, label, k)
-    fig.suptitle(title or f"{trace.policy}, seed {trace.seed}: {trace.task} turn, {trace.outcome} after "
-                 f"{trace.t[-1]:.0f} s (return {trace.total_reward:.2f})", fontsize=13)
+    fig.suptitle(title or f"{display_name(trace.policy)}, seed {trace.seed}: {trace.task} turn, "
+                 f"{trace.outcome} after {trace.t[-1]:.1f} s (return {trace.total_reward:.2f})", fontsize=13)
     return fig
 
 
@@ -506,7 +515,7 @@ def speed_figure(traces: Sequence[EpisodeTrace], title: str | None = None) -> Fi
     for k, tr in enumerate(traces):
         colour = colours(k % 10)
         s = tr.arc_length()
-        label = f"{tr.policy} ({tr.outcome})"
+        label = f"{display_name(tr.policy)} ({tr.outcome})"
         ax_s.plot(s, tr.substeps["v"], color=colour, lw=1.6, label=label, gid="speed")
         ax_p.plot(tr.t, tr.progress, color=colour, lw=1.6, marker="o", ms=3, label=label, gid="progress")
         if tr.ended_early:

@@ -17,7 +17,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from hctrl_sumo.errors import ConfigError
-from hctrl_sumo.eval.figures import EpisodeTrace, trace_episodes
+from hctrl_sumo.eval.figures import EpisodeTrace, display_name, trace_episodes
 from hctrl_sumo.fileio import atomic_open
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
@@ -42,7 +42,8 @@ def frame_caption(trace: EpisodeTrace, k: int) -> tuple[str, str]:
     :param k: frame index, 0 (start) to ``trace.steps``.
     """
     v = float(trace.ego[k, 2])
-    first = f"{trace.policy}  t = {trace.t[k]:4.1f} s  v = {v:4.1f} m/s  progress {100 * trace.progress[k]:3.0f} %"
+    first = (f"{display_name(trace.policy)}  t = {trace.t[k]:4.1f} s  v = {v:4.1f} m/s  "
+             f"progress {100 * trace.progress[k]:3.0f} %")
     if k < trace.steps:
         c = int(trace.controllers[k])
         if c >= 0:
