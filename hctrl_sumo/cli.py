@@ -76,6 +76,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from hctrl_sumo.eval.demo import run_demo
+
+    summary = run_demo(args.out, episodes=args.episodes, seed=args.seed, progress=not args.no_progress)
+    sys.stderr.write(f"tables and figures in {args.out}/<scenario>/\n")
+    if args.json:
+        _print_json(summary)
+    return 0
+
+
 def _frames_arg(text: str) -> tuple[int, int]:
     from hctrl_sumo.sim.runner import parse_frames
 
@@ -195,6 +205,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate)
+    p = sub.add_parser("demo", help="the shipped models against every baseline on the bundled scenarios")
+    p.add_argument("--out", default="demo", help="folder for <scenario>/results.* and figures (default demo/)")
+    p.add_argument("--episodes", type=int, default=20, help="episodes per policy and scenario (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i (default 0)")
+    p.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_demo)
     p = sub.add_parser("replay", help="run a recording in SUMO (replayed or SUMO-driven) and measure it")
     p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
     p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")

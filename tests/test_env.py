@@ -169,3 +169,13 @@ def test_bad_config_names_the_key(interaction_dir):
         CoordinatorEnv({"scenario": "Nowhere", "dataset_dir": str(interaction_dir)})
     with pytest.raises(SpecError, match="no_such_bank"):
         CoordinatorEnv(sr_config(interaction_dir, controllers="no_such_bank"))
+
+
+@pytest.mark.parametrize(("env_id", "scenario"), [("hctrl/Intersection-v0", "intersection"),
+                                                   ("hctrl/Roundabout-v0", "roundabout")])
+def test_bundled_ids_keep_their_scenario_whatever_the_config(env_id, scenario):
+    bundled(scenario)
+    env = gym.make(env_id, config={"duration": 5.0})
+    assert env.unwrapped.config["scenario"] == scenario
+    assert env.unwrapped.recording.parent.name == scenario
+    env.close()

@@ -6,13 +6,12 @@ Importing this package registers ``hctrl/Intersection-v0`` and ``hctrl/Roundabou
 
 from gymnasium.envs.registration import register, registry
 
-ENTRY_POINT = "hctrl_sumo.envs.coordinator:CoordinatorEnv"
 ENV_IDS = {
-    "hctrl/Intersection-v0": {"scenario": "intersection"},
-    "hctrl/Roundabout-v0": {"scenario": "roundabout"},
-    "hctrl/INTERACTION-v0": {},
+    "hctrl/Intersection-v0": "hctrl_sumo.envs.bundled:IntersectionEnv",
+    "hctrl/Roundabout-v0": "hctrl_sumo.envs.bundled:RoundaboutEnv",
+    "hctrl/INTERACTION-v0": "hctrl_sumo.envs.coordinator:CoordinatorEnv",
 }
 
-for _id, _config in ENV_IDS.items():
+for _id, _entry_point in ENV_IDS.items():
     if _id not in registry:
-        register(id=_id, entry_point=ENTRY_POINT, kwargs={"config": dict(_config)} if _config else {})
+        register(id=_id, entry_point=_entry_point)
