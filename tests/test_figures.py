@@ -210,6 +210,7 @@ def test_training_figure_plots_the_evaluation_columns(tmp_path):
     np.testing.assert_allclose(ret.get_data()[1], [-2.0, 1.5])
     np.testing.assert_allclose(done.get_data()[1], [0.0, 50.0])
     np.testing.assert_allclose(hit.get_data()[1], [75.0, 25.0])
+    assert fig.get_suptitle() == "evaluation during training (4 greedy episodes each)"
     out = tmp_path / "t.png"
     assert main(["plot", "training", str(tmp_path), "--out", str(out)]) == 0
     assert Image.open(out).size[0] > 1000

@@ -49,6 +49,7 @@ OVERVIEW_MARGIN = 15.0  # m, around the route and the ego's path in the overview
 VREF_CMAP: Colormap = LinearSegmentedColormap.from_list(
     "vref", [(0.42, 0.0, 0.0), (0.80, 0.08, 0.04), (0.95, 0.55, 0.05), (0.72, 0.76, 0.10), (0.10, 0.62, 0.16)])
 TRAINING_COLUMNS = ("timesteps", "mean_return", "completion_rate", "collision_rate")
+OPTIONAL_TRAINING_COLUMNS = ("std_return", "episodes")
 
 
 @dataclass
@@ -572,13 +573,15 @@ def read_evaluations(run_dir: str | Path) -> dict[str, np.ndarray]:
         rows = []
         for line, row in enumerate(reader, start=2):
             try:
-                rows.append({k: float(v) for k, v in row.items() if k in (*TRAINING_COLUMNS, "std_return")})
+                rows.append({k: float(v) for k, v in row.items()
+                             if k in (*TRAINING_COLUMNS, *OPTIONAL_TRAINING_COLUMNS) and v not in (None, "")})
             except (TypeError, ValueError):
                 raise ConfigError(f"{path}:{line}: not a number in {dict(row)}") from None
     if not rows:
         raise ConfigError(f"{path}: no evaluation rows")
     rows.sort(key=lambda r: r["timesteps"])
-    return {k: np.array([r[k] for r in rows]) for k in rows[0]}
+    keys = [k for k in rows[0] if all(k in r for r in rows)]
+    return {k: np.array([r[k] for r in rows]) for k in keys}
 
 
 def training_figure(data: Mapping[str, np.ndarray], title: str | None = None) -> Figure:
@@ -594,7 +597,8 @@ def training_figure(data: Mapping[str, np.ndarray], title: str | None = None) ->
     ax.plot(steps, data["mean_return"], color="black", marker="o", ms=3, gid="mean_return")
     if "std_return" in data:
         ax.fill_between(steps, data["mean_return"] - data["std_return"], data["mean_return"] + data["std_return"],
-                        color="0.5", alpha=0.25, lw=0)
+                        color="0.5", alpha=0.25, lw=0, label="± one standard deviation")
+        ax.legend(fontsize=8, loc="lower right")
     ax.set_ylabel("mean return")
     for ax, key, colour, label in ((axes[1], "completion_rate", EGO_COLOUR, "completion rate [%]"),
                                    (axes[2], "collision_rate", "#d62728", "collision rate [%]")):
@@ -604,7 +608,9 @@ def training_figure(data: Mapping[str, np.ndarray], title: str | None = None) ->
     for ax in axes:
         ax.set_xlabel("training steps")
         ax.grid(alpha=0.3)
-    fig.suptitle(title or "evaluation during training", fontsize=11)
+    episodes = data.get("episodes")
+    each = f" ({', '.join(f'{n:g}' for n in np.unique(episodes))} greedy episodes each)" if episodes is not None else ""
+    fig.suptitle(title or f"evaluation during training{each}", fontsize=11)
     fig.tight_layout()
     return fig
 
@@ -616,7 +622,7 @@ def plot_training(run_dir: str | Path, out: str | Path) -> Path:
     """
     path = check_figure_path(out)
     data = read_evaluations(run_dir)
-    return _save(training_figure(data, title=f"{Path(run_dir).name}: evaluation during training"), path)
+    return _save(training_figure(data), path)
 
 
 # -- the demo's figures --------------------------------------------------------------------------------------
