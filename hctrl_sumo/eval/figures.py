@@ -478,9 +478,10 @@ def episode_figure(trace: EpisodeTrace, map_path: str | Path, title: str | None 
                             left=0.05, right=0.98, bottom=0.05, top=0.93)
     ax = fig.add_subplot(grid[:, 0], gid="overview")
     scatter = _draw_overview(ax, trace, lines)
-    bar = fig.colorbar(scatter, ax=ax, fraction=0.035, pad=0.015, ticks=sorted(set(trace.v_refs)))
-    bar.set_label("chosen controller's reference speed v_ref [m/s]")
-    bar.ax.set_gid("colourbar")
+    if (trace.controllers >= 0).any():  # no colour scale where SUMO's driver drove the whole episode
+        bar = fig.colorbar(scatter, ax=ax, fraction=0.035, pad=0.015, ticks=sorted(set(trace.v_refs)))
+        bar.set_label("chosen controller's reference speed v_ref [m/s]")
+        bar.ax.set_gid("colourbar")
     for col, (label, k) in enumerate(snapshot_steps(trace)):
         _draw_snapshot(fig.add_subplot(grid[col, 1], gid=f"snapshot_{label}"), trace, lines, label, k)
     fig.suptitle(title or f"{display_name(trace.policy)}, seed {trace.seed}: {trace.task} turn, "
@@ -532,8 +533,9 @@ def speed_figure(traces: Sequence[EpisodeTrace], title: str | None = None) -> Fi
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="best")
     first = traces[0]
-    fig.suptitle(title or f"seed {first.seed}: {first.task} turn, route {first.route.length:.0f} m "
-                 "(x: ended early)", fontsize=11)
+    crosses = " (x: ended early)" if any(tr.ended_early for tr in traces) else ""
+    fig.suptitle(title or f"seed {first.seed}: {first.task} turn, route {first.route.length:.0f} m{crosses}",
+                 fontsize=11)
     fig.tight_layout()
     return fig
 
