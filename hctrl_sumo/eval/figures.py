@@ -137,11 +137,13 @@ def display_name(name: str) -> str:
 def check_figure_path(out: str | Path, suffixes: Sequence[str] = FIGURE_SUFFIXES) -> Path:
     """``out`` as a path, checked to end with one of ``suffixes``.
 
-    :raises ConfigError: another suffix.
+    :raises ConfigError: another suffix, or ``out`` is a folder.
     """
     path = Path(out)
     if path.suffix.lower() not in suffixes:
         raise ConfigError(f"{path}: output must end with {', '.join(suffixes)}")
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a folder, not a file")
     return path
 
 

@@ -27,11 +27,13 @@ TEXT_BAND_PX = 46  # height of the dark band at the top of each frame that carri
 def check_video_path(out: str | Path) -> Path:
     """``out`` as a path, checked to end with ``.gif`` or ``.mp4``.
 
-    :raises ConfigError: another suffix.
+    :raises ConfigError: another suffix, or ``out`` is a folder.
     """
     path = Path(out)
     if path.suffix.lower() not in VIDEO_SUFFIXES:
         raise ConfigError(f"{path}: video output must end with {' or '.join(VIDEO_SUFFIXES)}")
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a folder, not a file")
     return path
 
 
