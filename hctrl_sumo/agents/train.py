@@ -27,6 +27,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
@@ -311,6 +312,9 @@ def train(
         return out / "model.zip"
     created = not out.exists()
     cls = ALGOS[spec.algo]
+    # The coordinator's MLP is small: one torch thread per process is faster than several fighting over the
+    # cores that the environments (one SUMO and one planner each) need.
+    torch.set_num_threads(1)
     venv: VecEnv | None = None
     evaluation: _Evaluation | None = None
     try:
