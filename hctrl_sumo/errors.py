@@ -33,5 +33,9 @@ class SimulationError(HctrlError):
     """SUMO failed, or was asked for something it cannot do."""
 
 
+class OutputError(HctrlError):
+    """An output path that cannot be written: a file where a folder must go, or the other way round."""
+
+
 class PolicyError(HctrlError):
     """An unknown policy name, a missing model, or a model that does not fit the environment."""

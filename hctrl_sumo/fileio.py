@@ -11,6 +11,23 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
+from hctrl_sumo.errors import OutputError
+
+
+def _make_folder(folder: Path) -> None:
+    """Create ``folder`` and its parents; a file in the way (or no permission) is an :class:`OutputError`."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        why = "a file is in the way" if isinstance(exc, (FileExistsError, NotADirectoryError)) else exc.strerror
+        raise OutputError(f"{folder}: cannot create the folder ({why})") from None
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
 
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike[str], mode: str = "w", **kwargs: Any) -> Iterator[IO[Any]]:
@@ -20,9 +37,12 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w", **kwargs: Any) ->
     :param mode: ``"w"`` (text) or ``"wb"`` (binary).
     """
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
+    if target.is_dir():
+        raise OutputError(f"{target}: is a folder, not a file")
+    _make_folder(target.parent)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; the result gets the usual permissions
         with os.fdopen(fd, mode, **kwargs) as fh:
             yield fh
             fh.flush()
@@ -58,11 +78,13 @@ def staging_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
     On failure the staging folder is removed and ``out`` is left as it was (not created if it did not exist).
     """
     target = Path(out)
-    target.parent.mkdir(parents=True, exist_ok=True)
+    if target.exists() and not target.is_dir():
+        raise OutputError(f"{target}: is a file, not a folder")
+    _make_folder(target.parent)
     stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".staging", dir=target.parent))
     try:
         yield stage
-        target.mkdir(parents=True, exist_ok=True)
+        _make_folder(target)
         for item in stage.iterdir():
             dest = target / item.name
             if dest.is_dir() and not dest.is_symlink():

@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from hctrl_sumo.errors import HctrlError
@@ -138,3 +139,87 @@ def report_tally(pytestconfig: pytest.Config) -> None:
     """Use (autouse in a module) to have the tally printed at the end of the run."""
     if not pytestconfig.pluginmanager.has_plugin("bad-input-tally"):
         pytestconfig.pluginmanager.register(_TallyReport(), "bad-input-tally")
+
+
+# --- Lanelet2 OSM maps -----------------------------------------------------------------------------------------
+
+DEG_PER_M = 1.0 / 111_320.0
+"""Degrees of latitude (and of longitude at the equator) per metre, near the map origin (0, 0)."""
+
+
+class OsmMap:
+    """A Lanelet2 OSM document as plain dicts, so that tests can break any part of it.
+
+    :param nodes: id -> (lat, lon), numbers or any text.
+    :param ways: id -> (node ids, tags).
+    :param relations: id -> (members as (type, ref, role), tags).
+    """
+
+    def __init__(self) -> None:
+        self.nodes: dict[int, tuple[Any, Any]] = {}
+        self.ways: dict[int, tuple[list[int], dict[str, str]]] = {}
+        self.relations: dict[int, tuple[list[tuple[str, int, str]], dict[str, str]]] = {}
+
+    def copy(self) -> OsmMap:
+        other = OsmMap()
+        other.nodes = dict(self.nodes)
+        other.ways = {k: (list(v[0]), dict(v[1])) for k, v in self.ways.items()}
+        other.relations = {k: (list(v[0]), dict(v[1])) for k, v in self.relations.items()}
+        return other
+
+    def node(self, x_m: float, y_m: float) -> int:
+        nid = 1000 + len(self.nodes)
+        self.nodes[nid] = (y_m * DEG_PER_M, x_m * DEG_PER_M)
+        return nid
+
+    def way(self, nodes: list[int], kind: str) -> int:
+        wid = 5000 + len(self.ways)
+        self.ways[wid] = (nodes, {"type": kind, "subtype": "solid"} if kind == "line_thin" else {"type": kind})
+        return wid
+
+    def lanelet(self, left: int, right: int) -> int:
+        rid = 9000 + len(self.relations)
+        self.relations[rid] = ([("way", left, "left"), ("way", right, "right")],
+                               {"type": "lanelet", "subtype": "road", "location": "urban", "one_way": "yes"})
+        return rid
+
+    @property
+    def lanelets(self) -> list[int]:
+        return [k for k, (_, tags) in self.relations.items() if tags.get("type") == "lanelet"]
+
+    def text(self) -> str:
+        def attr(v: Any) -> str:
+            return repr(float(v)) if isinstance(v, float) else str(v).replace("&", "&amp;").replace('"', "&quot;").replace("<", "&lt;")
+
+        out = ['<?xml version="1.0" encoding="UTF-8"?>', '<osm version="0.6" generator="hctrl-tests">']
+        for nid, (lat, lon) in self.nodes.items():
+            out.append(f'  <node id="{nid}" visible="true" version="1" lat="{attr(lat)}" lon="{attr(lon)}"/>')
+        for wid, (nds, tags) in self.ways.items():
+            out.append(f'  <way id="{wid}" visible="true" version="1">')
+            out += [f'    <nd ref="{n}"/>' for n in nds]
+            out += [f'    <tag k="{attr(k)}" v="{attr(v)}"/>' for k, v in tags.items()]
+            out.append("  </way>")
+        for rid, (members, tags) in self.relations.items():
+            out.append(f'  <relation id="{rid}" visible="true" version="1">')
+            out += [f'    <member type="{t}" ref="{r}" role="{attr(role)}"/>' for t, r, role in members]
+            out += [f'    <tag k="{attr(k)}" v="{attr(v)}"/>' for k, v in tags.items()]
+            out.append("  </relation>")
+        out.append("</osm>")
+        return "\n".join(out) + "\n"
+
+
+def chain_map(centre: list[tuple[float, float]], widths: list[float], splits: list[int]) -> OsmMap:
+    """Lanelets following the polyline ``centre`` (m), cut at the vertex indices ``splits``, each successor
+    sharing its predecessor's end nodes; ``widths[i]`` is the width at vertex i."""
+    c = np.asarray(centre, dtype=float)
+    d = np.gradient(c, axis=0)
+    n = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    normal = np.column_stack((-n[:, 1], n[:, 0]))
+    w = np.asarray(widths, dtype=float)[:, None] / 2.0
+    osm = OsmMap()
+    left = [osm.node(*p) for p in c + w * normal]
+    right = [osm.node(*p) for p in c - w * normal]
+    cuts = [0, *sorted(set(s for s in splits if 0 < s < len(c) - 1)), len(c) - 1]
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        osm.lanelet(osm.way(left[a : b + 1], "line_thin"), osm.way(right[a : b + 1], "curbstone"))
+    return osm

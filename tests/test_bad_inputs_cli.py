@@ -1,0 +1,210 @@
+"""Bad command lines, generated from the parser itself: unknown sub-commands and options, values of the wrong
+type or outside the choices, missing arguments. Each exits with status 2 and one line on stderr, no traceback,
+nothing on stdout; output folders that cannot be written are refused the same way and nothing is left."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import os
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hctrl_sumo import cli
+from strategies import chain_map, deadline, report_tally, tally, tree_snapshot  # noqa: F401
+
+SETTINGS = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SUBPROCESS = settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _report(report_tally: None) -> None:  # noqa: F811
+    """Print how many generated command lines were tried and passed."""
+
+
+@dataclass(frozen=True)
+class Command:
+    """A leaf sub-command (``("scenarios", "record")``) and its parser."""
+
+    path: tuple[str, ...]
+    parser: argparse.ArgumentParser
+
+    @property
+    def actions(self) -> list[argparse.Action]:
+        return [a for a in self.parser._actions if not isinstance(a, argparse._HelpAction)]
+
+    @property
+    def long_options(self) -> list[str]:
+        return [o for a in self.parser._actions for o in a.option_strings]
+
+
+def _commands(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()) -> list[Command]:
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        return [Command(path, parser)]
+    return [c for name, p in subs[0].choices.items() for c in _commands(p, (*path, name))]
+
+
+def _groups(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()) -> list[tuple[tuple[str, ...], list[str]]]:
+    """Every level that takes a sub-command: its path and the names it knows."""
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        return []
+    names = list(subs[0].choices)
+    return [(path, names), *[g for n, p in subs[0].choices.items() for g in _groups(p, (*path, n))]]
+
+
+COMMANDS = _commands(cli.build_parser())
+GROUPS = _groups(cli.build_parser())
+
+
+def _good_value(action: argparse.Action) -> str:
+    if action.choices:
+        return str(list(action.choices)[0])
+    if action.type is int:
+        return "1"
+    if action.type is float:
+        return "1.0"
+    if action.type is not None:  # a custom parser such as the frame window A:B
+        return "1:2"
+    return "x"
+
+
+def _required(cmd: Command, leave_out: argparse.Action | None = None) -> list[str]:
+    argv: list[str] = []
+    for a in cmd.actions:
+        if a is leave_out or not a.required:
+            continue
+        argv += [_good_value(a)] if not a.option_strings else [a.option_strings[0], _good_value(a)]
+    return argv
+
+
+def _rejected_by(action: argparse.Action, value: str) -> bool:
+    if action.choices:
+        return value not in action.choices
+    try:
+        action.type(value)  # type: ignore[misc]
+    except (ValueError, TypeError, argparse.ArgumentTypeError):
+        return True
+    return False
+
+
+_word = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=12)
+
+
+@st.composite
+def bad_command_lines(draw: st.DrawFn) -> list[str]:
+    """A command line that argparse must refuse."""
+    how = draw(st.sampled_from(["unknown command", "unknown option", "bad value", "missing required",
+                                "missing value", "extra argument"]), label="how")
+    if how == "unknown command":
+        path, names = draw(st.sampled_from(GROUPS), label="level")
+        name = draw(_word.filter(lambda w: w not in names and not w.startswith("-")), label="name")
+        return [*path, name]
+    cmd = draw(st.sampled_from(COMMANDS), label="command")
+    if how == "unknown option":
+        known = cmd.long_options
+        opt = draw(st.from_regex(r"--[a-z][a-z-]{0,11}", fullmatch=True).filter(
+            lambda o: not any(k.startswith(o) for k in known)), label="option")
+        return [*cmd.path, *_required(cmd), opt]
+    if how == "bad value":
+        typed = [a for a in cmd.actions if a.option_strings and (a.choices or a.type is not None)]
+        if not typed:
+            return [*cmd.path, *_required(cmd), "--no-such-option"]
+        action = draw(st.sampled_from(typed), label="option")
+        value = draw(st.one_of(_word, st.sampled_from(["1.5", "1e3", "abc", "", "0x10", "nan", "1:", ":", "a:b"]))
+                     .filter(lambda v: _rejected_by(action, v)), label="value")
+        return [*cmd.path, *_required(cmd), f"{action.option_strings[0]}={value}"]
+    if how == "missing required":
+        required = [a for a in cmd.actions if a.required]
+        if not required:
+            return [*cmd.path, *_required(cmd), "--no-such-option"]
+        return [*cmd.path, *_required(cmd, leave_out=draw(st.sampled_from(required), label="left out"))]
+    if how == "missing value":
+        takes = [a for a in cmd.actions if a.option_strings and a.nargs is None]
+        action = draw(st.sampled_from(takes), label="option")
+        return [*cmd.path, *_required(cmd), action.option_strings[0]]
+    return [*cmd.path, *_required(cmd), "surplus-argument"]
+
+
+def _check(stderr: str, stdout: str, code: int | None) -> None:
+    assert code == 2, (code, stderr)
+    assert stdout == ""
+    lines = stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hctrl") and ": error: " in lines[0], stderr
+    assert "Traceback" not in stderr
+
+
+@SETTINGS
+@given(argv=bad_command_lines())
+def test_bad_command_lines_exit_2_with_one_line(argv: list[str]) -> None:
+    with tally("cli", "argparse, in process"):
+        err, out = io.StringIO(), io.StringIO()
+        with deadline(2.0), contextlib.redirect_stderr(err), contextlib.redirect_stdout(out), \
+                pytest.raises(SystemExit) as info:
+            cli.build_parser().parse_args(argv)
+        _check(err.getvalue(), out.getvalue(), info.value.code)
+
+
+def _hctrl(argv: list[str | bytes], cwd: Path, timeout: float = 60.0) -> subprocess.CompletedProcess[bytes]:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "hctrl_sumo.cli", *argv], cwd=cwd, capture_output=True,
+                          timeout=timeout, env=env, check=False)
+
+
+@SUBPROCESS
+@given(argv=bad_command_lines())
+def test_bad_command_lines_in_a_real_process(argv: list[str]) -> None:
+    """The installed entry point: real exit status and the whole of stderr, in an empty folder left empty."""
+    with tempfile.TemporaryDirectory() as d, tally("cli", "argparse, real process"):
+        proc = _hctrl(list(argv), Path(d))
+        _check(proc.stderr.decode("utf-8", "backslashreplace"), proc.stdout.decode(), proc.returncode)
+        assert list(Path(d).iterdir()) == []
+
+
+def test_arguments_that_are_not_utf8(tmp_path: Path) -> None:
+    """Bytes that are not UTF-8 in an option or a path still give one line (escaped), status 2."""
+    with tally("cli", "argparse, real process"):
+        proc = _hctrl([b"convert", b"--out", b"x", b"--\xff\xfe"], tmp_path)
+        _check(proc.stderr.decode("utf-8", "backslashreplace"), proc.stdout.decode(), proc.returncode)
+    with tally("cli", "convert, real process"):
+        proc = _hctrl([b"convert", b"m\xff.osm", b"--out", b"out"], tmp_path)
+        _check(proc.stderr.decode("utf-8", "backslashreplace"), proc.stdout.decode(), proc.returncode)
+        assert "not found" in proc.stderr.decode("utf-8", "backslashreplace")
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- output folders that cannot be written ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("out", ["afile", "afile/sub", "afile/sub/deeper"])
+def test_convert_out_in_the_way_of_a_file(tmp_path: Path, out: str) -> None:
+    """--out naming a file, or a folder below a file, used to end in a FileExistsError traceback after the
+    whole conversion; now it is one line and nothing is written."""
+    osm = chain_map([(0.0, 0.0), (15.0, 0.0), (30.0, 2.0)], [3.0, 3.2, 3.0], [1])
+    (tmp_path / "m.osm").write_text(osm.text())
+    (tmp_path / "afile").write_text("keep\n")
+    before = tree_snapshot(tmp_path)
+    with tally("cli", "convert, real process"):
+        proc = _hctrl(["convert", "m.osm", "--out", out], tmp_path)
+        _check(proc.stderr.decode(), proc.stdout.decode(), proc.returncode)
+        assert "afile" in proc.stderr.decode()
+        assert tree_snapshot(tmp_path) == before
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "m.osm"]
+
+
+def test_convert_into_a_good_folder_still_works(tmp_path: Path) -> None:
+    osm = chain_map([(0.0, 0.0), (15.0, 0.0), (30.0, 2.0)], [3.0, 3.2, 3.0], [1])
+    (tmp_path / "m.osm").write_text(osm.text())
+    proc = _hctrl(["convert", "m.osm", "--out", "new/deeper"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "new" / "deeper" / "m.net.xml").is_file()
