@@ -37,6 +37,12 @@ _FLOAT_COLUMNS = ("x", "y", "vx", "vy", "psi_rad", "length", "width")
 PEDESTRIAN_LENGTH_M = 0.5
 """Footprint (length and width, m) given to agents of pedestrian files, which record no size."""
 
+MAX_FRAMES = 10**7
+"""Most frames (about 11.6 days) one track file may span: the per-frame index has an entry for each."""
+MAX_INT = 2**53
+"""Largest magnitude of an id, frame or timestamp: beyond it float64 (how pandas reads them) is not exact."""
+_NA_VALUES = ("", "nan", "NaN", "NA", "null")
+
 
 @dataclass(frozen=True)
 class Frame:
@@ -158,12 +164,23 @@ def _bad(path: Path, line: int, column: str, problem: str) -> TrackFileError:
 
 
 def _read_header(path: Path) -> tuple[str, ...]:
+    with path.open("rb") as fh:
+        raw = fh.readline().split(b"\r", 1)[0]  # only the first line: later bad bytes are found with their line
     try:
-        with path.open("r", encoding="utf-8", newline="") as fh:
-            first = fh.readline()
+        first = raw.decode("utf-8")
     except UnicodeDecodeError:
         raise TrackFileError(f"{path}: line 1: not UTF-8 text") from None
     return tuple(c.strip() for c in first.rstrip("\r\n").split(","))
+
+
+def _first_undecodable_line(path: Path) -> int:
+    with path.open("rb") as fh:
+        for number, raw in enumerate(fh, start=1):
+            try:
+                raw.decode("utf-8")
+            except UnicodeDecodeError:
+                return number
+    return 1
 
 
 def _kind_for(path: Path, header: tuple[str, ...]) -> tuple[str, tuple[str, ...]]:
@@ -181,6 +198,8 @@ def _kind_for(path: Path, header: tuple[str, ...]) -> tuple[str, tuple[str, ...]
 
 def _numeric(path: Path, df: pd.DataFrame, name: str) -> np.ndarray:
     col = df[name]
+    if pd.api.types.is_bool_dtype(col.dtype):  # pandas reads a column of only true/false words as booleans
+        raise _bad(path, 2, name, f"expected a number, got {str(col.iloc[0])!r}")
     if not pd.api.types.is_numeric_dtype(col.dtype):
         num = pd.to_numeric(col, errors="coerce")
         bad = np.flatnonzero(num.isna().to_numpy())
@@ -201,7 +220,8 @@ def load_tracks(path: str | os.PathLike[str]) -> Tracks:
 
     Raises :class:`~hctrl_sumo.errors.TrackFileError` naming the file, line and column on: a missing file, a
     wrong header, a row with the wrong number of fields, a non-numeric, empty or NaN value, a non-integer
-    id/frame/timestamp, a timestamp other than ``frame_id * 100``, a repeated frame or a gap inside one track.
+    id/frame/timestamp, a timestamp other than ``frame_id * 100``, a repeated frame or a gap inside one track,
+    an id beyond :data:`MAX_INT`, frames spanning :data:`MAX_FRAMES` or more, or bytes that are not UTF-8.
 
     :param path: the CSV file.
     """
@@ -209,11 +229,19 @@ def load_tracks(path: str | os.PathLike[str]) -> Tracks:
     if not p.is_file():
         raise TrackFileError(f"{p}: track file not found")
     kind, columns = _kind_for(p, _read_header(p))
+    # pandas makes extra fields on the first row an index that shifts every column (or, with index_col=False,
+    # drops them): that row is counted here, later rows by pandas.
+    with p.open("rb") as fh:
+        n = [fh.readline(), fh.readline()][1].count(b",") + 1
+    if n > len(columns):
+        raise _bad(p, 2, f"{len(columns) + 1}", f"{n} fields, expected {len(columns)}")
     try:
         df = pd.read_csv(
             p, header=0, names=list(columns), skip_blank_lines=False, dtype={"agent_type": str},
-            keep_default_na=False, na_values=["", "nan", "NaN", "NA", "null"], engine="c",
+            keep_default_na=False, na_values=list(_NA_VALUES), engine="c", index_col=False,
         )
+    except UnicodeDecodeError:
+        raise TrackFileError(f"{p}: line {_first_undecodable_line(p)}: not UTF-8 text") from None
     except pd.errors.ParserError as exc:
         m = re.search(r"Expected (\d+) fields in line (\d+), saw (\d+)", str(exc))
         if m:
@@ -233,7 +261,11 @@ def load_tracks(path: str | os.PathLike[str]) -> Tracks:
             frac = np.flatnonzero(values != np.round(values))
             if frac.size:
                 i = int(frac[0])
-                raise _bad(p, i + 2, name, f"expected an integer, got {df[name].iloc[i]!r}")
+                raise _bad(p, i + 2, name, f"expected an integer, got {float(values[i])!r}")
+            huge = np.flatnonzero(np.abs(values) > MAX_INT)
+            if huge.size:
+                i = int(huge[0])
+                raise _bad(p, i + 2, name, f"{float(values[i])!r} is out of range (at most 2**53 in magnitude)")
             values = values.astype(np.int64)
         cols[name] = values
     agent = df["agent_type"]
@@ -246,6 +278,12 @@ def load_tracks(path: str | os.PathLike[str]) -> Tracks:
     if wrong_ts.size:
         i = int(wrong_ts[0])
         raise _bad(p, i + 2, "timestamp_ms", f"{cols['timestamp_ms'][i]} disagrees with frame_id {cols['frame_id'][i]} (expected {cols['frame_id'][i] * FRAME_MS})")
+
+    span = int(cols["frame_id"].max() - cols["frame_id"].min())
+    if span >= MAX_FRAMES:
+        i = int(np.argmax(cols["frame_id"]))
+        raise _bad(p, i + 2, "frame_id", f"frame {cols['frame_id'][i]} is {span} frames after the first frame "
+                   f"{cols['frame_id'].min()} (a track file spans fewer than {MAX_FRAMES})")
 
     order = np.lexsort((cols["frame_id"], cols["track_id"]))
     tid, fid = cols["track_id"][order], cols["frame_id"][order]
@@ -276,10 +314,39 @@ def _heading_from_velocity(track_id: np.ndarray, vx: np.ndarray, vy: np.ndarray,
 def _format_column(values: np.ndarray, decimals: int | None) -> list[str]:
     if decimals is None:
         return [repr(v) for v in values.tolist()]
-    rounded = (np.round(values, decimals) + 0.0).tolist()  # + 0.0 turns -0.0 into 0.0
+    # np.round scales by 10**decimals: only where that stays exact (beyond, the format below rounds alone).
+    small = np.abs(values) < 2.0**52 / 10.0**decimals
+    rounded = values.astype(np.float64, copy=True)
+    rounded[small] = np.round(values[small], decimals)
+    rounded = (rounded + 0.0).tolist()  # + 0.0 turns -0.0 into 0.0
     if decimals == 0:
         return [f"{v:.0f}" for v in rounded]
     return [f"{v:.{decimals}f}".rstrip("0").rstrip(".") for v in rounded]
+
+
+def _unwritable(tracks: Tracks, columns: tuple[str, ...]) -> str | None:
+    """What in ``tracks`` :func:`load_tracks` would refuse, or ``None``."""
+    if len(tracks) == 0:
+        return "an empty recording"
+
+    def where(i: int) -> str:
+        return f"track {tracks.track_id[i]} at frame {tracks.frame_id[i]}"
+
+    for name in columns:
+        if name in _FLOAT_COLUMNS:
+            bad = np.flatnonzero(~np.isfinite(getattr(tracks, name)))
+            if bad.size:
+                return f"{where(bad[0])}: {name} is {getattr(tracks, name)[bad[0]]}"
+    for i, agent in enumerate(tracks.agent_type.tolist()):
+        unencodable = agent.encode("utf-8", "replace").decode("utf-8") != agent  # lone surrogates
+        if agent in _NA_VALUES or any(c in agent for c in ',"\r\n\x00') or unencodable:
+            return f"{where(i)}: agent_type {agent!r}"
+    order = np.lexsort((tracks.frame_id, tracks.track_id))
+    tid, fid = tracks.track_id[order], tracks.frame_id[order]
+    broken = np.flatnonzero((tid[1:] == tid[:-1]) & (np.diff(fid) != 1))
+    if broken.size:
+        return f"{where(order[broken[0] + 1])}: its frames repeat or skip one"
+    return None
 
 
 def write_tracks(path: str | os.PathLike[str], tracks: Tracks, decimals: int | None = None) -> None:
@@ -288,8 +355,13 @@ def write_tracks(path: str | os.PathLike[str], tracks: Tracks, decimals: int | N
     :param path: the target CSV; pedestrian tracks are written with the eight pedestrian columns.
     :param decimals: round floats to this many decimals (3 = mm, used by recordings to stay small); ``None``
         (default) writes them exactly (shortest round-trip representation).
+    :raises TrackFileError: nothing to write, a non-finite value, an agent type that is empty, NA-like or holds
+        a comma, quote, line break or NUL, or a track whose frames repeat or skip one (nothing is written).
     """
     columns = PEDESTRIAN_COLUMNS if tracks.kind == "pedestrian" else VEHICLE_COLUMNS
+    problem = _unwritable(tracks, columns)
+    if problem:
+        raise TrackFileError(f"{path}: cannot write {problem} (the file would not read back)")
     text_cols: list[list[str]] = []
     for name in columns:
         values = getattr(tracks, name)
