@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+_BLOCK = 1 << 16
+"""Point-segment pairs computed at once: long, finely drawn lines are done in blocks to bound the memory."""
+
 
 def arc_lengths(line: np.ndarray) -> np.ndarray:
     """Cumulative arc length at each vertex of ``line`` (first entry 0), metres."""
@@ -41,6 +44,9 @@ def point_segment_distances(points: np.ndarray, line: np.ndarray) -> np.ndarray:
     """Distance from each of ``points`` (m, 2) to the polyline ``line`` (n, 2), metres, shape (m,)."""
     if len(line) == 1:
         return np.linalg.norm(points - line[0], axis=1)
+    rows = max(1, _BLOCK // (len(line) - 1))
+    if len(points) > rows:
+        return np.concatenate([point_segment_distances(points[i : i + rows], line) for i in range(0, len(points), rows)])
     a = line[:-1][None, :, :]
     d = (line[1:] - line[:-1])[None, :, :]
     p = points[:, None, :]
@@ -52,6 +58,9 @@ def point_segment_distances(points: np.ndarray, line: np.ndarray) -> np.ndarray:
 
 def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     """Even-odd rule: which of ``points`` (m, 2) lie inside the closed ``polygon`` (n, 2); bool (m,)."""
+    rows = max(1, _BLOCK // len(polygon))
+    if len(points) > rows:
+        return np.concatenate([points_in_polygon(points[i : i + rows], polygon) for i in range(0, len(points), rows)])
     x, y = points[:, 0][:, None], points[:, 1][:, None]
     x0, y0 = polygon[:, 0][None, :], polygon[:, 1][None, :]
     rolled = np.roll(polygon, -1, axis=0)
