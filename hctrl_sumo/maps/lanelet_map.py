@@ -7,17 +7,22 @@ built from them.
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
 import lanelet2
 import lanelet2.core
+import lanelet2.geometry
 import lanelet2.io
 import lanelet2.projection
 import lanelet2.routing
 import lanelet2.traffic_rules
 
 from hctrl_sumo.errors import MapError
+
+MAX_LANELET_LENGTH_M = 10_000.0
+"""Longest lanelet boundary accepted (m); longer ones come from misplaced nodes and would make conversion crawl."""
 
 
 @dataclass(frozen=True)
@@ -45,13 +50,34 @@ def _first_error(errors: list[str]) -> str:
     return (specific or lines or ["unknown parser error"])[0]
 
 
+def _bad_coordinate(path: Path) -> str | None:
+    """The first node whose lat or lon is not a number (lanelet2 reads it as 0 without a word) or is out of range
+    (lanelet2 wraps a longitude beyond 180 degrees)."""
+    try:
+        for _, el in ET.iterparse(path):
+            if el.tag == "node":
+                for key, limit in (("lat", 90.0), ("lon", 180.0)):
+                    value = el.get(key)
+                    try:
+                        number = float(value)  # type: ignore[arg-type]
+                    except (TypeError, ValueError):
+                        return f"node {el.get('id')}: {key} {value!r} is not a number"
+                    if not abs(number) <= limit:
+                        return f"node {el.get('id')}: {key} {value} is outside [-{limit:g}, {limit:g}]"
+            el.clear()
+    except ET.ParseError:  # lanelet2's parser read it; whatever it objects to was reported by lanelet2
+        return None
+    return None
+
+
 def load_map(path: str | Path) -> LaneletMap:
     """Read a Lanelet2 ``.osm`` map and build its projector, traffic rules and routing graph.
 
     :param path: the map file.
     :returns: the loaded map.
-    :raises MapError: the file is missing, is not OSM XML, holds no lanelets, or a lanelet lacks a boundary
-        (one line naming the file and the problem).
+    :raises MapError: the file is missing, is not OSM XML, a node's lat/lon is not a number, it holds no
+        lanelets, or a lanelet lacks a boundary or is longer than :data:`MAX_LANELET_LENGTH_M` (one line naming
+        the file and the problem).
     """
     path = Path(path)
     if not path.is_file():
@@ -64,12 +90,19 @@ def load_map(path: str | Path) -> LaneletMap:
         raise MapError(f"{path}: not a readable Lanelet2 OSM file ({detail})") from None
     if errors:
         raise MapError(f"{path}: invalid Lanelet2 map: {_first_error(list(errors))}")
+    bad = _bad_coordinate(path)
+    if bad:
+        raise MapError(f"{path}: invalid Lanelet2 map: {bad}")
     if len(lanelet_map.laneletLayer) == 0:
         raise MapError(f"{path}: the map contains no lanelets")
     for ll in lanelet_map.laneletLayer:
         for side, bound in (("left", ll.leftBound), ("right", ll.rightBound)):
             if len(bound) < 2:
                 raise MapError(f"{path}: lanelet {ll.id} has no usable {side} boundary (fewer than 2 points)")
+            length = lanelet2.geometry.length(bound)
+            if not length <= MAX_LANELET_LENGTH_M:
+                raise MapError(f"{path}: lanelet {ll.id}: {side} boundary is {length / 1000:.0f} km long (at most "
+                               f"{MAX_LANELET_LENGTH_M / 1000:.0f} km; are its nodes' coordinates right?)")
     traffic_rules = lanelet2.traffic_rules.create(
         lanelet2.traffic_rules.Locations.Germany, lanelet2.traffic_rules.Participants.Vehicle
     )
