@@ -189,7 +189,9 @@ class OsmMap:
 
     def text(self) -> str:
         def attr(v: Any) -> str:
-            return repr(float(v)) if isinstance(v, float) else str(v).replace("&", "&amp;").replace('"', "&quot;").replace("<", "&lt;")
+            if isinstance(v, float):
+                return repr(float(v))
+            return str(v).replace("&", "&amp;").replace('"', "&quot;").replace("<", "&lt;")
 
         out = ['<?xml version="1.0" encoding="UTF-8"?>', '<osm version="0.6" generator="hctrl-tests">']
         for nid, (lat, lon) in self.nodes.items():

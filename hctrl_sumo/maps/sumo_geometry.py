@@ -46,7 +46,8 @@ def point_segment_distances(points: np.ndarray, line: np.ndarray) -> np.ndarray:
         return np.linalg.norm(points - line[0], axis=1)
     rows = max(1, _BLOCK // (len(line) - 1))
     if len(points) > rows:
-        return np.concatenate([point_segment_distances(points[i : i + rows], line) for i in range(0, len(points), rows)])
+        blocks = [point_segment_distances(points[i : i + rows], line) for i in range(0, len(points), rows)]
+        return np.concatenate(blocks)
     a = line[:-1][None, :, :]
     d = (line[1:] - line[:-1])[None, :, :]
     p = points[:, None, :]
@@ -60,7 +61,8 @@ def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     """Even-odd rule: which of ``points`` (m, 2) lie inside the closed ``polygon`` (n, 2); bool (m,)."""
     rows = max(1, _BLOCK // len(polygon))
     if len(points) > rows:
-        return np.concatenate([points_in_polygon(points[i : i + rows], polygon) for i in range(0, len(points), rows)])
+        blocks = [points_in_polygon(points[i : i + rows], polygon) for i in range(0, len(points), rows)]
+        return np.concatenate(blocks)
     x, y = points[:, 0][:, None], points[:, 1][:, None]
     x0, y0 = polygon[:, 0][None, :], polygon[:, 1][None, :]
     rolled = np.roll(polygon, -1, axis=0)
