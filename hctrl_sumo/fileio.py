@@ -23,6 +23,21 @@ def _make_folder(folder: Path) -> None:
         raise OutputError(f"{folder}: cannot create the folder ({why})") from None
 
 
+def check_folder(out: str | os.PathLike[str]) -> Path:
+    """``out`` as a path, refused with :class:`OutputError` when it, or a folder above it, is a file.
+
+    Nothing is created: call it before long work whose results go to ``out``.
+    """
+    target = Path(out)
+    for p in (target, *target.parents):
+        if p.exists():
+            if not p.is_dir():
+                where = "" if p == target else f" {p}"
+                raise OutputError(f"{target}:{where} is a file, not a folder")
+            break
+    return target
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)

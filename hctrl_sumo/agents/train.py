@@ -37,7 +37,7 @@ from hctrl_sumo.agents.ddqn import DoubleDQN
 from hctrl_sumo.agents.envs import SubprocessEnv, make_env
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
 from hctrl_sumo.errors import ConfigError, SimulationError
-from hctrl_sumo.fileio import atomic_open, atomic_write_json, atomic_write_text
+from hctrl_sumo.fileio import atomic_open, atomic_write_json, atomic_write_text, check_folder
 
 ALGOS: dict[str, type[DQN]] = {"ddqn": DoubleDQN, "dqn": DQN}
 EVAL_COLUMNS = ("timesteps", "episodes", "failed", "mean_return", "std_return", "completion_rate", "collision_rate",
@@ -298,7 +298,7 @@ def train(
     """
     if timesteps <= 0 or n_envs <= 0:
         raise ConfigError(f"timesteps and n_envs must be positive, got {timesteps} and {n_envs}")
-    out = Path(out_dir)
+    out = check_folder(out_dir)
     ckpt_dir = out / "checkpoints"
     record = json.loads(json.dumps(_run_record(env_id, env_config, timesteps, n_envs, seed)))  # as stored
     command = command if command is not None else shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])

@@ -28,7 +28,7 @@ from hctrl_sumo.agents.policies import Policy, make_policies, split_policy_names
 from hctrl_sumo.errors import ConfigError, SimulationError
 from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, episode_metrics, failed_episode
 from hctrl_sumo.eval.table import print_results, results_json, write_results
-from hctrl_sumo.fileio import atomic_write_text
+from hctrl_sumo.fileio import atomic_write_text, check_folder
 
 JOURNAL_DIR = "episodes"
 
@@ -138,7 +138,7 @@ def evaluate(
     """
     if episodes <= 0:
         raise ConfigError(f"episodes must be positive, got {episodes}")
-    out = Path(out_dir)
+    out = check_folder(out_dir)
     (out / JOURNAL_DIR).mkdir(parents=True, exist_ok=True)
     done: dict[str, dict[int, EpisodeMetrics]] = {}
     for name in policies:
