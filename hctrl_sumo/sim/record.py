@@ -227,8 +227,9 @@ def record_scenario(
     seed = rec.seed if seed is None else int(seed)
     count = rec.count if count is None else int(count)
     duration_s = rec.duration_s if duration_s is None else float(duration_s)
-    if count < 1 or duration_s <= 0:
-        raise ScenarioError(f"scenario '{sc.name}': count must be >= 1 and duration > 0 s")
+    if count < 1 or not 0 < duration_s < float("inf"):  # NaN too; inf would record for ever
+        raise ScenarioError(f"scenario '{sc.name}': count must be >= 1 and duration a finite number > 0 s, "
+                            f"got {count} and {duration_s}")
     out = Path(out_dir) if out_dir is not None else sc.recordings_dir
     net = network_for(sc.map_path)
     demand = DemandSpec(entry_flow_veh_h=rec.entry_flow_veh_h, warmup_s=rec.warmup_s)
