@@ -15,9 +15,14 @@ from typing import Any
 from hctrl_sumo.errors import HctrlError
 
 
+def _one_line(message: object) -> str:
+    """``message`` with its line breaks escaped: a value the user typed may hold one."""
+    return str(message).replace("\r", "\\r").replace("\n", "\\n")
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, status 2, as for every other user error
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        self.exit(2, f"{self.prog}: error: {_one_line(message)}\n")
 
 
 def _print_json(obj: Any) -> None:
@@ -84,6 +89,20 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if args.json:
         _print_json(summary)
     return 0
+
+
+MAX_SEED = 2**31 - 1
+"""Largest seed: SUMO reads --seed as a 32-bit int; numpy, gymnasium and torch take any seed from 0 up to it."""
+
+
+def _seed_arg(text: str) -> int:
+    try:
+        seed = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid seed {text!r} (expected an integer)") from None
+    if not 0 <= seed <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"seed {seed} out of range (0 to {MAX_SEED})")
+    return seed
 
 
 def _frames_arg(text: str) -> tuple[int, int]:
@@ -167,7 +186,7 @@ def _episode_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
     p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
-    p.add_argument("--seed", type=int, default=0, help="the episode's reset seed, test split (default 0)")
+    p.add_argument("--seed", type=_seed_arg, default=0, help="the episode's reset seed, test split (default 0)")
     p.add_argument("--duration", type=float, help="episode time limit in s (default the environment's)")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
 
@@ -189,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--algo", choices=("ddqn", "dqn"), help="override the spec's algorithm")
     p.add_argument("--timesteps", type=int, help="total coordinator steps (with --resume: a new total)")
     p.add_argument("--n-envs", type=int, default=1, help="parallel environments, one process each (default 1)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=_seed_arg, default=0, help="random seed (default 0)")
     p.add_argument("--out", help="run folder: model.zip, run.toml, command.txt, checkpoints/, tb/")
     p.add_argument("--resume", metavar="DIR", help="continue the interrupted run in DIR from its last checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -200,7 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
     p.add_argument("--policies", required=True, help="comma-separated: hctrl:MODEL.zip, cilqr:K, random, sumo")
     p.add_argument("--episodes", type=int, default=100, help="episodes per policy (default 100)")
-    p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i (default 0)")
+    p.add_argument("--seed", type=_seed_arg, default=0, help="episode i is reset with seed + i (default 0)")
     p.add_argument("--out", required=True, help="folder for results.{md,csv,json} and episodes/ journals")
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -208,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the shipped models against every baseline on the bundled scenarios")
     p.add_argument("--out", default="demo", help="folder for <scenario>/results.* and figures (default demo/)")
     p.add_argument("--episodes", type=int, default=20, help="episodes per policy and scenario (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i (default 0)")
+    p.add_argument("--seed", type=_seed_arg, default=0, help="episode i is reset with seed + i (default 0)")
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_demo)
@@ -219,7 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", choices=("replay", "reactive"), default="replay",
                    help="replay: moveToXY every step (default); reactive: SUMO's drivers drive the demand")
     p.add_argument("--frames", type=_frames_arg, help="inclusive frame window A:B (default the whole recording)")
-    p.add_argument("--seed", type=int, default=0, help="SUMO seed (default 0)")
+    p.add_argument("--seed", type=_seed_arg, default=0, help="SUMO seed (default 0)")
     p.add_argument("--json", action="store_true", help="print the measurements as one JSON object")
     p.set_defaults(func=_cmd_replay)
     p = sub.add_parser("scenarios", help="bundled recordings and stand-alone SUMO scenarios")
@@ -228,12 +247,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--scenario", required=True, help="bundled scenario or one of --dataset-dir")
     q.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     q.add_argument("--track-file", help="track-file number or name (default the scenario's first)")
-    q.add_argument("--seed", type=int, default=0, help="SUMO seed written into the configuration (default 0)")
+    q.add_argument("--seed", type=_seed_arg, default=0, help="SUMO seed written into the configuration (default 0)")
     q.add_argument("--out", required=True, help="output folder")
     q.set_defaults(func=_cmd_scenarios_generate)
     q = ssub.add_parser("record", help="record SUMO's default drivers on a bundled map in the INTERACTION format")
     q.add_argument("--scenario", required=True, help="bundled scenario (its spec's [scenario.recording] gives defaults)")
-    q.add_argument("--seed", type=int, help="seed of vehicle_tracks_000 (file k gets seed + k)")
+    q.add_argument("--seed", type=_seed_arg, help="seed of vehicle_tracks_000 (file k gets seed + k)")
     q.add_argument("--count", type=int, help="number of recordings")
     q.add_argument("--duration", type=float, help="recorded seconds per file")
     q.add_argument("--out", help="output folder (default the scenario's recordings folder)")
@@ -269,7 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except HctrlError as exc:
-        sys.stderr.write(f"hctrl: error: {exc}\n")
+        sys.stderr.write(f"hctrl: error: {_one_line(exc)}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("hctrl: interrupted\n")

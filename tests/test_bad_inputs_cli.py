@@ -139,8 +139,9 @@ def bad_command_lines(draw: st.DrawFn) -> list[str]:
 def _check(stderr: str, stdout: str, code: int | None) -> None:
     assert code == 2, (code, stderr)
     assert stdout == ""
-    lines = stderr.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("hctrl") and ": error: " in lines[0], stderr
+    lines = stderr.split("\n")  # what a terminal shows as lines (not str.splitlines' \x1c-\x1e, \x85, ...)
+    assert len(lines) == 2 and lines[1] == "" and "\r" not in stderr, stderr
+    assert lines[0].startswith("hctrl") and ": error: " in lines[0], stderr
     assert "Traceback" not in stderr
 
 
@@ -208,3 +209,80 @@ def test_convert_into_a_good_folder_still_works(tmp_path: Path) -> None:
     proc = _hctrl(["convert", "m.osm", "--out", "new/deeper"], tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "new" / "deeper" / "m.net.xml").is_file()
+
+
+# --- values the parser lets through, refused by the stages before any work -----------------------------------
+
+_name = st.one_of(
+    st.from_regex(r"[a-z][a-z0-9_]{0,10}", fullmatch=True).filter(lambda s: s not in ("intersection", "roundabout")),
+    st.sampled_from(["two\nlines", "cr\rlf", "tab\there"]),
+)
+_count = st.integers(-(10**6), 0).map(str)
+_duration = st.one_of(st.sampled_from(["nan", "inf", "-inf", "0", "-0.0"]), st.floats(-1e6, 0.0).map(repr))
+_policy = st.one_of(_name.filter(lambda s: s not in ("random", "sumo")),
+                    st.sampled_from(["cilqr:99", "cilqr:x", "cilqr:", "hctrl:missing.zip", ",", ""]))
+_track = st.sampled_from(["abc", "999", "-1", "1.5", "vehicle_tracks_x.csv", "../x", "0\n1"])
+_out_in_the_way = st.sampled_from(["afile", "afile/sub"])
+
+# Each command with arguments that would run it, and for some of its options values it must refuse.
+STAGES: dict[str, tuple[list[str], dict[str, st.SearchStrategy[str]]]] = {
+    "train": (["train", "--scenario", "intersection", "--timesteps", "10", "--out", "run", "--no-progress"],
+              {"--timesteps": _count, "--n-envs": _count, "--scenario": _name, "--out": _out_in_the_way,
+               "--spec": st.sampled_from(["missing.toml", "afile"])}),
+    "evaluate": (["evaluate", "--scenario", "intersection", "--policies", "random", "--episodes", "1",
+                  "--out", "results", "--no-progress"],
+                 {"--episodes": _count, "--policies": _policy, "--scenario": _name, "--out": _out_in_the_way}),
+    "replay": (["replay", "--scenario", "intersection", "--track-file", "0", "--frames", "1:2"],
+               {"--track-file": _track, "--scenario": _name, "--dataset-dir": st.just("no/such/folder")}),
+    "scenarios generate": (["scenarios", "generate", "--scenario", "intersection", "--out", "gen"],
+                           {"--scenario": _name, "--out": _out_in_the_way, "--track-file": _track}),
+    "scenarios record": (["scenarios", "record", "--scenario", "intersection", "--count", "1", "--duration", "1",
+                          "--out", "rec", "--json"],
+                         {"--count": _count, "--duration": _duration, "--scenario": _name}),
+    "plot episode": (["plot", "episode", "--scenario", "intersection", "--policy", "random", "--out", "e.png"],
+                     {"--duration": _duration, "--policy": _policy.filter(lambda p: "," not in p and p)}),
+    "render": (["render", "--scenario", "intersection", "--policy", "random", "--out", "r.gif"],
+               {"--fps": _duration, "--duration": _duration}),
+}
+
+
+@st.composite
+def refused_by_the_stage(draw: st.DrawFn) -> list[str]:
+    name = draw(st.sampled_from(sorted(STAGES)), label="command")
+    base, bad = STAGES[name]
+    option = draw(st.sampled_from(sorted(bad)), label="option")
+    return [*base, f"{option}={draw(bad[option], label='value')}"]  # the last occurrence of an option wins
+
+
+@SUBPROCESS
+@given(argv=refused_by_the_stage())
+def test_values_refused_by_the_stage_leave_nothing(argv: list[str]) -> None:
+    with tempfile.TemporaryDirectory() as d, tally("cli", "stage values, real process"):
+        folder = Path(d)
+        (folder / "afile").write_text("keep\n")
+        before = tree_snapshot(folder)
+        proc = _hctrl(list(argv), folder, timeout=120.0)
+        _check(proc.stderr.decode("utf-8", "backslashreplace"), proc.stdout.decode(), proc.returncode)
+        assert tree_snapshot(folder) == before and sorted(p.name for p in folder.iterdir()) == ["afile"]
+
+
+@pytest.mark.parametrize("argv", [
+    ["train", "--scenario", "intersection", "--timesteps", "10", "--out", "afile/run", "--no-progress"],
+    ["evaluate", "--scenario", "intersection", "--policies", "random", "--episodes", "1", "--out", "afile"],
+    ["scenarios", "record", "--scenario", "intersection", "--duration", "inf", "--out", "rec"],
+    ["scenarios", "record", "--scenario", "intersection", "--duration", "nan", "--out", "rec"],
+    ["train", "--scenario", "intersection", "--timesteps", "10", "--out", "run", "--seed", "-1"],
+    ["replay", "--scenario", "intersection", "--track-file", "0", "--frames", "1:2", "--seed", "2147483648"],
+    ["replay", "--scenario", "intersection", "--track-file", "0", "--frames", "1\n2"],
+    ["evaluate", "--scenario", "inter\nsection", "--policies", "random", "--out", "results"],
+], ids=["train-out-below-file", "evaluate-out-file", "record-inf", "record-nan", "train-seed-1", "replay-seed-2**31",
+        "frames-line-break", "scenario-line-break"])
+def test_stage_regressions(tmp_path: Path, argv: list[str]) -> None:
+    """Each of these used to end in a traceback (NotADirectoryError, ValueError, gymnasium's seed error), SUMO's
+    own three-line complaint, a message split by the line break typed into a value, or, for an infinite
+    duration, a recording that never ended."""
+    (tmp_path / "afile").write_text("keep\n")
+    with tally("cli", "stage values, real process"):
+        proc = _hctrl(argv, tmp_path, timeout=120.0)
+        _check(proc.stderr.decode(), proc.stdout.decode(), proc.returncode)
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]

@@ -18,7 +18,7 @@ def parse_frames(text: str) -> tuple[int, int]:
     """``"A:B"`` -> ``(A, B)``; raises ``ValueError`` on anything else."""
     a, sep, b = text.partition(":")
     if not sep or not a.strip().isdigit() or not b.strip().isdigit():
-        raise ValueError(f"expected FIRST:LAST frame numbers, got '{text}'")
+        raise ValueError(f"expected FIRST:LAST frame numbers, got {text!r}")
     return int(a), int(b)
 
 
