@@ -168,7 +168,7 @@ def _write_spec(tmp_path: Path, old: str, new: str) -> Path:
     ("wheelbase = 2.7", "", "bank.vehicle.wheelbase: missing required key"),
     ("horizon = 40", "horizon = 0", "bank.horizon: expected a positive value"),
     ("obstacle_q2 = 20.0", "obstacle_q2 = -1.0", "bank.barrier.obstacle_q2: expected a positive value"),
-    ("lateral = 1.0", "lateral = 0.0", "bank.weights.lateral: expected a positive value"),
+    ("lateral = 10.0", "lateral = 0.0", "bank.weights.lateral: expected a positive value"),
     ("margin = 0.3", "", "bank.safety.margin: missing required key"),
 ])
 def test_bad_spec_names_the_file_and_key(tmp_path: Path, old: str, new: str, key: str) -> None:
