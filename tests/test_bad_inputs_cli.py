@@ -243,6 +243,9 @@ STAGES: dict[str, tuple[list[str], dict[str, st.SearchStrategy[str]]]] = {
                      {"--duration": _duration, "--policy": _policy.filter(lambda p: "," not in p and p)}),
     "render": (["render", "--scenario", "intersection", "--policy", "random", "--out", "r.gif"],
                {"--fps": _duration, "--duration": _duration}),
+    "plot speed": (["plot", "speed", "--scenario", "intersection", "--policies", "random", "--out", "s.png"],
+                   {"--duration": _duration, "--policies": _policy, "--scenario": _name}),
+    "plot training": (["plot", "training", "no-such-run", "--out", "t.png"], {"--out": st.just("t.png")}),
 }
 
 

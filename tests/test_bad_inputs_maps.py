@@ -5,6 +5,9 @@ either convert completely or fail the same way; none hangs."""
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 import tempfile
 import tracemalloc
 from pathlib import Path
@@ -277,3 +280,39 @@ def test_distances_on_a_finely_drawn_line_use_bounded_memory() -> None:
     r = np.linalg.norm(points, axis=1)
     clear = np.abs(r - 50.0) > 0.1
     assert inside[clear].tolist() == (r[clear] < 50.0).tolist()
+
+
+@st.composite
+def broken_map_texts(draw: st.DrawFn) -> str | bytes:
+    osm = draw(chains())
+    how = draw(st.sampled_from(["node", "way", "lat", "far", "truncate", "bytes"]), label="how")
+    if how == "node":
+        del osm.nodes[draw(st.sampled_from(_referenced_nodes(osm)), label="node")]
+    elif how == "way":
+        del osm.ways[draw(st.sampled_from(sorted(osm.ways)), label="way")]
+    elif how in ("lat", "far"):
+        nid = draw(st.sampled_from(_referenced_nodes(osm)), label="node")
+        lat, lon = osm.nodes[nid]
+        osm.nodes[nid] = (draw(_not_a_number, label="lat") if how == "lat" else lat + 0.5, lon)
+    elif how == "truncate":
+        text = osm.text()
+        return text[: draw(st.integers(0, text.rindex("</osm>")), label="cut")]
+    else:
+        return draw(st.binary(max_size=300), label="bytes")
+    return osm.text()
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(raw=broken_map_texts())
+def test_hctrl_convert_on_a_broken_map_prints_one_line(raw: str | bytes) -> None:
+    """Through the real entry point: whatever lanelet2 or netconvert might print goes nowhere but that line."""
+    with tempfile.TemporaryDirectory() as d, tally("maps", "hctrl convert, real process"):
+        folder = Path(d)
+        (folder / "m.osm").write_bytes(raw.encode() if isinstance(raw, str) else raw)
+        proc = subprocess.run([sys.executable, "-m", "hctrl_sumo.cli", "convert", "m.osm", "--out", "out"],
+                              cwd=folder, capture_output=True, timeout=120, check=False,
+                              env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+        err = proc.stderr.decode("utf-8", "backslashreplace")
+        assert proc.returncode == 2 and proc.stdout == b"", err
+        assert err.count("\n") == 1 and err.startswith("hctrl: error: m.osm: ") and "Traceback" not in err, err
+        assert sorted(p.name for p in folder.iterdir()) == ["m.osm"]
