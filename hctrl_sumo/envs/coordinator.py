@@ -14,8 +14,9 @@ downwards; the image is flipped so that the map looks as it does in SUMO and in 
 Episode start: a recording of the requested split, a start frame drawn from the scenario's window, a task drawn
 among the configured ones that the map offers, one of that task's routes, and the ego at the route's entry at
 the map's edge with Gaussian noise on position, heading and speed. The start speed is the median speed of the
-recorded vehicles entering on that route's entry lanelet in that recording. Recorded vehicles that overlap the
-ego's start box (inflated by ``start_clearance`` metres) at any frame of the first ``start_clearance_s`` seconds
+recorded vehicles entering on that route's entry lanelet in that recording, and no more than the speed of the
+recorded vehicle ahead of the ego in its lane, if one is within 40 m. Recorded vehicles that overlap the
+ego's start box (inflated by ``start_clearance`` metres, and stretched one second of the start speed ahead) at any frame of the first ``start_clearance_s`` seconds
 are removed from the episode, so no episode starts in (or straight into) a collision. A replayed vehicle cannot
 see the ego: one that closes in on it from behind in its lane would drive into it, so (``reactive_followers``,
 default on) such a follower is handed to SUMO's car-following model on its matched route from then on, as
@@ -69,6 +70,10 @@ FOLLOWER_RANGE_M = 25.0
 """A recorded vehicle this close behind the ego (m), in its lane and faster, is handed to SUMO's drivers."""
 FOLLOWER_LATERAL_M = 2.5
 FOLLOWER_HEADING_DEG = 60.0
+START_HEADWAY_S = 1.0
+"""Recorded vehicles within this time headway (s) ahead of the ego's start pose are removed from the episode."""
+LEADER_RANGE_M = 40.0
+"""The ego starts no faster than a recorded vehicle this close ahead of it in its lane (m)."""
 
 _NESTED = ("observation", "action", "reward", "ego_noise")
 _REWARD_KEYS = ("progress", "completion", "collision", "failure", "offroad")
@@ -346,6 +351,7 @@ class CoordinatorEnv(AbstractEnv):
         y0 += longitudinal * math.sin(h0) + lateral * math.cos(h0)
         h0 += float(rng.normal(0.0, noise["heading_std"]))
         v0 = max(0.0, self._entry_speed(self.recording, tracks, route) + float(rng.normal(0.0, noise["speed_std"])))
+        v0 = min(v0, self._leader_speed(tracks, x0, y0, h0))
         self.ego_state = np.array([x0, y0, v0, h0])
 
         vehicle = world.bank.vehicle
@@ -380,10 +386,27 @@ class CoordinatorEnv(AbstractEnv):
         self._prev_accel = 0.0
         self._build_road()
 
+    def _leader_speed(self, tracks: Tracks, x: float, y: float, h: float) -> float:
+        """The speed of the nearest recorded vehicle ahead in the ego's lane at the start frame (``inf`` if none
+        within ``LEADER_RANGE_M``): the ego enters no faster than the car it follows, as the traffic does."""
+        fr = tracks.frame(self.start_frame)
+        if len(fr) == 0:
+            return math.inf
+        c, s = math.cos(h), math.sin(h)
+        lon = (fr.x - x) * c + (fr.y - y) * s
+        lat = -(fr.x - x) * s + (fr.y - y) * c
+        ahead = (lon > 0) & (lon < LEADER_RANGE_M) & (np.abs(lat) < FOLLOWER_LATERAL_M) & (np.cos(fr.psi_rad - h) > 0.5)
+        return float(fr.speed[ahead][np.argmin(lon[ahead])]) if ahead.any() else math.inf
+
     def _overlapping_tracks(self, tracks: Tracks) -> list[int]:
         length, width = self.ego_size
         pad = 2.0 * float(self.config["start_clearance"])
-        ego_box = np.array([self.ego_state[0], self.ego_state[1], self.ego_state[3], length + pad, width + pad])
+        x, y, v, h = self.ego_state
+        # The box reaches one second of the start speed ahead: a car that close is inside every controller's
+        # keep-out zone from the first step, which no controller could be blamed for.
+        ahead = START_HEADWAY_S * v
+        ego_box = np.array([x + 0.5 * ahead * math.cos(h), y + 0.5 * ahead * math.sin(h), h,
+                            length + pad + ahead, width + pad])
         out: set[int] = set()
         last = self.start_frame + int(round(self.config["start_clearance_s"] * self.config["simulation_frequency"]))
         for f in range(self.start_frame, last + 1):
