@@ -657,10 +657,6 @@ class CoordinatorEnv(AbstractEnv):
         info["action"] = None
         return obs, info
 
-    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
-        obs, reward, terminated, truncated, info = super().step(action)
-        return obs, reward, terminated, truncated, info
-
     # -- highway-env road and rendering -------------------------------------------------------------------
 
     def _build_road(self) -> None:
