@@ -17,3 +17,12 @@ def interaction_dir() -> Path:
     if not path.is_dir():
         pytest.skip(f"HCTRL_INTERACTION_DIR={value} is not a folder")
     return path
+
+
+# CI runs the generated-input tests on the same examples every time (a failure there is reproducible);
+# elsewhere hypothesis draws new examples on every run.
+if os.environ.get("CI"):
+    from hypothesis import settings
+
+    settings.register_profile("ci", derandomize=True, print_blob=True)
+    settings.load_profile("ci")

@@ -278,3 +278,30 @@ def test_cut_keeps_inner_vertices() -> None:
     line = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [2.0, 1.0]])
     part = geo.cut(line, 0.5, 2.5)
     assert part.tolist() == [[0.5, 0.0], [1.0, 0.0], [2.0, 0.0], [2.0, 0.5]]
+
+
+def test_lanelet_with_zero_length_centreline_is_one_clear_map_error(tmp_path):
+    from hctrl_sumo.errors import MapError
+    from hctrl_sumo.maps.convert import convert_map
+
+    # Both boundaries collapse to a point each: lanelet2 loads it, its centreline has zero length.
+    osm = tmp_path / "point.osm"
+    osm.write_text("""<?xml version="1.0" encoding="UTF-8"?>
+<osm version="0.6">
+  <node id="1" lat="0.0" lon="0.0"/><node id="2" lat="0.0" lon="0.0"/>
+  <node id="3" lat="0.00003" lon="0.0"/><node id="4" lat="0.00003" lon="0.0"/>
+  <way id="10"><nd ref="1"/><nd ref="2"/><tag k="type" v="line_thin"/><tag k="subtype" v="solid"/></way>
+  <way id="11"><nd ref="3"/><nd ref="4"/><tag k="type" v="line_thin"/><tag k="subtype" v="solid"/></way>
+  <relation id="100"><member type="way" ref="11" role="left"/><member type="way" ref="10" role="right"/>
+    <tag k="type" v="lanelet"/><tag k="subtype" v="road"/><tag k="one_way" v="yes"/><tag k="location" v="urban"/>
+  </relation>
+</osm>
+""")
+    out = tmp_path / "out"
+    try:
+        convert_map(osm, out)
+    except MapError as exc:
+        assert str(osm) in str(exc) and "\n" not in str(exc)
+    else:
+        pytest.fail("a lanelet without length converted")
+    assert not out.exists()

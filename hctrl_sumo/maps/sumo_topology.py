@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hctrl_sumo.errors import MapError
 from hctrl_sumo.maps import sumo_geometry as geo
 from hctrl_sumo.maps.lanelet_map import LaneletMap
 
@@ -348,6 +349,9 @@ def build_topology(lmap: LaneletMap) -> Topology:
     for (a, _b), ivs in conflicts.items():
         raw[a].extend(ivs)
     pieces = {lid: _make_pieces(g, _junction_intervals(g, raw[lid])) for lid, g in geoms.items()}
+    empty = sorted(lid for lid, plist in pieces.items() if not plist)
+    if empty:
+        raise MapError(f"{lmap.path}: lanelet {empty[0]} has a centreline of zero length (its points coincide)")
     uf = _assign_nodes(geoms, pieces, conflicts)
 
     roots: dict = {}
