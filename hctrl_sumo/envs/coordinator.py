@@ -46,7 +46,7 @@ from hctrl_sumo.dataset.tracks import Tracks, load_tracks
 from hctrl_sumo.envs.action import ControllerAction
 from hctrl_sumo.envs.observation import CoordinatorObservation
 from hctrl_sumo.envs.road import road_network_from_net
-from hctrl_sumo.errors import ConfigError, HctrlError, SimulationError
+from hctrl_sumo.errors import ConfigError, SimulationError
 from hctrl_sumo.maps.lanelet_map import load_map
 from hctrl_sumo.maps.routes import TaskRoute, start_pose, task_routes
 from hctrl_sumo.planning.bank import ControllerBank, load_bank
@@ -533,10 +533,9 @@ class CoordinatorEnv(AbstractEnv):
                 if c["ego_driver"] != "sumo":
                     self._mirror_ego(world.session)
                 world.session.step()
-            except HctrlError:
-                raise
-            except Exception as exc:  # libsumo raises its own TraCIException, or SUMO dies under us
-                raise SimulationError(f"SUMO failed at frame {self.frame}: {exc}") from exc
+            except Exception as exc:  # libsumo's TraCIException, a closed or dead SUMO, the session's own errors
+                raise SimulationError(f"SUMO failed at frame {self.frame} of {self.recording.name} "
+                                      f"(scenario {c['scenario']}): {exc}") from exc
             if c["ego_driver"] == "sumo":
                 prev_v = self.ego_state[2]
                 if not self._read_sumo_ego():
