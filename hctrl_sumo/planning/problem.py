@@ -199,8 +199,9 @@ def build_problem(scene: Scene, v_ref: float, u_prev: np.ndarray, vehicle: Vehic
     )
 
 
-def polyline_sqdist(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Squared distance [m^2] of points (K, 2) to a polyline whose end segments are extended."""
+def _to_segments(p: np.ndarray, poly: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For points (K, 2) and a polyline whose end segments are extended: each point relative to each segment's
+    start (K, S, 2), the segments (S, 2), and the squared distances (K, S) to each segment."""
     a = poly[:-1]
     d = np.diff(poly, axis=0)
     seg2 = np.einsum("ij,ij->i", d, d)
@@ -209,7 +210,12 @@ def polyline_sqdist(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
     t[:, 1:] = np.maximum(t[:, 1:], 0.0)
     t[:, :-1] = np.minimum(t[:, :-1], 1.0)
     diff = rel - t[..., None] * d[None]
-    return np.min(np.einsum("kij,kij->ki", diff, diff), axis=1)
+    return rel, d, np.einsum("kij,kij->ki", diff, diff)
+
+
+def polyline_sqdist(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Squared distance [m^2] of points (K, 2) to a polyline whose end segments are extended."""
+    return np.min(_to_segments(p, poly)[2], axis=1)
 
 
 def polyline_signed_distance(p: np.ndarray, poly: np.ndarray, side: float) -> np.ndarray:
@@ -217,15 +223,7 @@ def polyline_signed_distance(p: np.ndarray, poly: np.ndarray, side: float) -> np
 
     :param side: +1 for a right edge (road on its left), -1 for a left edge (road on its right).
     """
-    a = poly[:-1]
-    d = np.diff(poly, axis=0)
-    seg2 = np.einsum("ij,ij->i", d, d)
-    rel = p[:, None, :] - a[None]
-    t = np.einsum("kij,ij->ki", rel, d) / seg2
-    t[:, 1:] = np.maximum(t[:, 1:], 0.0)
-    t[:, :-1] = np.minimum(t[:, :-1], 1.0)
-    diff = rel - t[..., None] * d[None]
-    dist2 = np.einsum("kij,kij->ki", diff, diff)
+    rel, d, dist2 = _to_segments(p, poly)
     i = np.argmin(dist2, axis=1)
     k = np.arange(len(p))
     cross = d[i, 0] * rel[k, i, 1] - d[i, 1] * rel[k, i, 0]
