@@ -517,9 +517,7 @@ class CoordinatorEnv(AbstractEnv):
         dt = 1.0 / c["simulation_frequency"]
         rows = []
         for _ in range(self.frames_per_step):
-            if self.config["ego_driver"] == "sumo":
-                control = np.array([math.nan, 0.0])
-            else:
+            if c["ego_driver"] == "cilqr":  # with the SUMO driver, the control is read back after the step
                 out = world.bank.act(index, self._scene())
                 if not out.ok:
                     self.failure = f"controller failure: {out.failure}"
