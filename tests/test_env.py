@@ -179,3 +179,75 @@ def test_bundled_ids_keep_their_scenario_whatever_the_config(env_id, scenario):
     assert env.unwrapped.config["scenario"] == scenario
     assert env.unwrapped.recording.parent.name == scenario
     env.close()
+
+
+def test_planners_see_each_cars_yaw_rate_from_its_recorded_headings():
+    from hctrl_sumo.envs.coordinator import VEHICLE_PREFIX, YAW_SMOOTHING
+
+    env = gym.make("hctrl/Roundabout-v0", config={"reactive_followers": False})
+    try:
+        env.reset(seed=3)
+        for _ in range(2):
+            env.step(8)
+        u = env.unwrapped
+        tracks, dt = u.traffic.tracks, 0.1
+        scene = u._scene()
+        assert scene.yaw_rates is not None and len(scene.yaw_rates) == len(scene.obstacles)
+        checked = turning = 0
+        for vid, rate in zip(u.others_ids, u.others_yaw_rate):
+            rows = tracks.track_rows(int(vid[len(VEHICLE_PREFIX):]))
+            frames = tracks.frame_id[rows]
+            if frames[0] > u.start_frame:
+                continue  # appeared during the episode: its estimate starts later
+            psi = tracks.psi_rad[rows][(frames >= u.start_frame) & (frames <= u.frame)]
+            expected = 0.0
+            for a, b in zip(psi[:-1], psi[1:]):
+                expected = YAW_SMOOTHING * expected + (1 - YAW_SMOOTHING) * math.remainder(b - a, math.tau) / dt
+            assert rate == pytest.approx(expected, abs=1e-9), vid
+            checked += 1
+            turning += abs(rate) > 0.1
+        assert checked >= 3 and turning >= 1  # a roundabout: some cars are on the ring or turning
+    finally:
+        env.close()
+
+
+def test_a_recorded_car_entering_where_the_ego_is_is_not_replayed():
+    from hctrl_sumo.envs.coordinator import START_HEADWAY_S
+
+    env = gym.make("hctrl/Intersection-v0", config={"split": "test"})
+    try:
+        _, info = env.reset(seed=23)
+        u = env.unwrapped
+        start, ego_at, seen = u.start_frame, {}, set()
+        done = False
+        while not done:
+            _, _, terminated, truncated, info = env.step(8)
+            done = terminated or truncated
+            sub = info["substeps"]
+            for k in range(len(sub["t"])):
+                ego_at[start + int(round(sub["t"][k] * 10))] = (sub["x"][k], sub["y"][k], sub["v"][k], sub["psi"][k])
+            seen.update(u.others_ids)
+        tracks = u.traffic.tracks
+        assert u.entry_excluded, "episode 23 of the test split has a car entering onto the ego"
+        length, width = u.ego_size
+        pad = 2.0 * u.config["start_clearance"]
+        at_start = u.traffic.excluded - set(u.entry_excluded)  # removed at the start (start box)
+        born_later = 0
+        for tid in np.unique(tracks.track_id).tolist():
+            rows = tracks.track_rows(tid)
+            birth = int(tracks.frame_id[rows][0])
+            if not (start < birth <= max(ego_at)) or tid in at_start:
+                continue
+            born_later += 1
+            x, y, v, h = ego_at[birth]
+            ahead = START_HEADWAY_S * v
+            box = np.array([x + 0.5 * ahead * math.cos(h), y + 0.5 * ahead * math.sin(h), h,
+                            length + pad + ahead, width + pad])
+            r = rows.start
+            car = np.array([[tracks.x[r], tracks.y[r], tracks.psi_rad[r], tracks.length[r], tracks.width[r]]])
+            on_ego = bool(overlaps(box, car)[0])
+            assert (tid in u.entry_excluded) == on_ego, tid
+            assert (f"rec{tid}" in seen) != on_ego, tid  # the others all appear
+        assert born_later > len(u.entry_excluded)
+    finally:
+        env.close()

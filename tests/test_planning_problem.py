@@ -61,3 +61,40 @@ def test_oracle_prediction_only_when_asked_for_by_name() -> None:
     np.testing.assert_allclose(xy[0, -1], [6.0, 0.0])
     with pytest.raises(ObservationError, match="predicted"):
         predict(Scene(np.zeros(4), path, car), 40, 0.1, "oracle")
+
+
+def test_constant_turn_follows_the_arc_and_ends_the_turn() -> None:
+    from hctrl_sumo.planning.prediction import MAX_TURN, constant_turn
+
+    path = ReferencePath.from_polyline(np.array([[0.0, 0.0], [50.0, 0.0]]))
+    radius, v = 20.0, 5.0
+    # on a circle of radius 20 round the origin, heading north at (20, 0): turning left at v / R
+    car = np.array([[radius, 0.0, v, 0.5 * np.pi, 4.5, 1.8]])
+    scene = Scene(np.zeros(4), path, car, yaw_rates=np.array([v / radius]))
+    xy, heading = predict(scene, 40, 0.1, "constant_turn")
+    turned = np.arange(41) * 0.1 * v / radius
+    on_arc = turned <= MAX_TURN
+    np.testing.assert_allclose(np.hypot(xy[0, on_arc, 0], xy[0, on_arc, 1]), radius, atol=1e-9)
+    np.testing.assert_allclose(heading[0], 0.5 * np.pi + np.minimum(turned, MAX_TURN))
+    step = np.hypot(*np.diff(xy[0], axis=0).T)
+    assert np.all(step <= v * 0.1 + 1e-12) and np.all(step > v * 0.1 * 0.999)  # chords of v*dt arcs
+    # no yaw rate (or none given): exactly constant velocity
+    straight = Scene(np.zeros(4), path, car, yaw_rates=np.zeros(1))
+    np.testing.assert_allclose(predict(straight, 40, 0.1, "constant_turn")[0], predict(straight, 40, 0.1)[0])
+    np.testing.assert_allclose(predict(Scene(np.zeros(4), path, car), 40, 0.1, "constant_turn")[0],
+                               predict(straight, 40, 0.1)[0])
+
+
+def test_constant_turn_ignores_heading_noise_of_slow_cars_and_clips_the_rate() -> None:
+    from hctrl_sumo.planning.prediction import MAX_YAW_RATE, MIN_TURN_SPEED
+
+    path = ReferencePath.from_polyline(np.array([[0.0, 0.0], [50.0, 0.0]]))
+    slow = np.array([[0.0, 0.0, 0.5 * MIN_TURN_SPEED, 0.0, 4.5, 1.8], [0.0, 5.0, 8.0, 0.0, 4.5, 1.8]])
+    scene = Scene(np.zeros(4), path, slow, yaw_rates=np.array([3.0, -3.0]))
+    _, heading = predict(scene, 10, 0.1, "constant_turn")
+    np.testing.assert_allclose(heading[0], 0.0)
+    np.testing.assert_allclose(heading[1, 1], -MAX_YAW_RATE * 0.1)
+    with pytest.raises(ObservationError, match="yaw_rates"):
+        Scene(np.zeros(4), path, slow, yaw_rates=np.array([0.1]))
+    with pytest.raises(ObservationError, match="yaw_rates"):
+        Scene(np.zeros(4), path, slow, yaw_rates=np.array([0.1, np.nan]))

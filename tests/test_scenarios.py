@@ -42,6 +42,24 @@ def test_start_window_keeps_an_episode_inside_the_recording() -> None:
         sc.start_window(tracks, horizon_frames=2400)
 
 
+def test_a_single_recording_serves_both_splits_without_sharing_frames(interaction_dir: Path) -> None:
+    from hctrl_sumo.dataset.scenario import SHARED_TEST_SHARE
+
+    sc = load_scenario("DR_USA_Roundabout_SR", interaction_dir)
+    assert sc.train == sc.test == (0,)
+    tracks = load_tracks(sc.track_file(0))
+    horizon = 500
+    train_lo, train_hi = sc.start_window(tracks, horizon, "train")
+    test_lo, test_hi = sc.start_window(tracks, horizon, "test")
+    assert train_lo == tracks.first_frame and test_hi == tracks.last_frame - horizon
+    assert train_hi + horizon <= test_lo  # the last training episode ends before the first test episode starts
+    span = tracks.last_frame - tracks.first_frame
+    assert test_lo - tracks.first_frame == pytest.approx((1 - SHARED_TEST_SHARE) * span, abs=1)
+    assert sc.start_window(tracks, horizon) == (train_lo, test_hi)  # no split asked for: the whole recording
+    with pytest.raises(ScenarioError, match="test part"):
+        sc.start_window(tracks, int(SHARED_TEST_SHARE * span) + 10, "test")
+
+
 def _spec(tmp_path: Path, body: str, name: str = "mine") -> Path:
     p = tmp_path / f"{name}.toml"
     p.write_text(body)

@@ -7,7 +7,8 @@ A scenario comes from one of two places (:func:`load_scenario`):
   spec file;
 - an INTERACTION dataset folder in its official layout: ``maps/<name>.osm`` and
   ``recorded_trackfiles/<name>/vehicle_tracks_NNN.csv``; its recordings split as the last fifth (at least
-  one) for test and the rest for train (a single recording serves both), episodes may start anywhere.
+  one) for test and the rest for train; a single recording serves both, split in time (test episodes start in
+  its last 30 % of frames, training episodes end before them); episodes may start anywhere else.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from hctrl_sumo.paths import SCENARIOS_DIR
 from hctrl_sumo.spec import load_spec
 
 _TRACK_FILE = re.compile(r"^vehicle_tracks_(\d+)\.csv$")
+SHARED_TEST_SHARE = 0.3
+"""Share of a recording's frames kept for test episodes when that recording serves both splits."""
 
 
 @dataclass(frozen=True)
@@ -126,20 +129,35 @@ class Scenario:
         except TrackFileError as exc:
             raise ScenarioError(str(exc)) from None
 
-    def start_window(self, tracks: Tracks, horizon_frames: int | None = None) -> tuple[int, int]:
+    def shared(self, number: int) -> bool:
+        """Whether track file ``number`` serves both splits (a dataset folder with a single recording)."""
+        return number in self.train and number in self.test
+
+    def start_window(self, tracks: Tracks, horizon_frames: int | None = None,
+                     split: str | None = None) -> tuple[int, int]:
         """The frames an episode may start at in ``tracks``: inside :attr:`start_frames` and early enough that
         ``horizon_frames`` (default the time limit) still lie inside the recording.
 
-        :raises ScenarioError: the recording is shorter than one episode.
+        A recording that serves both splits is split in time: test episodes start in its last
+        :data:`SHARED_TEST_SHARE` of frames, and training episodes end before that part begins, so no test episode
+        replays traffic that training saw.
+
+        :param split: ``"train"`` or ``"test"``: the split the episode is for (``None``: the whole recording).
+        :raises ScenarioError: the recording (or its part for ``split``) is shorter than one episode.
         """
         horizon = int(round(self.time_limit_s / FRAME_S)) if horizon_frames is None else int(horizon_frames)
         lo, hi = tracks.first_frame, tracks.last_frame - horizon
+        number = _TRACK_FILE.match(tracks.path.name) if tracks.path is not None else None
+        if split in ("train", "test") and number and self.shared(int(number.group(1))):
+            cut = tracks.first_frame + int(round((1.0 - SHARED_TEST_SHARE) * (tracks.last_frame - tracks.first_frame)))
+            lo, hi = (lo, min(hi, cut - horizon)) if split == "train" else (max(lo, cut), hi)
         if self.start_frames is not None:
             lo, hi = max(lo, self.start_frames[0]), min(hi, self.start_frames[1])
         if hi < lo:
+            part = f" (its {split} part)" if split in ("train", "test") and number and self.shared(int(number.group(1))) else ""
             raise ScenarioError(
-                f"{tracks.path}: frames {tracks.first_frame}:{tracks.last_frame} leave no start frame for an episode "
-                f"of {horizon} frames in scenario '{self.name}'")
+                f"{tracks.path}: frames {tracks.first_frame}:{tracks.last_frame}{part} leave no start frame for an "
+                f"episode of {horizon} frames in scenario '{self.name}'")
         return lo, hi
 
 

@@ -17,7 +17,9 @@ the map's edge with Gaussian noise on position, heading and speed. The start spe
 recorded vehicles entering on that route's entry lanelet in that recording, and no more than the speed of the
 recorded vehicle ahead of the ego in its lane, if one is within 40 m. Recorded vehicles that overlap the
 ego's start box (inflated by ``start_clearance`` metres, and stretched one second of the start speed ahead) at any frame of the first ``start_clearance_s`` seconds
-are removed from the episode, so no episode starts in (or straight into) a collision. A replayed vehicle cannot
+are removed from the episode, so no episode starts in (or straight into) a collision. Likewise, a recorded
+vehicle whose track begins during the episode (it enters the recorded area, often at the same map edge as the
+ego) inside the ego's box inflated the same way is not replayed: it would be born overlapping the ego. A replayed vehicle cannot
 see the ego: one that closes in on it from behind in its lane would drive into it, so (``reactive_followers``,
 default on) such a follower is handed to SUMO's car-following model on its matched route from then on, as
 log-replay simulators hand followers to a car-following model. The controllers are not
@@ -74,6 +76,8 @@ START_HEADWAY_S = 1.0
 """Recorded vehicles within this time headway (s) ahead of the ego's start pose are removed from the episode."""
 LEADER_RANGE_M = 40.0
 """The ego starts no faster than a recorded vehicle this close ahead of it in its lane (m)."""
+YAW_SMOOTHING = 0.7
+"""Weight of the previous estimate in each vehicle's exponentially smoothed yaw rate (per 0.1 s frame)."""
 
 _NESTED = ("observation", "action", "reward", "ego_noise")
 _REWARD_KEYS = ("progress", "completion", "collision", "failure", "offroad")
@@ -123,6 +127,10 @@ class CoordinatorEnv(AbstractEnv):
         self.ego_state = np.zeros(4)
         self.others_state = np.zeros((0, 6))
         self.others_ids: list[str] = []
+        self.others_yaw_rate = np.zeros(0)
+        self._yaw: dict[str, tuple[float, float]] = {}
+        self._births: dict[Path, dict[int, np.ndarray]] = {}
+        self.entry_excluded: list[int] = []
         self.task = "straight"
         self.progress = 0.0
         super().__init__(config, render_mode)
@@ -329,7 +337,7 @@ class CoordinatorEnv(AbstractEnv):
         tracks = self._tracks_for(self.recording)
         self.frames_per_step = int(c["simulation_frequency"] // c["policy_frequency"])
         horizon_frames = int(round(c["duration"] * c["simulation_frequency"]))
-        lo, hi = scenario.start_window(tracks, horizon_frames)
+        lo, hi = scenario.start_window(tracks, horizon_frames, c["split"])
         self.start_frame = int(rng.integers(lo, hi + 1))
         self.frame = self.start_frame
 
@@ -357,6 +365,7 @@ class CoordinatorEnv(AbstractEnv):
         vehicle = world.bank.vehicle
         self.ego_size = (float(vehicle.length), float(vehicle.width))
         excluded = self._overlapping_tracks(tracks)
+        self.entry_excluded = []
 
         session = world.session
         session.close()
@@ -372,6 +381,7 @@ class CoordinatorEnv(AbstractEnv):
         self._add_ego(session)
         self.traffic.apply(self.frame)
         session.step()
+        self._yaw = {}
         self._read_others()
         world.bank.reset()
 
@@ -399,14 +409,9 @@ class CoordinatorEnv(AbstractEnv):
         return float(fr.speed[ahead][np.argmin(lon[ahead])]) if ahead.any() else math.inf
 
     def _overlapping_tracks(self, tracks: Tracks) -> list[int]:
-        length, width = self.ego_size
-        pad = 2.0 * float(self.config["start_clearance"])
-        x, y, v, h = self.ego_state
         # The box reaches one second of the start speed ahead: a car that close is inside every controller's
         # keep-out zone from the first step, which no controller could be blamed for.
-        ahead = START_HEADWAY_S * v
-        ego_box = np.array([x + 0.5 * ahead * math.cos(h), y + 0.5 * ahead * math.sin(h), h,
-                            length + pad + ahead, width + pad])
+        ego_box = self._ego_clearance_box()
         out: set[int] = set()
         last = self.start_frame + int(round(self.config["start_clearance_s"] * self.config["simulation_frequency"]))
         for f in range(self.start_frame, last + 1):
@@ -416,6 +421,36 @@ class CoordinatorEnv(AbstractEnv):
             boxes = np.column_stack([fr.x, fr.y, fr.psi_rad, fr.length, fr.width])
             out.update(fr.track_id[overlaps(ego_box, boxes)].tolist())
         return sorted(out)
+
+    def _ego_clearance_box(self) -> np.ndarray:
+        """The ego's box inflated by ``start_clearance`` and stretched one second of its speed ahead."""
+        length, width = self.ego_size
+        pad = 2.0 * float(self.config["start_clearance"])
+        x, y, v, h = self.ego_state
+        ahead = START_HEADWAY_S * v
+        return np.array([x + 0.5 * ahead * math.cos(h), y + 0.5 * ahead * math.sin(h), h,
+                         length + pad + ahead, width + pad])
+
+    def _births_for(self, path: Path, tracks: Tracks) -> dict[int, np.ndarray]:
+        """Frame -> rows of the recording where a track begins (cached per recording)."""
+        if path not in self._births:
+            first = np.ones(len(tracks.track_id), dtype=bool)
+            first[1:] = tracks.track_id[1:] != tracks.track_id[:-1]  # rows are sorted by (track_id, frame_id)
+            rows = np.flatnonzero(first)
+            frames = tracks.frame_id[rows]
+            self._births[path] = {int(f): rows[frames == f] for f in np.unique(frames)}
+        return self._births[path]
+
+    def _exclude_entering(self, frame: int) -> None:
+        """Keep out of the replay the recorded vehicles that begin at ``frame`` overlapping the ego's box."""
+        rows = self._births_for(self.recording, self.traffic.tracks).get(int(frame))
+        if rows is None or frame == self.start_frame:
+            return
+        t = self.traffic.tracks
+        boxes = np.column_stack([t.x[rows], t.y[rows], t.psi_rad[rows], t.length[rows], t.width[rows]])
+        for tid in t.track_id[rows][overlaps(self._ego_clearance_box(), boxes)].tolist():
+            self.traffic.exclude(int(tid))
+            self.entry_excluded.append(int(tid))
 
     def _add_ego(self, session: SumoSession) -> None:
         length, width = self.ego_size
@@ -456,6 +491,21 @@ class CoordinatorEnv(AbstractEnv):
         else:
             session = self._world.session
             self.others_ids, self.others_state = self._sumo_states([v for v in session.vehicle_ids() if v != EGO_ID])
+        self._update_yaw_rates()
+
+    def _update_yaw_rates(self) -> None:
+        """Each other vehicle's yaw rate [rad/s] from its heading one frame ago, smoothed over frames (0 on the
+        frame it appears); the planners' ``constant_turn`` predictor turns obstacles at this rate."""
+        dt = 1.0 / self.config["simulation_frequency"]
+        previous, current = self._yaw, {}
+        rates = np.zeros(len(self.others_ids))
+        for j, (vid, h) in enumerate(zip(self.others_ids, self.others_state[:, 3].tolist())):
+            if vid in previous:
+                h_prev, w_prev = previous[vid]
+                w = math.remainder(h - h_prev, math.tau) / dt
+                rates[j] = YAW_SMOOTHING * w_prev + (1.0 - YAW_SMOOTHING) * w
+            current[vid] = (h, float(rates[j]))
+        self._yaw, self.others_yaw_rate = current, rates
 
     def _sumo_states(self, ids: list[str]) -> tuple[list[str], np.ndarray]:
         tracks = self.traffic.tracks
@@ -493,19 +543,21 @@ class CoordinatorEnv(AbstractEnv):
     # -- stepping -----------------------------------------------------------------------------------------
 
     def _scene(self) -> Scene:
-        others = self.others_state
+        others, rates = self.others_state, self.others_yaw_rate
         x, y, _, h = self.ego_state
         if len(others):
             # Followers (behind the ego's rear, heading its way) are theirs to avoid, not the ego's.
             c, s = math.cos(h), math.sin(h)
             behind = (others[:, 0] - x) * c + (others[:, 1] - y) * s < -0.5 * self.ego_size[0]
             same_way = np.cos(others[:, 3] - h) > 0.5
-            others = others[~(behind & same_way)]
+            keep = ~(behind & same_way)
+            others, rates = others[keep], rates[keep]
         k = int(self.config["planner_obstacles"])
         if len(others) > k:
             d = np.hypot(others[:, 0] - x, others[:, 1] - y)
-            others = others[np.argsort(d, kind="stable")[:k]]
-        return Scene(ego=self.ego_state, path=self.path, obstacles=others,
+            nearest = np.argsort(d, kind="stable")[:k]
+            others, rates = others[nearest], rates[nearest]
+        return Scene(ego=self.ego_state, path=self.path, obstacles=others, yaw_rates=rates,
                      left_bound=self.route.left_bound, right_bound=self.route.right_bound)
 
     def _simulate(self, action: int | None = None) -> None:
@@ -527,6 +579,8 @@ class CoordinatorEnv(AbstractEnv):
             self.frame += 1
             try:
                 if self.frame <= self.traffic.tracks.last_frame:
+                    if c["agents"] == "replay":
+                        self._exclude_entering(self.frame)
                     self.traffic.apply(self.frame)
                 if c["ego_driver"] != "sumo":
                     self._mirror_ego(world.session)

@@ -78,7 +78,8 @@ class SolverParams:
     path_spacing: float = field(metadata={"positive": True, "doc": "resampled spacing of that path window [m]"})
     bound_points: int = field(metadata={"positive": True, "min": 2, "doc": "points per resampled road edge [1]"})
     predictor: str = field(default="constant_velocity",
-                           metadata={"choices": ("constant_velocity", "oracle"),
-                                     "doc": "obstacle prediction; 'oracle' uses Scene.predicted (never default)"})
+                           metadata={"choices": ("constant_velocity", "constant_turn", "oracle"),
+                                     "doc": "obstacle prediction: 'constant_velocity', 'constant_turn' (keeps "
+                                            "Scene.yaw_rates), 'oracle' (Scene.predicted; analysis only)"})
     ipopt_max_iterations: int = field(default=500, metadata={"positive": True,
                                                              "doc": "IPOPT iteration limit (ipopt planner) [1]"})

@@ -118,6 +118,8 @@ class Scene:
     :param right_bound: optional (R, 2) road edge on the right, ordered in the direction of travel.
     :param predicted: optional (M, K, 3) future x [m], y [m], heading [rad] of each obstacle at the plan's steps
         0, 1, ... (K >= H+1); read only by a bank whose predictor is the explicitly named ``"oracle"``.
+    :param yaw_rates: optional (M,) current yaw rate [rad/s] of each obstacle, counter-clockwise positive; read
+        by the ``"constant_turn"`` predictor (which predicts at constant heading without it).
     """
 
     ego: np.ndarray
@@ -126,6 +128,7 @@ class Scene:
     left_bound: np.ndarray | None = None
     right_bound: np.ndarray | None = None
     predicted: np.ndarray | None = None
+    yaw_rates: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "ego", _finite_array(self.ego, "ego", (4,)))
@@ -148,6 +151,9 @@ class Scene:
         if self.predicted is not None:
             pred = _finite_array(self.predicted, "predicted", (len(obs), None, 3))
             object.__setattr__(self, "predicted", pred)
+        if self.yaw_rates is not None:
+            rates = _finite_array(self.yaw_rates, "yaw_rates", (len(obs),))
+            object.__setattr__(self, "yaw_rates", rates)
 
 
 @dataclass(frozen=True)
