@@ -330,7 +330,8 @@ def test_write_refuses_what_would_not_read_back(rows: list[Row], data: st.DataOb
         rows[r].values = tuple(values)
     elif how == "agent":
         rows[r].agent_type = data.draw(st.one_of(
-            st.sampled_from(["", "nan", "NA", "null", "a,b", 'say "hi"', "two\nlines", "cr\r", "nul\x00", "\ud800"]),
+            # (an embedded NUL: numpy's str arrays drop trailing ones, so a Tracks never holds those)
+            st.sampled_from(["", "nan", "NA", "null", "a,b", 'say "hi"', "two\nlines", "cr\r", "nu\x00l", "\ud800"]),
             st.text(max_size=3).map(lambda s: s + ","),
         ), label="agent")
         for x in rows:

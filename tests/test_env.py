@@ -214,9 +214,9 @@ def test_planners_see_each_cars_yaw_rate_from_its_recorded_headings():
 def test_a_recorded_car_entering_where_the_ego_is_is_not_replayed():
     from hctrl_sumo.envs.coordinator import START_HEADWAY_S
 
-    env = gym.make("hctrl/Intersection-v0", config={"split": "test"})
+    env = gym.make("hctrl/Roundabout-v0", config={"split": "test"})
     try:
-        _, info = env.reset(seed=23)
+        _, info = env.reset(seed=91)
         u = env.unwrapped
         start, ego_at, seen = u.start_frame, {}, set()
         done = False
@@ -228,7 +228,7 @@ def test_a_recorded_car_entering_where_the_ego_is_is_not_replayed():
                 ego_at[start + int(round(sub["t"][k] * 10))] = (sub["x"][k], sub["y"][k], sub["v"][k], sub["psi"][k])
             seen.update(u.others_ids)
         tracks = u.traffic.tracks
-        assert u.entry_excluded, "episode 23 of the test split has a car entering onto the ego"
+        assert u.entry_excluded, "episode 91 of the test split has a car entering onto the ego"
         length, width = u.ego_size
         pad = 2.0 * u.config["start_clearance"]
         at_start = u.traffic.excluded - set(u.entry_excluded)  # removed at the start (start box)

@@ -33,12 +33,12 @@ from hctrl_sumo.eval.figures import (
 from hctrl_sumo.eval.video import TEXT_BAND_PX, annotated_frames, frame_caption, write_video
 
 POLICIES = ("random", "cilqr:0", "cilqr:9")
-SEED = 0  # test-split episode 0 of the bundled roundabout: cilqr:0 stops and is run into from behind
+SEED = 64  # test-split episode 64 of the bundled roundabout: cilqr:9 fails at the road edge after 8 s
 
 
 @pytest.fixture(scope="module")
 def traces():
-    return trace_episodes("roundabout", ",".join(POLICIES), SEED, duration=8.0)
+    return trace_episodes("roundabout", ",".join(POLICIES), SEED, duration=10.0)
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +72,8 @@ def test_traces_are_the_same_episode_for_every_policy(traces):
         assert len(t.t) == len(t.ego) == len(t.progress) == len(t.others) == t.steps + 1
         assert np.all(np.diff(t.substeps["t"]) > 0) and t.substeps["t"][-1] == pytest.approx(t.t[-1])
     assert set(traces[1].controllers.tolist()) == {0}  # cilqr:0 is the bank's first controller
-    assert traces[1].ended_early and traces[1].outcome == "collision"
+    assert traces[2].ended_early and traces[2].outcome.startswith("controller failure")
+    assert not traces[1].ended_early  # cilqr:0 waits at the entry until the time limit
 
 
 def test_episode_path_is_the_driven_path_and_lies_on_the_route(traces, map_path):
@@ -162,7 +163,7 @@ def test_speed_figure_one_curve_per_policy_and_a_cross_where_it_ended_early(trac
     assert len(speed) == len(progress) == len(POLICIES)
     legend = [t.get_text() for t in ax_s.get_legend().get_texts()]
     assert [text.split(" (")[0] for text in legend] == list(POLICIES)
-    assert "cilqr:0 (collision)" in legend
+    assert f"cilqr:9 ({traces[2].outcome})" in legend
     for line, trace in zip(speed, traces):
         s, v = line.get_data()
         np.testing.assert_allclose(v, trace.substeps["v"])

@@ -449,6 +449,8 @@ class CoordinatorEnv(AbstractEnv):
         t = self.traffic.tracks
         boxes = np.column_stack([t.x[rows], t.y[rows], t.psi_rad[rows], t.length[rows], t.width[rows]])
         for tid in t.track_id[rows][overlaps(self._ego_clearance_box(), boxes)].tolist():
+            if int(tid) in self.traffic.excluded:  # already out (the start box)
+                continue
             self.traffic.exclude(int(tid))
             self.entry_excluded.append(int(tid))
 
