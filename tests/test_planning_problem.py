@@ -98,3 +98,38 @@ def test_constant_turn_ignores_heading_noise_of_slow_cars_and_clips_the_rate() -
         Scene(np.zeros(4), path, slow, yaw_rates=np.array([0.1]))
     with pytest.raises(ObservationError, match="yaw_rates"):
         Scene(np.zeros(4), path, slow, yaw_rates=np.array([0.1, np.nan]))
+
+
+def test_disc_keep_out_zones_cover_the_corners_one_ellipse_leaves_open() -> None:
+    """A bus's corner grown by the ego circles' radius lies outside its ellipse but inside its discs."""
+    import dataclasses
+
+    from hctrl_sumo.planning.problem import build_problem, obstacle_discs
+
+    spec = load_spec_file(CONTROLLERS_DIR / "cilqr9.toml")
+    assert spec.safety.obstacle_shape == "discs"
+    bus = np.array([[0.0, 0.0, 0.0, 0.3, 10.0, 2.6], [20.0, 5.0, 4.0, -1.0, 4.5, 1.8]])
+    xy, heading = bus[:, None, :2].repeat(2, 1), bus[:, 3:4].repeat(2, 1)
+    discs, centres, _ = obstacle_discs(bus, xy, heading)
+    assert len(discs) == (4 + 1) + (3 + 1)  # ceil(L / W) + 1 each
+    # every point of each box lies in one of its discs
+    for j, (x, y, _, h, length, width) in enumerate(bus):
+        u, v = np.meshgrid(np.linspace(-length / 2, length / 2, 81), np.linspace(-width / 2, width / 2, 21))
+        pts = np.stack([x + u * np.cos(h) - v * np.sin(h), y + u * np.sin(h) + v * np.cos(h)], axis=-1).reshape(-1, 2)
+        mine = np.flatnonzero(np.all(discs[:, :2] == bus[j, :2], axis=1))
+        gap = np.min([np.hypot(*(pts - centres[i, 0]).T) - discs[i, 4] / 2 for i in mine], axis=0)
+        assert gap.max() <= 1e-9
+    # an ego circle centre r beyond the bus's front-left corner, diagonally: the ellipse misses it, the discs do not
+    r = spec.vehicle.circle_radius
+    corner = np.array([5.0, 1.3]) + r / np.sqrt(2) * np.array([1.0, 1.0]) - 1e-3
+    c, s = np.cos(0.3), np.sin(0.3)
+    centre = np.array([c * corner[0] - s * corner[1], s * corner[0] + c * corner[1]])
+    ego = np.array([*(centre - spec.vehicle.circle_offset * np.array([np.cos(0.3), np.sin(0.3)])), 0.0, 0.3])
+    path = ReferencePath.from_polyline(np.array([[-50.0, -10.0], [50.0, 20.0]]))
+    scene = Scene(ego, path, bus[:1])
+    for shape, inside in (("ellipse", False), ("discs", True)):
+        safety = dataclasses.replace(spec.safety, obstacle_shape=shape, margin=1e-6, time_gap=0.0)
+        problem = build_problem(scene, 5.0, np.zeros(2), spec.vehicle, spec.weights, spec.barrier, safety,
+                                spec.solver, spec.dt, 1)
+        front = constraint_values(problem, np.vstack([ego, ego]), np.zeros((1, 2)))["obstacle"][0, 0]
+        assert (front.max() > 0) == inside, shape

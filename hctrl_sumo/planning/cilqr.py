@@ -4,8 +4,8 @@ Each step the controller builds the local problem (:mod:`hctrl_sumo.planning.pro
 plan shifted by one step (or the bank's warm start), runs the compiled solver
 (:func:`hctrl_sumo.planning.ilqr_kernels.solve`: Levenberg-Marquardt regularised backward pass, line-searched
 forward pass, convergence test, bounded iterations) and applies the first control. A solve that ends with
-non-finite numbers, or a plan whose first step breaks a hard constraint (an obstacle's keep-out ellipse or a
-road edge), is reported as a controller failure.
+non-finite numbers, or a plan whose first step breaks a physical constraint (the ego's body overlapping an
+obstacle's, or a road edge), is reported as a controller failure.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from hctrl_sumo.planning.params import BarrierParams, CostWeights, SafetyParams,
 from hctrl_sumo.planning.problem import (P_DT, P_Q1_ACC, P_Q1_OBS, P_Q1_ROAD, P_Q1_SPEED, P_Q1_STEER,
                                          P_ROAD_MARGIN, Problem, build_problem, constraint_values, make_params)
 from hctrl_sumo.planning.scene import ControlOutput, ObservationError, Scene
+from hctrl_sumo.sim.collision import overlaps
 from hctrl_sumo.vehicle.bicycle import VehicleParams
 
 # a first-step constraint value above this counts as broken (metres for road edges, 1 for ellipses)
@@ -62,9 +63,18 @@ def hard_constraints(problem: Problem, safety: SafetyParams) -> Problem:
 
 
 def first_step_failure(problem: Problem, states: np.ndarray, controls: np.ndarray, safety: SafetyParams) -> str | None:
-    """The reason a plan breaks a hard (physical) constraint at its first step, or None."""
+    """The reason a plan breaks a hard (physical) constraint at its first step, or None.
+
+    Obstacles: the ego's body at step 1 overlaps an obstacle's predicted body (the keep-out zones' bare
+    geometry when the problem carries no bodies). Road edges: an ego circle's side beyond an edge."""
     vals = constraint_values(hard_constraints(problem, safety), states[:2], controls[:1])
-    if vals["obstacle"].size and vals["obstacle"][0].max() > FIRST_STEP_TOLERANCE:
+    if problem.obs_boxes is not None and problem.ego_size is not None:
+        if len(problem.obs_boxes):
+            x, y, _, h = states[1]
+            ego = np.array([x, y, h, problem.ego_size[0], problem.ego_size[1]])
+            if overlaps(ego, problem.obs_boxes).any():
+                return "infeasible: obstacle at first step"
+    elif vals["obstacle"].size and vals["obstacle"][0].max() > FIRST_STEP_TOLERANCE:
         return "infeasible: obstacle at first step"
     if vals["road"].size and vals["road"][0].max() > FIRST_STEP_TOLERANCE:
         return "infeasible: road edge at first step"

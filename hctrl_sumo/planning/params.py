@@ -12,6 +12,13 @@ The problem, solved by CILQR (soft exponential barriers) and by the IPOPT refere
 where ``d_k`` is the distance from the ego centre to the reference polyline, ``(dx, dy)`` an ego circle's centre in
 the obstacle's frame, ``A_j = length_j/2 + r + margin + time_gap * v_j`` and ``B_j = width_j/2 + r + margin`` with
 ``r`` the ego circles' radius, and ``a_{-1}, delta_{-1}`` the control applied at the previous step.
+
+With ``obstacle_shape = "discs"`` (the bundled bank's choice) each obstacle j is first replaced by ``n_j =
+ceil(length_j / width_j) + 1`` discs along its axis, each of radius ``rho_j = hypot(length_j / (2 n_j), width_j / 2)``
+(the half-diagonal of its slice, so their union contains the whole box), and the ellipses above are taken round
+the discs: ``A = rho_j + r + margin + time_gap * v_j``, ``B = rho_j + r + margin``. One ellipse round the box
+(``"ellipse"``) does not contain the box's corners grown by ``r``: an ego circle can touch a corner, most of all a
+long vehicle's, while every ellipse constraint holds.
 """
 
 from __future__ import annotations
@@ -60,6 +67,10 @@ class SafetyParams:
                                       "doc": "longitudinal semi-axis grows by time_gap * obstacle speed [s]"})
     road_margin: float = field(metadata={"non_negative": True,
                                          "doc": "clearance between the ego's side and a road edge [m]"})
+    obstacle_shape: str = field(default="ellipse", metadata={
+        "choices": ("ellipse", "discs"),
+        "doc": "keep-out zone of each obstacle: one ellipse round its box, or a row of discs that covers "
+               "the box's corners too (ceil(length / width) + 1 discs along its axis)"})
 
 
 @dataclass(frozen=True)

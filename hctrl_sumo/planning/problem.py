@@ -38,6 +38,9 @@ class Problem:
     :param obs_xy: (M, H+1, 2) predicted obstacle centres. :param obs_cs: (M, H+1, 2) their (cos, sin) heading.
     :param obs_ab: (M, 2) keep-out ellipse semi-axes (longitudinal, lateral) [m].
     :param left: (Kl, 2) left road edge window (Kl = 0 without one). :param right: (Kr, 2) likewise.
+    :param obs_boxes: (M0, 5) x, y, heading, length, width of each obstacle's body at step 1 (predicted), and
+    :param ego_size: (2,) the ego's length and width [m]: with both, a plan has failed at its first step only
+        when the bodies themselves overlap (the keep-out zones above are larger than the bodies).
     """
 
     x0: np.ndarray
@@ -49,6 +52,8 @@ class Problem:
     obs_ab: np.ndarray
     left: np.ndarray
     right: np.ndarray
+    obs_boxes: np.ndarray | None = None
+    ego_size: np.ndarray | None = None
 
     @property
     def horizon(self) -> int:
@@ -172,6 +177,30 @@ def ellipse_axes(obstacles: np.ndarray, vehicle: VehicleParams, safety: SafetyPa
     return np.column_stack([a, b])
 
 
+def obstacle_discs(obstacles: np.ndarray, xy: np.ndarray, heading: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each obstacle's box as a row of discs along its axis, every disc covering its slice of the box.
+
+    :param obstacles: (M, 6) as in :class:`Scene`. :param xy: (M, K, 2) predicted centres. :param heading: (M, K).
+    :returns: disc obstacles (D, 6) (x, y, v, heading, diameter, diameter), their centres (D, K, 2) and headings
+        (D, K): an obstacle of length L and width W gives ``ceil(L / W) + 1`` discs of radius
+        ``hypot(L / (2 n), W / 2)``, the half-diagonal of each slice, so the discs' union contains the box.
+    """
+    length, width = obstacles[:, 4], obstacles[:, 5]
+    n = (np.ceil(length / width) + 1).astype(np.int64)
+    owner = np.repeat(np.arange(len(obstacles)), n)
+    first = np.concatenate([[0], np.cumsum(n)[:-1]])
+    k = np.arange(len(owner)) - first[owner]
+    piece = length[owner] / n[owner]
+    offset = -0.5 * length[owner] + (k + 0.5) * piece            # along the obstacle's axis [m]
+    radius = np.hypot(0.5 * piece, 0.5 * width[owner])
+    h = heading[owner]
+    centres = xy[owner] + offset[:, None, None] * np.stack([np.cos(h), np.sin(h)], axis=-1)
+    discs = obstacles[owner].copy()
+    discs[:, 4] = discs[:, 5] = 2.0 * radius
+    return discs, centres, h
+
+
 def build_problem(scene: Scene, v_ref: float, u_prev: np.ndarray, vehicle: VehicleParams, weights: CostWeights,
                   barrier: BarrierParams, safety: SafetyParams, solver: SolverParams, dt: float,
                   horizon: int, prm: np.ndarray | None = None) -> Problem:
@@ -185,6 +214,11 @@ def build_problem(scene: Scene, v_ref: float, u_prev: np.ndarray, vehicle: Vehic
     window = _points_at(scene.path.xy, scene.path.s,
                         np.linspace(s0 - solver.path_behind, s0 + solver.path_ahead, n_path))
     xy, heading = predict(scene, horizon, dt, solver.predictor)
+    obstacles = scene.obstacles
+    step1 = min(1, horizon)
+    boxes = np.column_stack([xy[:, step1], heading[:, step1], obstacles[:, 4:6]]) if len(obstacles) else np.zeros((0, 5))
+    if safety.obstacle_shape == "discs" and len(obstacles):
+        obstacles, xy, heading = obstacle_discs(obstacles, xy, heading)
     reach = solver.path_ahead + vehicle.length
     return Problem(
         x0=ego.copy(),
@@ -193,9 +227,11 @@ def build_problem(scene: Scene, v_ref: float, u_prev: np.ndarray, vehicle: Vehic
         path=window,
         obs_xy=np.ascontiguousarray(xy),
         obs_cs=np.ascontiguousarray(np.stack([np.cos(heading), np.sin(heading)], axis=-1)),
-        obs_ab=np.ascontiguousarray(ellipse_axes(scene.obstacles, vehicle, safety)),
+        obs_ab=np.ascontiguousarray(ellipse_axes(obstacles, vehicle, safety)),
         left=np.ascontiguousarray(bound_window(scene.left_bound, ego[:2], reach, solver.bound_points)),
         right=np.ascontiguousarray(bound_window(scene.right_bound, ego[:2], reach, solver.bound_points)),
+        obs_boxes=np.ascontiguousarray(boxes),
+        ego_size=np.array([vehicle.length, vehicle.width]),
     )
 
 
