@@ -251,3 +251,25 @@ def test_a_recorded_car_entering_where_the_ego_is_is_not_replayed():
         assert born_later > len(u.entry_excluded)
     finally:
         env.close()
+
+
+def test_sr_test_episodes_start_after_every_training_episode_ends(interaction_dir):
+    from hctrl_sumo.dataset.scenario import load_scenario
+    from hctrl_sumo.dataset.tracks import load_tracks
+
+    sc = load_scenario("DR_USA_Roundabout_SR", interaction_dir)
+    tracks = load_tracks(sc.track_file(0))
+    starts = {}
+    for split in ("train", "test"):
+        env = gym.make("hctrl/INTERACTION-v0", config=sr_config(interaction_dir, split=split))
+        try:
+            u = env.unwrapped
+            starts[split] = []
+            for seed in range(3):
+                env.reset(seed=seed)
+                starts[split].append(u.start_frame)
+            horizon = int(round(u.config["duration"] * u.config["simulation_frequency"]))
+        finally:
+            env.close()
+    test_lo, _ = sc.start_window(tracks, horizon, "test")
+    assert max(starts["train"]) + horizon <= test_lo <= min(starts["test"])
