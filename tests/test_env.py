@@ -181,10 +181,22 @@ def test_bundled_ids_keep_their_scenario_whatever_the_config(env_id, scenario):
     env.close()
 
 
-def test_planners_see_each_cars_yaw_rate_from_its_recorded_headings():
+def test_planners_see_each_cars_yaw_rate_from_its_recorded_headings(tmp_path):
     from hctrl_sumo.envs.coordinator import VEHICLE_PREFIX, YAW_SMOOTHING
+    from hctrl_sumo.paths import CONTROLLERS_DIR
 
-    env = gym.make("hctrl/Roundabout-v0", config={"reactive_followers": False})
+    spec = (CONTROLLERS_DIR / "cilqr9.toml").read_text(encoding="utf-8")
+    assert 'predictor = "constant_velocity"' in spec
+    bank = tmp_path / "turning.toml"
+    bank.write_text(spec.replace('predictor = "constant_velocity"', 'predictor = "constant_turn"'), encoding="utf-8")
+    default = gym.make("hctrl/Roundabout-v0", config={"reactive_followers": False})
+    try:  # the default predictor reads no yaw rates, so none are estimated
+        default.reset(seed=3)
+        default.step(8)
+        assert not default.unwrapped.others_yaw_rate.any()
+    finally:
+        default.close()
+    env = gym.make("hctrl/Roundabout-v0", config={"reactive_followers": False, "controllers": str(bank)})
     try:
         env.reset(seed=3)
         for _ in range(2):

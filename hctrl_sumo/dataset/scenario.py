@@ -148,13 +148,14 @@ class Scenario:
         horizon = int(round(self.time_limit_s / FRAME_S)) if horizon_frames is None else int(horizon_frames)
         lo, hi = tracks.first_frame, tracks.last_frame - horizon
         number = _TRACK_FILE.match(tracks.path.name) if tracks.path is not None else None
-        if split in ("train", "test") and number and self.shared(int(number.group(1))):
+        split_in_time = split in ("train", "test") and number is not None and self.shared(int(number.group(1)))
+        if split_in_time:
             cut = tracks.first_frame + int(round((1.0 - SHARED_TEST_SHARE) * (tracks.last_frame - tracks.first_frame)))
             lo, hi = (lo, min(hi, cut - horizon)) if split == "train" else (max(lo, cut), hi)
         if self.start_frames is not None:
             lo, hi = max(lo, self.start_frames[0]), min(hi, self.start_frames[1])
         if hi < lo:
-            part = f" (its {split} part)" if split in ("train", "test") and number and self.shared(int(number.group(1))) else ""
+            part = f" (its {split} part)" if split_in_time else ""
             raise ScenarioError(
                 f"{tracks.path}: frames {tracks.first_frame}:{tracks.last_frame}{part} leave no start frame for an "
                 f"episode of {horizon} frames in scenario '{self.name}'")

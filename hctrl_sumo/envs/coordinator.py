@@ -444,7 +444,7 @@ class CoordinatorEnv(AbstractEnv):
     def _exclude_entering(self, frame: int) -> None:
         """Keep out of the replay the recorded vehicles that begin at ``frame`` overlapping the ego's box."""
         rows = self._births_for(self.recording, self.traffic.tracks).get(int(frame))
-        if rows is None or frame == self.start_frame:
+        if rows is None:
             return
         t = self.traffic.tracks
         boxes = np.column_stack([t.x[rows], t.y[rows], t.psi_rad[rows], t.length[rows], t.width[rows]])
@@ -497,7 +497,11 @@ class CoordinatorEnv(AbstractEnv):
 
     def _update_yaw_rates(self) -> None:
         """Each other vehicle's yaw rate [rad/s] from its heading one frame ago, smoothed over frames (0 on the
-        frame it appears); the planners' ``constant_turn`` predictor turns obstacles at this rate."""
+        frame it appears); the planners' ``constant_turn`` predictor turns obstacles at this rate (with any
+        other predictor nothing reads it, and it stays 0)."""
+        if self._world.bank.spec.solver.predictor != "constant_turn":
+            self.others_yaw_rate = np.zeros(len(self.others_ids))
+            return
         dt = 1.0 / self.config["simulation_frequency"]
         previous, current = self._yaw, {}
         rates = np.zeros(len(self.others_ids))

@@ -15,13 +15,13 @@ import numpy as np
 
 from hctrl_sumo.planning import ilqr_kernels as kern
 from hctrl_sumo.planning.params import BarrierParams, CostWeights, SafetyParams, SolverParams
-from hctrl_sumo.planning.problem import (P_DT, P_Q1_ACC, P_Q1_OBS, P_Q1_ROAD, P_Q1_SPEED, P_Q1_STEER,
+from hctrl_sumo.planning.problem import (P_Q1_ACC, P_Q1_OBS, P_Q1_ROAD, P_Q1_SPEED, P_Q1_STEER,
                                          P_ROAD_MARGIN, Problem, build_problem, constraint_values, make_params)
 from hctrl_sumo.planning.scene import ControlOutput, ObservationError, Scene
 from hctrl_sumo.sim.collision import overlaps
 from hctrl_sumo.vehicle.bicycle import VehicleParams
 
-# a first-step constraint value above this counts as broken (metres for road edges, 1 for ellipses)
+# a first-step road-edge value above this counts as broken [m]
 FIRST_STEP_TOLERANCE = 1e-6
 # soft-constraint escalation (see CilqrController.solve)
 ESCALATIONS = 3
@@ -46,37 +46,21 @@ def shift_controls(controls: np.ndarray, horizon: int) -> np.ndarray:
     return np.vstack([shifted, np.repeat(shifted[-1:], horizon - len(shifted), axis=0)])
 
 
-def hard_constraints(problem: Problem, safety: SafetyParams) -> Problem:
-    """The problem with its hard, physical constraints only: keep-out ellipses without the safety margin and
-    the speed-dependent growth, road edges without the road margin. The barriers keep plans clear of the
-    margins; a controller has failed only when even these are broken."""
-    if len(problem.obs_ab):
-        step = problem.obs_xy[:, 1] - problem.obs_xy[:, 0]
-        speed = np.hypot(step[:, 0], step[:, 1]) / problem.prm[P_DT]
-        grow = np.column_stack([safety.margin + safety.time_gap * speed, np.full(len(speed), safety.margin)])
-        ab = problem.obs_ab - grow
-    else:
-        ab = problem.obs_ab
+def first_step_failure(problem: Problem, states: np.ndarray, controls: np.ndarray) -> str | None:
+    """The reason a plan breaks a physical constraint at its first step, or None: the ego's body at step 1
+    overlapping an obstacle's predicted body, or an ego circle's side beyond a road edge (without the road
+    margin). The barriers keep plans clear of the keep-out zones and margins, which are larger than these."""
+    if len(problem.obs_boxes):
+        x, y, _, h = states[1]
+        ego = np.array([x, y, h, problem.ego_size[0], problem.ego_size[1]])
+        if overlaps(ego, problem.obs_boxes).any():
+            return "infeasible: obstacle at first step"
     prm = problem.prm.copy()
     prm[P_ROAD_MARGIN] = 0.0
-    return dataclasses.replace(problem, obs_ab=ab, prm=prm)
-
-
-def first_step_failure(problem: Problem, states: np.ndarray, controls: np.ndarray, safety: SafetyParams) -> str | None:
-    """The reason a plan breaks a hard (physical) constraint at its first step, or None.
-
-    Obstacles: the ego's body at step 1 overlaps an obstacle's predicted body (the keep-out zones' bare
-    geometry when the problem carries no bodies). Road edges: an ego circle's side beyond an edge."""
-    vals = constraint_values(hard_constraints(problem, safety), states[:2], controls[:1])
-    if problem.obs_boxes is not None and problem.ego_size is not None:
-        if len(problem.obs_boxes):
-            x, y, _, h = states[1]
-            ego = np.array([x, y, h, problem.ego_size[0], problem.ego_size[1]])
-            if overlaps(ego, problem.obs_boxes).any():
-                return "infeasible: obstacle at first step"
-    elif vals["obstacle"].size and vals["obstacle"][0].max() > FIRST_STEP_TOLERANCE:
-        return "infeasible: obstacle at first step"
-    if vals["road"].size and vals["road"][0].max() > FIRST_STEP_TOLERANCE:
+    no_obstacles = dataclasses.replace(problem, prm=prm, obs_xy=problem.obs_xy[:0], obs_cs=problem.obs_cs[:0],
+                                       obs_ab=problem.obs_ab[:0])
+    road = constraint_values(no_obstacles, states[:2], controls[:1])["road"]
+    if road.size and road[0].max() > FIRST_STEP_TOLERANCE:
         return "infeasible: road edge at first step"
     return None
 
@@ -228,7 +212,7 @@ class CilqrController:
             hold = np.repeat(problem.x0[None], self.horizon + 1, axis=0)
             return ControlOutput(np.zeros(2), False, "solver diverged", hold, float("inf"),
                                  np.zeros((self.horizon, 2)), iterations)
-        failure = first_step_failure(problem, states, controls, self.safety)
+        failure = first_step_failure(problem, states, controls)
         self._controls = controls
         self._u_prev = controls[0].copy()
         return ControlOutput(controls[0].copy(), failure is None, failure, states, cost, controls, iterations)

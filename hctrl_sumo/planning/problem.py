@@ -38,9 +38,9 @@ class Problem:
     :param obs_xy: (M, H+1, 2) predicted obstacle centres. :param obs_cs: (M, H+1, 2) their (cos, sin) heading.
     :param obs_ab: (M, 2) keep-out ellipse semi-axes (longitudinal, lateral) [m].
     :param left: (Kl, 2) left road edge window (Kl = 0 without one). :param right: (Kr, 2) likewise.
-    :param obs_boxes: (M0, 5) x, y, heading, length, width of each obstacle's body at step 1 (predicted), and
-    :param ego_size: (2,) the ego's length and width [m]: with both, a plan has failed at its first step only
-        when the bodies themselves overlap (the keep-out zones above are larger than the bodies).
+    :param obs_boxes: (M0, 5) x, y, heading, length, width of each obstacle's body at step 1 (predicted).
+    :param ego_size: (2,) the ego's length and width [m]. A plan has failed at its first step when these bodies
+        overlap (the keep-out zones above are larger than the bodies).
     """
 
     x0: np.ndarray
@@ -52,8 +52,8 @@ class Problem:
     obs_ab: np.ndarray
     left: np.ndarray
     right: np.ndarray
-    obs_boxes: np.ndarray | None = None
-    ego_size: np.ndarray | None = None
+    obs_boxes: np.ndarray
+    ego_size: np.ndarray
 
     @property
     def horizon(self) -> int:
