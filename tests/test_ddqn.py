@@ -9,7 +9,7 @@ import torch as th
 from stable_baselines3 import DQN
 from torch.nn import functional as F
 
-from hctrl_sumo.agents.ddqn import DoubleDQN, double_dqn_targets
+from hctrl_sumo.agents.ddqn import DoubleDQN, DuelingDQNPolicy, DuelingHead, double_dqn_targets
 
 N_STATES, N_ACTIONS, GAMMA = 4, 3, 0.9
 
@@ -126,3 +126,33 @@ def test_save_load_round_trip(tmp_path):
     assert loaded.policy_kwargs["net_arch"] == [16, 16]
     loaded.learn(40, reset_num_timesteps=False)
     assert loaded.num_timesteps == 100 and loaded._n_updates > 0
+
+
+def test_dueling_head_is_value_plus_centred_advantages():
+    head = DuelingHead(N_STATES, N_ACTIONS, [8, 8], th.nn.ReLU)
+    x = th.as_tensor(np.eye(N_STATES, dtype=np.float32))
+    with th.no_grad():
+        q = head(x)
+        h = head.body(x)
+        v, a = head.value(h), head.advantage(h)
+    assert q.shape == (N_STATES, N_ACTIONS)
+    # the mean over actions of Q is the state value; the differences between actions are the advantages'
+    np.testing.assert_allclose(q.mean(dim=1, keepdim=True).numpy(), v.numpy(), atol=1e-6)
+    np.testing.assert_allclose((q - q[:, :1]).numpy(), (a - a[:, :1]).numpy(), atol=1e-6)
+    # two hidden layers, then the two output layers
+    assert [m.out_features for m in head.body if isinstance(m, th.nn.Linear)] == [8, 8]
+
+
+def test_dueling_policy_trains_saves_and_loads(tmp_path):
+    model = DoubleDQN(DuelingDQNPolicy, TabularMDP(), learning_starts=10, buffer_size=500, seed=1, device="cpu",
+                      policy_kwargs={"net_arch": [16, 16]})
+    assert isinstance(model.q_net.q_net, DuelingHead) and isinstance(model.q_net_target.q_net, DuelingHead)
+    assert model.q_net.q_net is not model.q_net_target.q_net
+    model.learn(60)
+    assert model._n_updates > 0
+    model.save(tmp_path / "m.zip")
+    loaded = DoubleDQN.load(tmp_path / "m.zip", device="cpu")
+    assert isinstance(loaded.q_net.q_net, DuelingHead)
+    obs = np.eye(N_STATES, dtype=np.float32)
+    with th.no_grad():
+        np.testing.assert_array_equal(model.q_net(th.as_tensor(obs)).numpy(), loaded.q_net(th.as_tensor(obs)).numpy())

@@ -33,7 +33,7 @@ from hctrl_sumo.eval.figures import (
 from hctrl_sumo.eval.video import TEXT_BAND_PX, annotated_frames, frame_caption, write_video
 
 POLICIES = ("random", "cilqr:0", "cilqr:9")
-SEED = 62  # test-split episode 62 of the bundled roundabout: cilqr:9 fails at the road edge within 12 s
+SEED = 64  # test-split episode 64 of the bundled roundabout: cilqr:9 fails at the road edge within 12 s
 
 
 @pytest.fixture(scope="module")

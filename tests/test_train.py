@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hctrl_sumo.agents.ddqn import DoubleDQN
+from hctrl_sumo.agents.ddqn import DoubleDQN, DuelingHead
 from hctrl_sumo.agents.policies import make_policies
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
 from hctrl_sumo.agents.train import resume, train
@@ -205,12 +205,14 @@ def test_cilqr_random_and_sumo_policies():
     assert all(p.env_config == {} for n, p in policies.items() if n != "sumo")
 
 
-def test_model_policy_acts_greedily(tmp_path):
+@pytest.mark.parametrize("dueling", [False, True])
+def test_model_policy_acts_greedily(tmp_path, dueling):
     out = tmp_path / "run"
-    train(TINY, None, dataclasses.replace(SMALL, eval_every=0), 120, 1, 0, out, progress=False)
+    train(TINY, None, dataclasses.replace(SMALL, eval_every=0, dueling=dueling), 120, 1, 0, out, progress=False)
     obs_space, act_space = _spaces()
     policy = make_policies(f"hctrl:{out / 'model.zip'}", obs_space, act_space, BANK)[f"hctrl:{out / 'model.zip'}"]
     model = DoubleDQN.load(out / "model.zip", device="cpu")
+    assert isinstance(model.q_net.q_net, DuelingHead) is dueling  # the spec's network is the one trained and saved
     obs = np.array([0.1, 0.5, 0.2, 0.5], dtype=np.float32)
     q = model.q_net(model.policy.obs_to_tensor(obs)[0]).detach().numpy()[0]
     assert policy.predict(obs, {}) == int(np.argmax(q))

@@ -4,6 +4,11 @@ Vanilla DQN bootstraps from ``max_a Q_target(s', a)``, which both selects and ev
 same (noisy) network and so over-estimates. Double DQN selects the next action with the online network and
 evaluates it with the target network: ``Q_target(s', argmax_a Q_online(s', a))``. Everything else (n-step
 discounts, Huber loss, gradient clipping, logger keys, saving and loading) is SB3's.
+
+:class:`DuelingDQNPolicy` (Wang et al. 2016) is the same MLP with its output layer split in two: a state value
+``V(s)`` and advantages ``A(s, a)``, recombined as ``Q = V + A - mean_a A``. It is for tasks where many actions
+have nearly the same value (most seconds, every controller of the bank drives about as well), where a plain
+Q-network's argmax is decided by its approximation error.
 """
 
 from __future__ import annotations
@@ -11,6 +16,9 @@ from __future__ import annotations
 import numpy as np
 import torch as th
 from stable_baselines3 import DQN
+from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
+from torch import nn
 from torch.nn import functional as F
 
 
@@ -73,3 +81,42 @@ class DoubleDQN(DQN):
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", np.mean(losses))
+
+
+class DuelingHead(nn.Module):
+    """The hidden layers, then a value and an advantage output: ``Q = V + A - mean_a A``.
+
+    :param features_dim: input size.
+    :param n_actions: number of actions.
+    :param net_arch: units of the hidden layers.
+    :param activation_fn: activation after each hidden layer.
+    """
+
+    def __init__(self, features_dim: int, n_actions: int, net_arch: list[int],
+                 activation_fn: type[nn.Module]) -> None:
+        super().__init__()
+        self.body = nn.Sequential(*create_mlp(features_dim, 0, net_arch, activation_fn))
+        last = net_arch[-1] if net_arch else features_dim
+        self.value = nn.Linear(last, 1)
+        self.advantage = nn.Linear(last, n_actions)
+
+    def forward(self, features: th.Tensor) -> th.Tensor:
+        h = self.body(features)
+        a = self.advantage(h)
+        return self.value(h) + a - a.mean(dim=1, keepdim=True)
+
+
+class DuelingQNetwork(QNetwork):
+    """SB3's ``QNetwork`` with :class:`DuelingHead` as its ``q_net``."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.q_net = DuelingHead(self.features_dim, int(self.action_space.n), list(self.net_arch), self.activation_fn)
+
+
+class DuelingDQNPolicy(DQNPolicy):
+    """SB3's ``DQNPolicy`` (online and target networks, optimizer, saving) with dueling Q-networks."""
+
+    def make_q_net(self) -> DuelingQNetwork:
+        net_args = self._update_features_extractor(self.net_args, features_extractor=None)
+        return DuelingQNetwork(**net_args).to(self.device)

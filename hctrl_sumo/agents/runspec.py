@@ -25,6 +25,8 @@ class RunSpec:
         default=(256, 256),
         metadata={"positive": True, "non_empty": True, "doc": "units of the MLP's fully connected hidden layers"},
     )
+    dueling: bool = field(default=False, metadata={
+        "doc": "dueling Q-network: the last hidden layer feeds a state value and advantages (Q = V + A - mean A)"})
     learning_rate: float = field(default=5e-4, metadata={"positive": True, "doc": "Adam step size"})
     buffer_size: int = field(default=50_000, metadata={"positive": True, "doc": "replay buffer capacity (transitions)"})
     learning_starts: int = field(default=1_000, metadata={"non_negative": True, "doc": "steps before the first update"})

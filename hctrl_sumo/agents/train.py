@@ -33,7 +33,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
-from hctrl_sumo.agents.ddqn import DoubleDQN
+from hctrl_sumo.agents.ddqn import DoubleDQN, DuelingDQNPolicy
 from hctrl_sumo.agents.envs import SubprocessEnv, make_env
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
 from hctrl_sumo.errors import ConfigError, SimulationError
@@ -329,7 +329,7 @@ def train(
                 SubprocessEnv(functools.partial(make_env, env_id, env_config)).close()
             venv = _vec_env(env_id, env_config, n_envs, out / "monitor" / f"from{start}")
             if checkpoint is None:
-                model = cls("MlpPolicy", venv, tensorboard_log=str(out / "tb"), seed=seed, device=device,
+                model = cls(DuelingDQNPolicy if spec.dueling else "MlpPolicy", venv, tensorboard_log=str(out / "tb"), seed=seed, device=device,
                             **_algo_kwargs(spec))
             else:
                 model = cls.load(ckpt_dir / checkpoint["model"], env=venv, device=device,
