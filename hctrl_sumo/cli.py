@@ -75,7 +75,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from hctrl_sumo.eval.evaluate import evaluate_scenario
 
     result = evaluate_scenario(args.scenario, args.dataset_dir, args.policies, args.episodes, args.seed, args.out,
-                               agents=args.agents, progress=not args.no_progress)
+                               agents=args.agents, progress=not args.no_progress, split=args.split)
     if args.json:
         _print_json(result)
     return 0
@@ -221,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=100, help="episodes per policy (default 100)")
     p.add_argument("--seed", type=_seed_arg, default=0, help="episode i is reset with seed + i (default 0)")
     p.add_argument("--out", required=True, help="folder for results.{md,csv,json} and episodes/ journals")
+    p.add_argument("--split", choices=("test", "train"), default="test",
+                   help="test recordings (default; Table I), or training recordings: where to choose between "
+                        "models or planner settings, so that test only reports the choice")
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate)

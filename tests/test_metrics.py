@@ -170,7 +170,8 @@ def test_evaluate_end_to_end_with_a_trained_model(tmp_path):
         assert {"avg_return", "collision_rate", "completion_rate", "collision_ci_low"} <= set(row)
         assert row["avg_return"] == pytest.approx(results[name]["avg_return"])
         lines = _journal_lines(out, name)
-        assert json.loads(lines[0]) == {"policy": name, "seed": 50, "identity": policies[name].identity}
+        assert json.loads(lines[0]) == {"policy": name, "seed": 50, "identity": policies[name].identity,
+                                        "episodes_of": None}
         assert len(lines) == 5
         assert [json.loads(ln)["seed"] for ln in lines[1:]] == [50, 51, 52, 53]
     # the same four episodes for every policy
@@ -190,6 +191,9 @@ def test_evaluate_end_to_end_with_a_trained_model(tmp_path):
     assert (out / "results.json").read_bytes() == before
     with pytest.raises(ConfigError, match="with seed 50, not .* with seed 7; use the same --seed or another --out"):
         evaluate(tiny_env, policies, 4, 7, out, progress=False)
+    # nor are the journaled episodes reused for other episodes with the same seeds (another split, scenario)
+    with pytest.raises(ConfigError, match="holds episodes of None, not of {'split': 'train'}; use another --out"):
+        evaluate(tiny_env, policies, 4, 50, out, progress=False, meta={"split": "train"})
     # a retrained model at the same path is not mistaken for the one journaled
     model_name = names.split(",")[0]
     model = DoubleDQN.load(run / "model.zip", device="cpu")
@@ -321,3 +325,23 @@ def test_evaluate_cli_unknown_scenario(tmp_path, capsys):
     rc = main(["evaluate", "--scenario", "nowhere", "--policies", "random", "--out", str(tmp_path / "e")])
     assert rc == 2 and capsys.readouterr().err.startswith("hctrl: error: unknown scenario 'nowhere'")
     assert not (tmp_path / "e").exists()
+
+
+def test_evaluate_cli_on_the_training_split(tmp_path, capsys):
+    runs = {}
+    for split in ("train", "test"):
+        out = tmp_path / split
+        rc = main(["evaluate", "--scenario", "intersection", "--policies", "cilqr:9", "--episodes", "1",
+                   "--split", split, "--out", str(out), "--json", "--no-progress"])
+        printed = json.loads(capsys.readouterr().out)
+        assert rc == 0 and printed["split"] == split == json.loads((out / "results.json").read_text())["split"]
+        lines = _journal_lines(out, "cilqr:9")
+        assert json.loads(lines[0])["episodes_of"]["split"] == split
+        runs[split] = json.loads(lines[1])
+    # episode 0 of the training recordings is another episode than episode 0 of the test recording
+    keys = ("duration", "progress", "episode_return", "min_ttc")
+    assert [runs["train"][k] for k in keys] != [runs["test"][k] for k in keys]
+    # the test journal is not resumed as training episodes
+    rc = main(["evaluate", "--scenario", "intersection", "--policies", "cilqr:9", "--episodes", "1",
+               "--split", "train", "--out", str(tmp_path / "test")])
+    assert rc == 2 and "holds episodes of {" in capsys.readouterr().err

@@ -30,6 +30,9 @@ from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, episode_metrics, 
 from hctrl_sumo.eval.table import print_results, results_json, write_results
 from hctrl_sumo.fileio import atomic_write_text, check_folder
 
+SPLITS = ("test", "train")
+"""Splits ``evaluate_scenario`` runs: test (reported), train (episodes of the training recordings, for choosing)."""
+
 JOURNAL_DIR = "episodes"
 
 
@@ -40,12 +43,14 @@ def journal_path(out_dir: str | Path, name: str) -> Path:
     return Path(out_dir) / JOURNAL_DIR / f"{slug}-{digest}.jsonl"
 
 
-def read_journal(path: Path, name: str, seed: int, identity: str | None = None) -> dict[int, EpisodeMetrics]:
+def read_journal(path: Path, name: str, seed: int, identity: str | None = None,
+                 episodes_of: Mapping[str, Any] | None = None) -> dict[int, EpisodeMetrics]:
     """The episodes recorded in ``path``, by index; a line cut short by a kill is dropped and the file repaired
     (removed when not even its header line is whole).
 
     :param identity: what identifies the policy beyond its name (a model file's hash), or None.
-    :raises ConfigError: the journal belongs to another policy, model or seed.
+    :param episodes_of: what identifies the episodes beyond their seeds (scenario, split, traffic), or None.
+    :raises ConfigError: the journal belongs to another policy, model, seed or set of episodes.
     """
     if not path.is_file():
         return {}
@@ -68,6 +73,10 @@ def read_journal(path: Path, name: str, seed: int, identity: str | None = None) 
                 )
             if data.get("identity") != identity:
                 raise ConfigError(f"{path}: holds episodes of another {name!r} ({data.get('identity')}); "
+                                  f"use another --out")
+            stored = data.get("episodes_of")
+            if stored != (None if episodes_of is None else json.loads(json.dumps(dict(episodes_of)))):
+                raise ConfigError(f"{path}: holds episodes of {stored}, not of {dict(episodes_of or {})}; "
                                   f"use another --out")
         else:
             m = EpisodeMetrics.from_json(data)
@@ -131,7 +140,8 @@ def evaluate(
     :param out_dir: gets ``episodes/*.jsonl`` journals and ``results.{md,csv,json}``.
     :param resume: keep the episodes already journaled in ``out_dir`` (else start the journals afresh).
     :param progress: show a progress bar on stderr.
-    :param meta: extra top-level keys of ``results.json`` (``episodes`` and ``seed`` are always there).
+    :param meta: extra top-level keys of ``results.json`` (``episodes`` and ``seed`` are always there); they
+        name the episodes (scenario, split, traffic), so journals of other episodes are refused on resume.
     :param title: heading of the Markdown table.
     :return: name -> aggregate row (see :func:`~hctrl_sumo.eval.metrics.aggregate`).
     :raises ConfigError: journals in ``out_dir`` from another seed.
@@ -146,9 +156,10 @@ def evaluate(
         if not resume and path.exists():
             path.unlink()
         identity = getattr(policies[name], "identity", None)
-        done[name] = read_journal(path, name, seed, identity)
+        done[name] = read_journal(path, name, seed, identity, meta)
         if not path.exists():
-            _append(path, {"policy": name, "seed": seed, "identity": identity})
+            _append(path, {"policy": name, "seed": seed, "identity": identity,
+                           "episodes_of": None if meta is None else dict(meta)})
     todo = sum(1 for name in policies for i in range(episodes) if i not in done[name])
     bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                    console=Console(stderr=True), disable=not progress, transient=True)
@@ -198,8 +209,12 @@ def evaluate_scenario(
     agents: str | None = None,
     progress: bool = True,
     show: bool = True,
+    split: str = "test",
 ) -> dict[str, Any]:
     """Evaluate comma-separated ``policies`` on a scenario's test split; return the results JSON object.
+
+    ``split="train"`` runs episodes of the training recordings instead: the place to choose between models or
+    planner settings, so that the test split is only ever used to report the choice.
 
     Every env runs in its own process, so a simulator that dies fails one episode, not the evaluation. Policy
     names and models are checked before anything is written.
@@ -211,9 +226,11 @@ def evaluate_scenario(
     :param show: print the table on stderr.
     :raises PolicyError, ScenarioError, ConfigError: bad input, before any output.
     """
+    if split not in SPLITS:
+        raise ConfigError(f"split: expected one of {', '.join(SPLITS)}, got {split!r}")
     env_id = env_id_for(scenario, dataset_dir)
     split_policy_names(policies)  # names and model files first: no simulator started for a typo
-    config = {**env_config_for(scenario, dataset_dir, agents), "split": "test"}
+    config = {**env_config_for(scenario, dataset_dir, agents), "split": split}
     probe = SubprocessEnv(functools.partial(make_gym_env, env_id, config))
     try:
         index = {v: i for i, v in enumerate(probe.call(controller_v_refs))}
@@ -224,9 +241,10 @@ def evaluate_scenario(
     def remote_env(overrides: Mapping[str, Any]) -> gym.Env:
         return SubprocessEnv(functools.partial(make_gym_env, env_id, {**config, **overrides}))
 
-    meta = {"scenario": scenario, "env_id": env_id, "agents": agents}
+    meta = {"scenario": scenario, "env_id": env_id, "agents": agents, "split": split}
+    what = "" if split == "test" else f", {split} split"
     results = evaluate(remote_env, named, episodes, seed, out_dir, progress=progress, meta=meta,
-                       title=f"{scenario}: {episodes} episodes, seed {seed}")
+                       title=f"{scenario}: {episodes} episodes, seed {seed}{what}")
     if show:
-        print_results(results, title=f"{scenario} ({episodes} episodes, seed {seed})")
+        print_results(results, title=f"{scenario} ({episodes} episodes, seed {seed}{what})")
     return results_json(results, {"episodes": episodes, "seed": seed, **meta})
