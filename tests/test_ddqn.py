@@ -156,3 +156,20 @@ def test_dueling_policy_trains_saves_and_loads(tmp_path):
     obs = np.eye(N_STATES, dtype=np.float32)
     with th.no_grad():
         np.testing.assert_array_equal(model.q_net(th.as_tensor(obs)).numpy(), loaded.q_net(th.as_tensor(obs)).numpy())
+
+
+def test_n_step_model_loads_quietly_with_its_n_step_buffer(tmp_path):
+    from stable_baselines3.common.buffers import NStepReplayBuffer
+
+    model = DoubleDQN("MlpPolicy", TabularMDP(), learning_starts=10, buffer_size=500, seed=1, device="cpu",
+                      n_steps=3, gamma=GAMMA, policy_kwargs={"net_arch": [8]})
+    model.learn(30)
+    model.save(tmp_path / "m.zip")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # SB3 warns that n_steps is ignored; it is not: the buffer is restored
+        loaded = DoubleDQN.load(tmp_path / "m.zip", env=TabularMDP(), device="cpu")
+    loaded.learn(20, reset_num_timesteps=False)
+    assert isinstance(loaded.replay_buffer, NStepReplayBuffer)
+    assert (loaded.replay_buffer.n_steps, loaded.replay_buffer.gamma) == (3, GAMMA)

@@ -13,6 +13,8 @@ Q-network's argmax is decided by its approximation error.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import torch as th
 from stable_baselines3 import DQN
@@ -44,7 +46,16 @@ def double_dqn_targets(
 
 
 class DoubleDQN(DQN):
-    """stable-baselines3 ``DQN`` with the Double-DQN target; constructor, ``learn``, ``save`` and ``load`` unchanged."""
+    """stable-baselines3 ``DQN`` with the Double-DQN target; constructor, ``learn`` and ``save`` unchanged."""
+
+    @classmethod
+    def load(cls, *args, **kwargs):  # type: ignore[override]
+        """SB3's ``load``, without its warning that a saved n-step run's ``n_steps`` is ignored: the saved
+        ``NStepReplayBuffer`` and its ``replay_buffer_kwargs`` (n_steps, gamma) are SB3's own set-up, restored."""
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=r"`n_steps=\d+` is ignored because a custom "
+                                                      r"`replay_buffer_class` \(`NStepReplayBuffer`\)")
+            return super().load(*args, **kwargs)
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         """Do ``gradient_steps`` updates on minibatches of ``batch_size`` from the replay buffer."""
