@@ -151,6 +151,8 @@ def _wrong_type(tp: Any) -> st.SearchStrategy[Any]:
         return _not_number
     if tp is int:
         return st.one_of(_not_number, st.floats())
+    if tp is bool:  # TOML's true/false only: 0, 1, "yes" are refused, not read as truth values
+        return st.one_of(st.integers(), st.floats(), st.text(max_size=6), st.lists(_scalars, max_size=2))
     if tp is str:
         return st.one_of(st.integers(), st.floats(), st.booleans(), st.lists(_scalars, max_size=2),
                          st.dictionaries(st.text(min_size=1, max_size=6), _scalars, max_size=2))
