@@ -329,7 +329,8 @@ def train(
                 SubprocessEnv(functools.partial(make_env, env_id, env_config)).close()
             venv = _vec_env(env_id, env_config, n_envs, out / "monitor" / f"from{start}")
             if checkpoint is None:
-                model = cls(DuelingDQNPolicy if spec.dueling else "MlpPolicy", venv, tensorboard_log=str(out / "tb"), seed=seed, device=device,
+                policy = DuelingDQNPolicy if spec.dueling else "MlpPolicy"
+                model = cls(policy, venv, tensorboard_log=str(out / "tb"), seed=seed, device=device,
                             **_algo_kwargs(spec))
             else:
                 model = cls.load(ckpt_dir / checkpoint["model"], env=venv, device=device,
