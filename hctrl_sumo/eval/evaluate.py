@@ -144,7 +144,7 @@ def evaluate(
         name the episodes (scenario, split, traffic), so journals of other episodes are refused on resume.
     :param title: heading of the Markdown table.
     :return: name -> aggregate row (see :func:`~hctrl_sumo.eval.metrics.aggregate`).
-    :raises ConfigError: journals in ``out_dir`` from another seed.
+    :raises ConfigError: journals in ``out_dir`` from another seed, model or set of episodes (``meta``).
     """
     if episodes <= 0:
         raise ConfigError(f"episodes must be positive, got {episodes}")
