@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -10,7 +12,8 @@ from hctrl_sumo.planning import ilqr_kernels as kern
 from hctrl_sumo.planning.bank import load_spec_file, make_controller
 from hctrl_sumo.planning.benchmark import KINDS, make_world
 from hctrl_sumo.planning.prediction import predict
-from hctrl_sumo.planning.problem import constraint_values, objective, simulate
+from hctrl_sumo.planning.problem import (P_HALF_WIDTH, P_OFFSET, P_ROAD_MARGIN, constraint_values, objective,
+                                         simulate)
 from hctrl_sumo.planning.scene import ObservationError, ReferencePath, Scene
 
 
@@ -47,6 +50,14 @@ def test_compiled_cost_and_checks_equal_the_problem_definition(seed: int) -> Non
     for kind, index in (("accel", kern.KIND_ACCEL), ("steer", kern.KIND_STEER), ("speed", kern.KIND_SPEED),
                         ("obstacle", kern.KIND_OBSTACLE), ("road", kern.KIND_ROAD)):
         assert compiled[index] == pytest.approx(float(numpy_values[kind].max()), abs=1e-9), kind
+    # the first-step road check: every state's circles against the whole edges, no margin
+    bare = dataclasses.replace(problem, prm=problem.prm.copy())
+    bare.prm[P_ROAD_MARGIN] = 0.0
+    road = constraint_values(bare, states, controls)["road"]
+    for k in range(1, len(states)):
+        value = kern.edge_clearance_violation(states[k].copy(), problem.prm[P_OFFSET], problem.prm[P_HALF_WIDTH],
+                                              problem.left, problem.right)
+        assert value == pytest.approx(float(road[k - 1].max()), abs=1e-9)
 
 
 def test_oracle_prediction_only_when_asked_for_by_name() -> None:

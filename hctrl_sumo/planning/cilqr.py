@@ -10,13 +10,12 @@ obstacle's, or a road edge), is reported as a controller failure.
 
 from __future__ import annotations
 
-import dataclasses
 import numpy as np
 
 from hctrl_sumo.planning import ilqr_kernels as kern
 from hctrl_sumo.planning.params import BarrierParams, CostWeights, SafetyParams, SolverParams
-from hctrl_sumo.planning.problem import (P_Q1_ACC, P_Q1_OBS, P_Q1_ROAD, P_Q1_SPEED, P_Q1_STEER,
-                                         P_ROAD_MARGIN, Problem, build_problem, constraint_values, make_params)
+from hctrl_sumo.planning.problem import (P_HALF_WIDTH, P_OFFSET, P_Q1_ACC, P_Q1_OBS, P_Q1_ROAD, P_Q1_SPEED,
+                                         P_Q1_STEER, Problem, build_problem, make_params)
 from hctrl_sumo.planning.scene import ControlOutput, ObservationError, Scene
 from hctrl_sumo.sim.collision import overlaps
 from hctrl_sumo.vehicle.bicycle import VehicleParams
@@ -55,12 +54,10 @@ def first_step_failure(problem: Problem, states: np.ndarray, controls: np.ndarra
         ego = np.array([x, y, h, problem.ego_size[0], problem.ego_size[1]])
         if overlaps(ego, problem.obs_boxes).any():
             return "infeasible: obstacle at first step"
-    prm = problem.prm.copy()
-    prm[P_ROAD_MARGIN] = 0.0
-    no_obstacles = dataclasses.replace(problem, prm=prm, obs_xy=problem.obs_xy[:0], obs_cs=problem.obs_cs[:0],
-                                       obs_ab=problem.obs_ab[:0])
-    road = constraint_values(no_obstacles, states[:2], controls[:1])["road"]
-    if road.size and road[0].max() > FIRST_STEP_TOLERANCE:
+    prm = problem.prm
+    z = np.ascontiguousarray(states[1], dtype=np.float64)
+    if kern.edge_clearance_violation(z, prm[P_OFFSET], prm[P_HALF_WIDTH], problem.left,
+                                     problem.right) > FIRST_STEP_TOLERANCE:
         return "infeasible: road edge at first step"
     return None
 

@@ -371,6 +371,50 @@ def max_constraints(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, obs_xy: np.nd
     return out
 
 
+
+@numba.njit(cache=True)
+def edge_clearance_violation(z: np.ndarray, offset: float, need: float, left: np.ndarray,
+                             right: np.ndarray) -> float:
+    """Largest ``need - signed distance`` of the two ego circles of state ``z`` to the road edges [m] (above 0: a
+    circle's side is over an edge); each edge's nearest segment is searched over the whole polyline (its end
+    segments extended), as :func:`hctrl_sumo.planning.problem.polyline_signed_distance` does. ``-inf`` without
+    edges."""
+    out = -np.inf
+    c = math.cos(z[3])
+    s = math.sin(z[3])
+    for ci in range(2):
+        sign = 1.0 if ci == 0 else -1.0
+        px = z[0] + sign * offset * c
+        py = z[1] + sign * offset * s
+        for b in range(2):
+            poly = left if b == 0 else right
+            side = -1.0 if b == 0 else 1.0
+            n = poly.shape[0] - 1
+            if n < 1:
+                continue
+            best = np.inf
+            best_cross = 0.0
+            for i in range(n):
+                dx = poly[i + 1, 0] - poly[i, 0]
+                dy = poly[i + 1, 1] - poly[i, 1]
+                rx = px - poly[i, 0]
+                ry = py - poly[i, 1]
+                t = (rx * dx + ry * dy) / (dx * dx + dy * dy)
+                if i > 0:
+                    t = max(t, 0.0)
+                if i < n - 1:
+                    t = min(t, 1.0)
+                ex = rx - t * dx
+                ey = ry - t * dy
+                d2 = ex * ex + ey * ey
+                if d2 < best:
+                    best = d2
+                    best_cross = dx * ry - dy * rx
+            sd = math.sqrt(best) * (1.0 if side * best_cross >= 0.0 else -1.0)
+            out = max(out, need - sd)
+    return out
+
+
 @numba.njit(cache=True)
 def pursuit_guess(z0: np.ndarray, prm: np.ndarray, path: np.ndarray, H: int, lookahead_time: float,
                   lookahead_min: float, v_target: float, speed_gain: float) -> np.ndarray:
