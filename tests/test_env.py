@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 
@@ -12,6 +13,7 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import hctrl_sumo.envs  # noqa: F401  (registers the ids)
+from hctrl_sumo.agents.envs import SubprocessEnv, make_env
 from hctrl_sumo.envs.coordinator import CoordinatorEnv
 from hctrl_sumo.errors import ConfigError, ScenarioError, SpecError
 from hctrl_sumo.paths import SCENARIOS_DIR
@@ -285,3 +287,49 @@ def test_sr_test_episodes_start_after_every_training_episode_ends(interaction_di
             env.close()
     test_lo, _ = sc.start_window(tracks, horizon, "test")
     assert max(starts["train"]) + horizon <= test_lo <= min(starts["test"])
+
+
+def test_observation_ends_with_the_driving_controller_the_route_frame_pose_and_the_elapsed_time():
+    """The default observation is the paper's (k nearest vehicles, speed, progress, goal) plus three ego features."""
+    bundled("roundabout")
+    env = gym.make("hctrl/Roundabout-v0", config={"split": "test"})
+    paper = SubprocessEnv(functools.partial(make_env, "hctrl/Roundabout-v0", {  # libsumo: one SUMO per process
+        "split": "test", "observation": {"controller": False, "route_frame": False, "time": False}}))
+    u = env.unwrapped
+    n = len(u.bank)
+    assert paper.observation_space.shape == (8 * 6 + 2 + 3,)
+    assert env.observation_space.shape == (8 * 6 + 2 + 3 + n + 3 + 1,)
+    seen_laterals = []
+    for seed in (5, 6):
+        obs, _ = env.reset(seed=seed)
+        base, _ = paper.reset(seed=seed)
+        assert np.array_equal(obs[:base.size], base)
+        assert not obs[base.size:base.size + n].any()  # no controller chosen yet
+        assert obs[-1] == 0.0
+        for t, action in enumerate((8, 8, 2)):
+            obs, _, terminated, truncated, info = env.step(action)
+            base, *_ = paper.step(action)
+            assert np.array_equal(obs[:base.size], base)
+            onehot = obs[base.size:base.size + n]
+            assert onehot.sum() == 1.0 and onehot[action] == 1.0
+            s, lateral = u.route.project(u.ego_state[:2], s_hint=u.s_progress)
+            dh = u.ego_state[3] - u.route.point_at(u.s_progress)[2]
+            np.testing.assert_allclose(obs[-4:-1], [lateral / u.config["offroad_distance"], math.cos(dh),
+                                                    math.sin(dh)], atol=1e-5)
+            assert obs[-1] == pytest.approx((t + 1) / u.config["duration"], abs=1e-6)
+            seen_laterals.append(obs[-4])
+            if terminated or truncated:
+                break
+    assert len(set(np.round(seen_laterals, 4))) > 1  # the offset moves with the ego
+    env.close()
+    paper.close()
+
+
+def test_partial_observation_table_keeps_the_other_keys_and_a_wrong_flag_is_named():
+    bundled("roundabout")
+    env = CoordinatorEnv({"scenario": "roundabout", "observation": {"vehicles_count": 4}})
+    assert env.config["observation"]["vehicles_count"] == 4 and env.config["observation"]["controller"] is True
+    assert env.observation_space.shape == (4 * 6 + 2 + 3 + len(env.bank) + 3 + 1,)
+    env.close()
+    with pytest.raises(ConfigError, match="'observation.time' must be true or false, got 'yes'"):
+        CoordinatorEnv({"scenario": "roundabout", "observation": {"time": "yes"}})

@@ -46,7 +46,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from hctrl_sumo.dataset.scenario import Scenario, load_scenario
 from hctrl_sumo.dataset.tracks import Tracks, load_tracks
 from hctrl_sumo.envs.action import ControllerAction
-from hctrl_sumo.envs.observation import CoordinatorObservation
+from hctrl_sumo.envs.observation import EGO_FEATURES, CoordinatorObservation
 from hctrl_sumo.envs.road import road_network_from_net
 from hctrl_sumo.errors import ConfigError, SimulationError
 from hctrl_sumo.maps.lanelet_map import load_map
@@ -149,7 +149,9 @@ class CoordinatorEnv(AbstractEnv):
           the ego on the same route; the action is ignored).
         - ``simulation_frequency`` 10 [Hz], ``policy_frequency`` 1 [Hz] (p = 10), ``duration`` 50 [s].
         - ``tasks``: tasks to draw from (default left, right, straight).
-        - ``observation``: :class:`~hctrl_sumo.envs.observation.CoordinatorObservation` or any highway-env type.
+        - ``observation``: :class:`~hctrl_sumo.envs.observation.CoordinatorObservation` (default: the paper's,
+          k = 8 within 50 m; ``controller``, ``route_frame`` and ``time`` add ego features; a partial table keeps
+          the other keys) or any highway-env type (replaces the table).
         - ``reward``: ``progress`` (for the whole route), ``completion`` bonus, penalties ``collision``,
           ``failure`` (controller failure), ``offroad``.
         - ``ego_noise``: start perturbation std: ``lateral_std`` [m] (clipped to +-0.4 m, inside the lane),
@@ -176,7 +178,8 @@ class CoordinatorEnv(AbstractEnv):
             "policy_frequency": 1,
             "duration": 50.0,
             "tasks": ["left", "right", "straight"],
-            "observation": {"type": "Coordinator", "vehicles_count": 8, "perception_distance": 50.0},
+            "observation": {"type": "Coordinator", "vehicles_count": 8, "perception_distance": 50.0,
+                            "controller": False, "route_frame": False, "time": False},
             "action": {"type": "ControllerBank"},
             "reward": {"progress": 10.0, "completion": 5.0, "collision": -20.0, "failure": -20.0,
                        "offroad": -20.0},
@@ -212,6 +215,10 @@ class CoordinatorEnv(AbstractEnv):
                     if bad:
                         raise ConfigError(f"config: unknown key '{key}.{bad[0]}' (expected one of: {', '.join(allowed)})")
                     merged[key] = {**self.config.get(key, defaults[key]), **merged[key]}
+            obs = merged.get("observation")
+            if isinstance(obs, dict) and obs.get("type", "Coordinator") == "Coordinator":
+                # a partial Coordinator table keeps the other keys; another highway-env type replaces it whole
+                merged["observation"] = {**self.config.get("observation", defaults["observation"]), **obs}
             config = merged
         super().configure(config)
         self._check_config()
@@ -231,6 +238,13 @@ class CoordinatorEnv(AbstractEnv):
             raise ConfigError("config: 'simulation_frequency' must be a multiple of 'policy_frequency'")
         if not c["tasks"] or any(t not in TASK_NAMES for t in c["tasks"]):
             raise ConfigError(f"config: 'tasks' must be a non-empty list among {', '.join(TASK_NAMES)}, got {c['tasks']!r}")
+        obs = c["observation"]
+        if not isinstance(obs, dict):
+            raise ConfigError(f"config: 'observation' must be a table, got {obs!r}")
+        if obs.get("type") == "Coordinator":
+            for key in EGO_FEATURES:
+                if not isinstance(obs.get(key, False), bool):
+                    raise ConfigError(f"config: 'observation.{key}' must be true or false, got {obs[key]!r}")
         for key in ("reward", "ego_noise"):
             for sub, value in c[key].items():
                 if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):

@@ -1,12 +1,21 @@
 """The coordinator's observation: the k nearest vehicles relative to the ego, plus ego speed, progress and goal.
 
-A flat ``Box`` (float32) of ``k * 6 + 2 + len(goals)`` values:
+A flat ``Box`` (float32) of ``k * 6 + 2 + len(goals)`` values, and the optional ego features after them:
 
 - for each of the ``vehicles_count`` nearest vehicles within ``perception_distance`` (nearest first; absent
   rows are zeros): presence (1), x and y in the ego's frame (m / ``position_scale``), speed
   (m/s / ``speed_scale``), cos and sin of its heading relative to the ego's;
 - the ego's speed (m/s / ``speed_scale``) and its progress along the route (0 at the entry, 1 at the exit);
-- the goal one-hot, in the order of ``goals`` (default left, right, straight).
+- the goal one-hot, in the order of ``goals`` (default left, right, straight);
+- with ``controller``: the one-hot of the controller driving now (n values; all zeros before the episode's
+  first choice);
+- with ``route_frame``: the ego's lateral offset from the route centreline (m / the env's ``offroad_distance``,
+  so +-1 is leaving the road; positive to the left) and cos, sin of its heading relative to the centreline's;
+- with ``time``: the episode's elapsed time as a fraction of its ``duration``.
+
+The paper's observation is the first three (the defaults). The ego features tell the coordinator what its last
+choice is doing (a switch to a slower planner in the middle of a manoeuvre), where the ego is in its lane and
+how much time is left.
 
 Computed from numpy arrays the environment already holds, so it costs no pandas and no lane look-ups.
 """
@@ -23,6 +32,8 @@ if TYPE_CHECKING:
     from hctrl_sumo.envs.coordinator import CoordinatorEnv
 
 FEATURES = ("presence", "x", "y", "v", "cos_h", "sin_h")
+EGO_FEATURES = ("controller", "route_frame", "time")
+"""The optional ego features, each a boolean key of the observation config."""
 
 
 def relative_features(ego: np.ndarray, others: np.ndarray, count: int, distance: float,
@@ -58,20 +69,28 @@ class CoordinatorObservation(ObservationType):
     :param position_scale: metres per unit of the x, y features (default 50).
     :param speed_scale: m/s per unit of the speed features (default 10).
     :param goals: the goal one-hot's order (default ``("left", "right", "straight")``).
+    :param controller: append the one-hot of the controller driving now (default False).
+    :param route_frame: append the ego's lateral offset and heading relative to the route (default False).
+    :param time: append the elapsed fraction of the episode's duration (default False).
     """
 
     def __init__(self, env: CoordinatorEnv, vehicles_count: int = 8, perception_distance: float = 50.0,
                  position_scale: float = 50.0, speed_scale: float = 10.0,
-                 goals: tuple[str, ...] | list[str] = ("left", "right", "straight"), **kwargs: Any) -> None:
+                 goals: tuple[str, ...] | list[str] = ("left", "right", "straight"), controller: bool = False,
+                 route_frame: bool = False, time: bool = False, **kwargs: Any) -> None:
         super().__init__(env)
         self.vehicles_count = int(vehicles_count)
         self.perception_distance = float(perception_distance)
         self.position_scale = float(position_scale)
         self.speed_scale = float(speed_scale)
         self.goals = tuple(goals)
+        self.controller = controller
+        self.route_frame = route_frame
+        self.time = time
 
     def space(self) -> spaces.Box:
         n = self.vehicles_count * len(FEATURES) + 2 + len(self.goals)
+        n += len(self.env.bank) * self.controller + 3 * self.route_frame + self.time
         return spaces.Box(low=-np.inf, high=np.inf, shape=(n,), dtype=np.float32)
 
     def observe(self) -> np.ndarray:
@@ -80,5 +99,15 @@ class CoordinatorObservation(ObservationType):
         block = relative_features(ego, env.others_state, self.vehicles_count, self.perception_distance,
                                   self.position_scale, self.speed_scale)
         goal = np.array([1.0 if env.task == g else 0.0 for g in self.goals])
-        tail = np.array([ego[2] / self.speed_scale, env.progress])
-        return np.concatenate([block.ravel(), tail, goal]).astype(np.float32)
+        parts = [block.ravel(), np.array([ego[2] / self.speed_scale, env.progress]), goal]
+        if self.controller:
+            onehot = np.zeros(len(env.bank))
+            if env.steps > 0:  # a controller has been chosen in this episode
+                onehot[env.action_type.selected] = 1.0
+            parts.append(onehot)
+        if self.route_frame:
+            dh = ego[3] - env.route.point_at(env.s_progress)[2]
+            parts.append(np.array([env.lateral / env.config["offroad_distance"], np.cos(dh), np.sin(dh)]))
+        if self.time:
+            parts.append(np.array([env.elapsed / env.config["duration"]]))
+        return np.concatenate(parts).astype(np.float32)
