@@ -49,13 +49,15 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import dataclasses
     import shlex
 
-    from hctrl_sumo.agents.envs import env_config_for, env_id_for
+    from hctrl_sumo.agents.envs import env_config_for, env_id_for, load_env_config
     from hctrl_sumo.agents.runspec import load_run_spec
     from hctrl_sumo.agents.train import resume, train
     from hctrl_sumo.errors import ConfigError
 
     command = shlex.join(["hctrl", *sys.argv[1:]])
     if args.resume:
+        if args.env_config:
+            raise ConfigError("hctrl train --resume keeps the run's env config; drop --env-config")
         path = resume(args.resume, progress=not args.no_progress, timesteps=args.timesteps, command=command)
     else:
         missing = [f"--{k}" for k in ("scenario", "timesteps", "out") if getattr(args, k) is None]
@@ -64,18 +66,22 @@ def _cmd_train(args: argparse.Namespace) -> int:
         spec = load_run_spec(args.spec)
         if args.algo:
             spec = dataclasses.replace(spec, algo=args.algo)
+        overrides = load_env_config(args.env_config) if args.env_config else None
         path = train(env_id_for(args.scenario, args.dataset_dir),
-                     env_config_for(args.scenario, args.dataset_dir, args.agents), spec, args.timesteps,
+                     env_config_for(args.scenario, args.dataset_dir, args.agents, overrides), spec, args.timesteps,
                      args.n_envs, args.seed, args.out, progress=not args.no_progress, command=command)
     sys.stderr.write(f"{path}\n")
     return 0
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from hctrl_sumo.agents.envs import load_env_config
     from hctrl_sumo.eval.evaluate import evaluate_scenario
 
+    overrides = load_env_config(args.env_config) if args.env_config else None
     result = evaluate_scenario(args.scenario, args.dataset_dir, args.policies, args.episodes, args.seed, args.out,
-                               agents=args.agents, progress=not args.no_progress, split=args.split)
+                               agents=args.agents, progress=not args.no_progress, split=args.split,
+                               env_config=overrides)
     if args.json:
         _print_json(result)
     return 0
@@ -90,6 +96,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         _print_json(summary)
     return 0
 
+
+_ENV_CONFIG_HELP = ("TOML of env config keys, e.g. duration, [reward], [observation] controller = true "
+                    "(a model is evaluated with the env config it was trained with)")
 
 MAX_SEED = 2**31 - 1
 """Largest seed: SUMO reads --seed as a 32-bit int; numpy, gymnasium and torch take any seed from 0 up to it."""
@@ -205,6 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
     p.add_argument("--spec", help="run spec TOML ([run] table; default: hctrl_sumo/agents/default_run.toml)")
+    p.add_argument("--env-config", metavar="FILE", help=_ENV_CONFIG_HELP)
     p.add_argument("--algo", choices=("ddqn", "dqn"), help="override the spec's algorithm")
     p.add_argument("--timesteps", type=int, help="total coordinator steps (with --resume: a new total)")
     p.add_argument("--n-envs", type=int, default=1, help="parallel environments, one process each (default 1)")
@@ -221,6 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=100, help="episodes per policy (default 100)")
     p.add_argument("--seed", type=_seed_arg, default=0, help="episode i is reset with seed + i (default 0)")
     p.add_argument("--out", required=True, help="folder for results.{md,csv,json} and episodes/ journals")
+    p.add_argument("--env-config", metavar="FILE", help=_ENV_CONFIG_HELP)
     p.add_argument("--split", choices=("test", "train"), default="test",
                    help="test recordings (default; Table I), or training recordings: where to choose between "
                         "models or planner settings, so that test only reports the choice")

@@ -228,10 +228,12 @@ _out_in_the_way = st.sampled_from(["afile", "afile/sub"])
 STAGES: dict[str, tuple[list[str], dict[str, st.SearchStrategy[str]]]] = {
     "train": (["train", "--scenario", "intersection", "--timesteps", "10", "--out", "run", "--no-progress"],
               {"--timesteps": _count, "--n-envs": _count, "--scenario": _name, "--out": _out_in_the_way,
-               "--spec": st.sampled_from(["missing.toml", "afile"])}),
+               "--spec": st.sampled_from(["missing.toml", "afile"]),
+               "--env-config": st.sampled_from(["missing.toml", "afile"])}),
     "evaluate": (["evaluate", "--scenario", "intersection", "--policies", "random", "--episodes", "1",
                   "--out", "results", "--no-progress"],
-                 {"--episodes": _count, "--policies": _policy, "--scenario": _name, "--out": _out_in_the_way}),
+                 {"--episodes": _count, "--policies": _policy, "--scenario": _name, "--out": _out_in_the_way,
+                  "--env-config": st.sampled_from(["missing.toml", "afile"])}),
     "replay": (["replay", "--scenario", "intersection", "--track-file", "0", "--frames", "1:2"],
                {"--track-file": _track, "--scenario": _name, "--dataset-dir": st.just("no/such/folder")}),
     "scenarios generate": (["scenarios", "generate", "--scenario", "intersection", "--out", "gen"],
@@ -289,3 +291,27 @@ def test_stage_regressions(tmp_path: Path, argv: list[str]) -> None:
         proc = _hctrl(argv, tmp_path, timeout=120.0)
         _check(proc.stderr.decode(), proc.stdout.decode(), proc.returncode)
         assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
+@pytest.mark.parametrize(("content", "says"), [
+    ('split = "train"\n', "'split' is set by the command's options"),
+    ('scenario = "intersection"\n', "'scenario' is set by the command's options"),
+    ("durration = 5.0\n", "unknown key 'durration'"),
+    ("duration = -5.0\n", "'duration' must be a positive number"),
+    ("[reward]\nbonus = 1.0\n", "unknown key 'reward.bonus'"),
+    ('[observation]\ntime = "yes"\n', "'observation.time' must be true or false"),
+    ("observation = 3\n", "'observation' must be a table"),
+    ("duration = \n", "not valid TOML"),
+])
+@pytest.mark.parametrize("command", ["train", "evaluate"])
+def test_bad_env_config_files_are_named_and_leave_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                          content: str, says: str, command: str) -> None:
+    env_config = tmp_path / "env.toml"
+    env_config.write_text(content)
+    out = tmp_path / "out"
+    argv = (["train", "--scenario", "roundabout", "--timesteps", "10"] if command == "train" else
+            ["evaluate", "--scenario", "roundabout", "--policies", "random", "--episodes", "1"])
+    assert cli.main([*argv, "--env-config", str(env_config), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(env_config) in err and says in err, err
+    assert not out.exists()

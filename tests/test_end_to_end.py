@@ -45,3 +45,40 @@ def test_train_resume_evaluate_on_the_bundled_roundabout(tmp_path, capsys):
     assert {p.name for p in out.iterdir()} >= {"results.md", "results.csv", "results.json"}
     table = (out / "results.md").read_text()
     assert all(name.split(":")[0] in table for name in policies.split(","))
+
+
+def test_a_model_trained_with_an_env_config_is_evaluated_with_it(tmp_path, capsys):
+    """--env-config on train and evaluate: the ego features change the observation, and the model says so."""
+    spec = tmp_path / "small.toml"
+    spec.write_text(SMALL_RUN)
+    env_config = tmp_path / "env.toml"
+    env_config.write_text("duration = 8.0\n\n[observation]\ncontroller = true\nroute_frame = true\ntime = true\n")
+    run = tmp_path / "run"
+    assert main(["train", "--scenario", "roundabout", "--spec", str(spec), "--env-config", str(env_config),
+                 "--timesteps", "100", "--seed", "1", "--out", str(run), "--no-progress"]) == 0
+    stored = json.loads((run / "run.json").read_text())["env_config"]
+    assert stored["observation"] == {"controller": True, "route_frame": True, "time": True}
+    assert stored["duration"] == 8.0
+
+    capsys.readouterr()
+    model = f"hctrl:{run / 'model.zip'}"
+    plain = tmp_path / "plain"
+    assert main(["evaluate", "--scenario", "roundabout", "--policies", model, "--episodes", "1",
+                 "--out", str(plain), "--no-progress"]) == 2
+    assert "does not match the environment's" in capsys.readouterr().err
+    assert not plain.exists()
+
+    out = tmp_path / "eval"
+    assert main(["evaluate", "--scenario", "roundabout", "--policies", f"{model},cilqr:9", "--episodes", "2",
+                 "--env-config", str(env_config), "--out", str(out), "--json", "--no-progress"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["env_config"]["observation"]["time"] is True
+    for journal in (out / "episodes").iterdir():  # the 8 s limit of the file, not the default 50 s
+        episodes = [json.loads(line) for line in journal.read_text().splitlines()[1:]]
+        assert len(episodes) == 2 and all(e["duration"] <= 8.0 + 1e-9 for e in episodes), journal.name
+    # the journals name the env config: resuming them without it is refused, nothing rewritten
+    before = {p.name: p.read_bytes() for p in (out / "episodes").iterdir()}
+    assert main(["evaluate", "--scenario", "roundabout", "--policies", "cilqr:9", "--episodes", "2",
+                 "--out", str(out), "--no-progress"]) == 2
+    assert "holds episodes of" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in (out / "episodes").iterdir()} == before

@@ -210,6 +210,7 @@ def evaluate_scenario(
     progress: bool = True,
     show: bool = True,
     split: str = "test",
+    env_config: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Evaluate comma-separated ``policies`` on a scenario's test split; return the results JSON object.
 
@@ -224,13 +225,15 @@ def evaluate_scenario(
     :param policies: e.g. ``hctrl:runs/x/model.zip,cilqr:3,cilqr:9,random,sumo``.
     :param agents: ``replay`` or ``reactive`` traffic (the env's default when ``None``).
     :param show: print the table on stderr.
+    :param env_config: further env config keys for every policy's env (``--env-config``), e.g. the observation
+        a model was trained with; recorded in the results and journals, so journals of other configs are refused.
     :raises PolicyError, ScenarioError, ConfigError: bad input, before any output.
     """
     if split not in SPLITS:
         raise ConfigError(f"split: expected one of {', '.join(SPLITS)}, got {split!r}")
     env_id = env_id_for(scenario, dataset_dir)
     split_policy_names(policies)  # names and model files first: no simulator started for a typo
-    config = {**env_config_for(scenario, dataset_dir, agents), "split": split}
+    config = {**env_config_for(scenario, dataset_dir, agents, env_config), "split": split}
     probe = SubprocessEnv(functools.partial(make_gym_env, env_id, config))
     try:
         index = {v: i for i, v in enumerate(probe.call(controller_v_refs))}
@@ -242,6 +245,8 @@ def evaluate_scenario(
         return SubprocessEnv(functools.partial(make_gym_env, env_id, {**config, **overrides}))
 
     meta = {"scenario": scenario, "env_id": env_id, "agents": agents, "split": split}
+    if env_config:
+        meta["env_config"] = dict(env_config)
     what = "" if split == "test" else f", {split} split"
     results = evaluate(remote_env, named, episodes, seed, out_dir, progress=progress, meta=meta,
                        title=f"{scenario}: {episodes} episodes, seed {seed}{what}")
