@@ -315,3 +315,12 @@ def test_bad_env_config_files_are_named_and_leave_nothing(tmp_path: Path, capsys
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and str(env_config) in err and says in err, err
     assert not out.exists()
+
+
+def test_resume_keeps_the_runs_env_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    env_config = tmp_path / "env.toml"
+    env_config.write_text("duration = 8.0\n")
+    assert cli.main(["train", "--resume", str(tmp_path / "run"), "--env-config", str(env_config)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "keeps the run's env config" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["env.toml"]
