@@ -290,11 +290,11 @@ def test_sr_test_episodes_start_after_every_training_episode_ends(interaction_di
 
 
 def test_observation_ends_with_the_driving_controller_the_route_frame_pose_and_the_elapsed_time():
-    """The default observation is the paper's (k nearest vehicles, speed, progress, goal) plus three ego features."""
+    """The ego features come after the paper's observation (k nearest vehicles, speed, progress, goal), the default."""
     bundled("roundabout")
-    env = gym.make("hctrl/Roundabout-v0", config={"split": "test"})
-    paper = SubprocessEnv(functools.partial(make_env, "hctrl/Roundabout-v0", {  # libsumo: one SUMO per process
-        "split": "test", "observation": {"controller": False, "route_frame": False, "time": False}}))
+    env = gym.make("hctrl/Roundabout-v0", config={
+        "split": "test", "observation": {"controller": True, "route_frame": True, "time": True}})
+    paper = SubprocessEnv(functools.partial(make_env, "hctrl/Roundabout-v0", {"split": "test"}))  # one SUMO a process
     u = env.unwrapped
     n = len(u.bank)
     assert paper.observation_space.shape == (8 * 6 + 2 + 3,)
@@ -327,9 +327,9 @@ def test_observation_ends_with_the_driving_controller_the_route_frame_pose_and_t
 
 def test_partial_observation_table_keeps_the_other_keys_and_a_wrong_flag_is_named():
     bundled("roundabout")
-    env = CoordinatorEnv({"scenario": "roundabout", "observation": {"vehicles_count": 4}})
-    assert env.config["observation"]["vehicles_count"] == 4 and env.config["observation"]["controller"] is True
-    assert env.observation_space.shape == (4 * 6 + 2 + 3 + len(env.bank) + 3 + 1,)
+    env = CoordinatorEnv({"scenario": "roundabout", "observation": {"vehicles_count": 4, "time": True}})
+    assert env.config["observation"]["type"] == "Coordinator" and env.config["observation"]["vehicles_count"] == 4
+    assert env.observation_space.shape == (4 * 6 + 2 + 3 + 1,)
     env.close()
     with pytest.raises(ConfigError, match="'observation.time' must be true or false, got 'yes'"):
         CoordinatorEnv({"scenario": "roundabout", "observation": {"time": "yes"}})
