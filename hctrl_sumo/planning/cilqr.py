@@ -45,7 +45,7 @@ def shift_controls(controls: np.ndarray, horizon: int) -> np.ndarray:
     return np.vstack([shifted, np.repeat(shifted[-1:], horizon - len(shifted), axis=0)])
 
 
-def first_step_failure(problem: Problem, states: np.ndarray, controls: np.ndarray) -> str | None:
+def first_step_failure(problem: Problem, states: np.ndarray) -> str | None:
     """The reason a plan breaks a physical constraint at its first step, or None: the ego's body at step 1
     overlapping an obstacle's predicted body, or an ego circle's side beyond a road edge (without the road
     margin). The barriers keep plans clear of the keep-out zones and margins, which are larger than these."""
@@ -209,7 +209,7 @@ class CilqrController:
             hold = np.repeat(problem.x0[None], self.horizon + 1, axis=0)
             return ControlOutput(np.zeros(2), False, "solver diverged", hold, float("inf"),
                                  np.zeros((self.horizon, 2)), iterations)
-        failure = first_step_failure(problem, states, controls)
+        failure = first_step_failure(problem, states)
         self._controls = controls
         self._u_prev = controls[0].copy()
         return ControlOutput(controls[0].copy(), failure is None, failure, states, cost, controls, iterations)

@@ -371,7 +371,6 @@ def max_constraints(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, obs_xy: np.nd
     return out
 
 
-
 @numba.njit(cache=True)
 def edge_clearance_violation(z: np.ndarray, offset: float, need: float, left: np.ndarray,
                              right: np.ndarray) -> float:

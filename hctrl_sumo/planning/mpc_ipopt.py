@@ -242,7 +242,7 @@ class IpoptController:
             hold = np.repeat(problem.x0[None], self.horizon + 1, axis=0)
             return ControlOutput(np.zeros(2), False, f"solver failed: {status}", hold, float("inf"),
                                  np.zeros((self.horizon, 2)))
-        failure = first_step_failure(problem, states, controls)
+        failure = first_step_failure(problem, states)
         self._controls = controls
         self._u_prev = controls[0].copy()
         return ControlOutput(controls[0].copy(), failure is None, failure, states,
