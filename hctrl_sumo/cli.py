@@ -81,7 +81,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     overrides = load_env_config(args.env_config) if args.env_config else None
     result = evaluate_scenario(args.scenario, args.dataset_dir, args.policies, args.episodes, args.seed, args.out,
                                agents=args.agents, progress=not args.no_progress, split=args.split,
-                               env_config=overrides)
+                               env_config=overrides, jobs=args.jobs)
     if args.json:
         _print_json(result)
     return 0
@@ -90,7 +90,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from hctrl_sumo.eval.demo import run_demo
 
-    summary = run_demo(args.out, episodes=args.episodes, seed=args.seed, progress=not args.no_progress)
+    summary = run_demo(args.out, episodes=args.episodes, seed=args.seed, progress=not args.no_progress,
+                       jobs=args.jobs)
     sys.stderr.write(f"tables and figures in {args.out}/<scenario>/\n")
     if args.json:
         _print_json(summary)
@@ -112,6 +113,19 @@ def _seed_arg(text: str) -> int:
     if not 0 <= seed <= MAX_SEED:
         raise argparse.ArgumentTypeError(f"seed {seed} out of range (0 to {MAX_SEED})")
     return seed
+
+
+def _jobs_arg(text: str) -> int:
+    try:
+        jobs = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid number of jobs {text!r} (expected a positive integer)") from None
+    if jobs < 1:
+        raise argparse.ArgumentTypeError(f"jobs must be at least 1, got {jobs}")
+    return jobs
+
+
+_JOBS_HELP = "policies evaluated at once, one simulator process each (default: the CPUs); results do not change"
 
 
 def _frames_arg(text: str) -> tuple[int, int]:
@@ -235,6 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", choices=("test", "train"), default="test",
                    help="test recordings (default; Table I), or training recordings: where to choose between "
                         "models or planner settings, so that test only reports the choice")
+    p.add_argument("--jobs", type=_jobs_arg, help=_JOBS_HELP)
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate)
@@ -242,6 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="demo", help="folder for <scenario>/results.* and figures (default demo/)")
     p.add_argument("--episodes", type=int, default=20, help="episodes per policy and scenario (default 20)")
     p.add_argument("--seed", type=_seed_arg, default=0, help="episode i is reset with seed + i (default 0)")
+    p.add_argument("--jobs", type=_jobs_arg, help=_JOBS_HELP)
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_demo)

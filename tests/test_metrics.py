@@ -345,3 +345,119 @@ def test_evaluate_cli_on_the_training_split(tmp_path, capsys):
     rc = main(["evaluate", "--scenario", "intersection", "--policies", "cilqr:9", "--episodes", "1",
                "--split", "train", "--out", str(tmp_path / "test")])
     assert rc == 2 and "holds episodes of {" in capsys.readouterr().err
+
+
+class Raises:
+    """A fixed controller whose ``predict`` raises at a given step of a given episode."""
+
+    env_config: dict = {}
+
+    def __init__(self, seed, step):
+        self.raise_seed, self.raise_step = seed, step
+
+    def reset(self, seed):
+        self.seed, self.steps = seed, 0
+
+    def predict(self, obs, info):
+        self.steps += 1
+        if self.seed == self.raise_seed and self.steps == self.raise_step:
+            raise RuntimeError("policy broke")
+        return 1
+
+
+def _complete_records(out, name):
+    lines = _journal_lines(out, name)[1:]
+    return [json.loads(ln) for ln in lines]
+
+
+def test_policies_side_by_side_give_the_same_episodes_journals_and_table(tmp_path):
+    live, peak = [0], [0]
+
+    def remote(cfg):
+        env = SubprocessEnv(functools.partial(make_env, TINY, {"duration": 30.0, "split": "test",
+                                                                "step_seconds": 0.005, **cfg}))
+        close = env.close
+
+        def counted_close():
+            live[0] -= 1
+            close()
+
+        env.close = counted_close
+        live[0] += 1
+        peak[0] = max(peak[0], live[0])
+        return env
+
+    names = "cilqr:0,cilqr:2,cilqr:4,random"
+    outs = {}
+    for jobs in (1, 3):
+        peak[0] = 0
+        outs[jobs] = tmp_path / f"jobs{jobs}"
+        evaluate(remote, make_policies(names, *_spaces(), BANK), 5, 20, outs[jobs], progress=False, jobs=jobs)
+        assert peak[0] == jobs  # that many policies (one simulator each) ran at once, never more
+        assert live[0] == 0
+    for f in ("results.md", "results.csv", "results.json"):
+        assert (outs[1] / f).read_bytes() == (outs[3] / f).read_bytes()
+    for n in names.split(","):
+        assert _journal_lines(outs[1], n) == _journal_lines(outs[3], n)
+
+
+def test_a_policy_that_breaks_stops_the_others_with_no_half_episode_journaled(tmp_path):
+    def remote(cfg):
+        return SubprocessEnv(functools.partial(make_env, TINY, {"duration": 30.0, "split": "test",
+                                                                "step_seconds": 0.01, **cfg}))
+
+    out = tmp_path / "eval"
+    policies = {"cilqr:4": make_policies("cilqr:4", *_spaces(), BANK)["cilqr:4"], "broken": Raises(12, 3)}
+    with pytest.raises(RuntimeError, match="policy broke"):
+        evaluate(remote, policies, 6, 10, out, progress=False, jobs=2)
+    assert not any((out / f).exists() for f in ("results.md", "results.csv", "results.json"))
+    kept = _complete_records(out, "cilqr:4")
+    assert len(kept) < 6 and not any(r["failed"] for r in kept)  # stopped early, and only whole episodes kept
+    assert [r["episode"] for r in _complete_records(out, "broken")] == [0, 1]
+    # the run resumes where each policy stopped and ends as a fresh run does
+    fixed = {"cilqr:4": policies["cilqr:4"], "broken": Raises(-1, 0)}
+    evaluate(remote, fixed, 6, 10, out, progress=False, jobs=2)
+    fresh = tmp_path / "fresh"
+    evaluate(remote, fixed, 6, 10, fresh, progress=False, jobs=1)
+    for n in fixed:
+        assert _journal_lines(out, n) == _journal_lines(fresh, n)
+
+
+def test_ctrl_c_on_a_parallel_evaluation_keeps_only_finished_episodes(tmp_path):
+    names, episodes = "cilqr:2,cilqr:4", 8
+    code = (
+        "import functools, sys\n"
+        "from hctrl_sumo.agents.envs import SubprocessEnv, make_env\n"
+        "from hctrl_sumo.agents.policies import make_policies\n"
+        "from hctrl_sumo.eval.evaluate import evaluate\n"
+        "if __name__ == '__main__':\n"
+        f"    cfg = {{'duration': 30.0, 'split': 'test', 'step_seconds': 0.02}}\n"
+        f"    mk = lambda o: SubprocessEnv(functools.partial(make_env, {TINY!r}, {{**cfg, **o}}))\n"
+        f"    env = make_env({TINY!r}, cfg)\n"
+        f"    pols = make_policies({names!r}, env.observation_space, env.action_space, {BANK!r})\n"
+        f"    evaluate(mk, pols, {episodes}, 3, sys.argv[1], progress=False, jobs=2)\n"
+    )
+    script = tmp_path / "run_eval.py"
+    script.write_text(code)
+    env = {**os.environ, "PYTHONPATH": str(TESTS_DIR)}
+    out = tmp_path / "eval"
+    proc = subprocess.Popen([sys.executable, str(script), str(out)], env=env, start_new_session=True,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            journals = list((out / "episodes").glob("*.jsonl")) if (out / "episodes").is_dir() else []
+            if sum(len(p.read_text().splitlines()) - 1 for p in journals) >= 3:
+                break
+            time.sleep(0.01)
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode != 0 and "KeyboardInterrupt" in err
+    assert not any((out / f).exists() for f in ("results.md", "results.csv", "results.json"))
+    records = [r for n in names.split(",") for r in _complete_records(out, n)]
+    assert 3 <= len(records) < 2 * episodes
+    assert not any(r["failed"] for r in records)  # no episode cut short by the interrupt was journaled

@@ -26,12 +26,13 @@ def shipped_model(scenario: str) -> Path:
 
 
 def run_demo(out_dir: str | Path, episodes: int = 20, seed: int = 0, scenarios: tuple[str, ...] = SCENARIOS,
-             progress: bool = True) -> dict[str, Any]:
+             progress: bool = True, jobs: int | None = None) -> dict[str, Any]:
     """Evaluate and plot every bundled scenario; return ``{scenario: results JSON}``.
 
     :param out_dir: folder receiving ``<scenario>/results.*`` and ``<scenario>/figures/*.png``.
     :param episodes: episodes per policy (default 20; Table I in docs/results.md uses 100).
     :param seed: episode i of every policy is reset with ``seed + i``.
+    :param jobs: policies evaluated at once (default: the CPUs; see :func:`evaluate_scenario`).
     """
     from hctrl_sumo.eval.evaluate import evaluate_scenario
     from hctrl_sumo.eval.figures import demo_figures
@@ -42,7 +43,7 @@ def run_demo(out_dir: str | Path, episodes: int = 20, seed: int = 0, scenarios: 
     for scenario in scenarios:
         policies = ",".join([f"hctrl:{models[scenario]}", *BASELINES])
         summary[scenario] = evaluate_scenario(scenario, None, policies, episodes, seed, out / scenario,
-                                              progress=progress)
+                                              progress=progress, jobs=jobs)
         training = models[scenario].parent if (models[scenario].parent / "evaluations.csv").is_file() else None
         demo_figures(out / scenario / "figures", scenario, f"hctrl:{models[scenario]},cilqr:3,cilqr:9", seed,
                      training_dir=training, progress=progress)

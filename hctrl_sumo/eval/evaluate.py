@@ -14,7 +14,9 @@ import hashlib
 import json
 import os
 import re
+import threading
 from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -97,10 +99,16 @@ def _append(path: Path, obj: Mapping[str, Any]) -> None:
         os.fsync(fh.fileno())
 
 
-def run_episode(env: gym.Env, policy: Policy, episode: int, seed: int) -> EpisodeMetrics:
+class Stopped(Exception):
+    """An episode abandoned because the evaluation is stopping (another policy failed, or Ctrl-C)."""
+
+
+def run_episode(env: gym.Env, policy: Policy, episode: int, seed: int,
+                stop: threading.Event | None = None) -> EpisodeMetrics:
     """One episode of ``policy`` reset with ``seed``; a :class:`SimulationError` makes it a failed episode.
 
     :param episode: its index (recorded).
+    :param stop: when set, the episode is abandoned before its next step (:class:`Stopped`).
     """
     steps = 0
     try:
@@ -108,6 +116,8 @@ def run_episode(env: gym.Env, policy: Policy, episode: int, seed: int) -> Episod
         policy.reset(seed)
         rewards, infos, done, truncated = [], [], False, False
         while not done:
+            if stop is not None and stop.is_set():
+                raise Stopped
             obs, reward, terminated, truncated, info = env.step(policy.predict(obs, info))
             steps += 1
             rewards.append(float(reward))
@@ -128,6 +138,7 @@ def evaluate(
     progress: bool = True,
     meta: Mapping[str, Any] | None = None,
     title: str | None = None,
+    jobs: int = 1,
 ) -> dict[str, dict[str, Any]]:
     """Run every policy on episodes ``reset(seed=seed + i)``, ``i < episodes``; write and return the table.
 
@@ -143,6 +154,9 @@ def evaluate(
     :param meta: extra top-level keys of ``results.json`` (``episodes`` and ``seed`` are always there); they
         name the episodes (scenario, split, traffic), so journals of other episodes are refused on resume.
     :param title: heading of the Markdown table.
+    :param jobs: policies evaluated at once, each in its own thread; the envs ``make_env`` builds must then be
+        able to run side by side (one process each, as :func:`evaluate_scenario`'s). The journals, the table and
+        every episode are the same for any ``jobs``.
     :return: name -> aggregate row (see :func:`~hctrl_sumo.eval.metrics.aggregate`).
     :raises ConfigError: journals in ``out_dir`` from another seed, model or set of episodes (``meta``).
     """
@@ -163,33 +177,78 @@ def evaluate(
     todo = sum(1 for name in policies for i in range(episodes) if i not in done[name])
     bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                    console=Console(stderr=True), disable=not progress, transient=True)
+    stop = threading.Event()
+    running: list[str] = []
+    lock = threading.Lock()
+
+    def run_policy(name: str, policy: Policy) -> None:
+        with lock:
+            running.append(name)
+            bar.update(task, description=", ".join(running))
+        env: gym.Env | None = None
+        try:
+            for i in range(episodes):
+                if i in done[name]:
+                    continue
+                try:
+                    if env is None:
+                        env = make_env(dict(policy.env_config))
+                    record = run_episode(env, policy, i, seed + i, stop)
+                except SimulationError as exc:  # the simulator did not start
+                    record = failed_episode(i, seed + i, f"simulation error: {exc}")
+                except Stopped:
+                    return
+                if stop.is_set():  # stopping: the episode's end may be the stop's doing (a simulator gone)
+                    return
+                if record.failed and env is not None:  # the simulator may be in any state: start afresh
+                    _close_quietly(env)
+                    env = None
+                _append(journal_path(out, name), record.to_json())
+                done[name][i] = record
+                bar.advance(task)
+        finally:
+            if env is not None:
+                if stop.is_set():
+                    _close_quietly(env)
+                else:
+                    env.close()
+            with lock:
+                running.remove(name)
+
     with bar:
         task = bar.add_task("evaluating", total=todo)
-        for name, policy in policies.items():
-            bar.update(task, description=name)
-            env: gym.Env | None = None
-            try:
-                for i in range(episodes):
-                    if i in done[name]:
-                        continue
-                    try:
-                        if env is None:
-                            env = make_env(dict(policy.env_config))
-                        record = run_episode(env, policy, i, seed + i)
-                    except SimulationError as exc:  # the simulator did not start
-                        record = failed_episode(i, seed + i, f"simulation error: {exc}")
-                    if record.failed and env is not None:  # the simulator may be in any state: start afresh
-                        _close_quietly(env)
-                        env = None
-                    _append(journal_path(out, name), record.to_json())
-                    done[name][i] = record
-                    bar.advance(task)
-            finally:
-                if env is not None:
-                    env.close()
+        if jobs <= 1 or len(policies) <= 1:
+            for name, policy in policies.items():
+                run_policy(name, policy)
+        else:
+            _run_side_by_side(run_policy, policies, jobs, stop)
     results = {name: aggregate([done[name][i] for i in range(episodes)]) for name in policies}
     write_results(results, out, meta={"episodes": episodes, "seed": seed, **(meta or {})}, title=title)
     return results
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the platform has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _run_side_by_side(run_policy: Callable[[str, Policy], None], policies: Mapping[str, Policy], jobs: int,
+                      stop: threading.Event) -> None:
+    """``run_policy`` for every policy, ``jobs`` at a time; the first error (or Ctrl-C) stops the others after
+    their current step, with their unfinished episodes left out of the journals, and is raised."""
+    with ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="evaluate") as pool:
+        futures = [pool.submit(run_policy, name, policy) for name, policy in policies.items()]
+        try:
+            for future in as_completed(futures):
+                future.result()
+        except BaseException:
+            stop.set()
+            for future in futures:
+                future.cancel()
+            raise
 
 
 def _close_quietly(env: gym.Env) -> None:
@@ -211,6 +270,7 @@ def evaluate_scenario(
     show: bool = True,
     split: str = "test",
     env_config: Mapping[str, Any] | None = None,
+    jobs: int | None = None,
 ) -> dict[str, Any]:
     """Evaluate comma-separated ``policies`` on a scenario's test split; return the results JSON object.
 
@@ -227,10 +287,14 @@ def evaluate_scenario(
     :param show: print the table on stderr.
     :param env_config: further env config keys for every policy's env (``--env-config``), e.g. the observation
         a model was trained with; recorded in the results and journals, so journals of other configs are refused.
+    :param jobs: policies evaluated at once (default: the CPUs this process may use); each has its own simulator
+        process, and the results do not depend on it.
     :raises PolicyError, ScenarioError, ConfigError: bad input, before any output.
     """
     if split not in SPLITS:
         raise ConfigError(f"split: expected one of {', '.join(SPLITS)}, got {split!r}")
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"jobs: expected a positive number of policies at once, got {jobs}")
     env_id = env_id_for(scenario, dataset_dir)
     split_policy_names(policies)  # names and model files first: no simulator started for a typo
     config = {**env_config_for(scenario, dataset_dir, agents, env_config), "split": split}
@@ -249,7 +313,8 @@ def evaluate_scenario(
         meta["env_config"] = dict(env_config)
     what = "" if split == "test" else f", {split} split"
     results = evaluate(remote_env, named, episodes, seed, out_dir, progress=progress, meta=meta,
-                       title=f"{scenario}: {episodes} episodes, seed {seed}{what}")
+                       title=f"{scenario}: {episodes} episodes, seed {seed}{what}",
+                       jobs=available_cpus() if jobs is None else jobs)
     if show:
         print_results(results, title=f"{scenario} ({episodes} episodes, seed {seed}{what})")
     return results_json(results, {"episodes": episodes, "seed": seed, **meta})
