@@ -124,7 +124,8 @@ def test_reward_terms_add_up_and_progress_is_monotone(interaction_dir):
     assert all(b >= a for a, b in zip(progress, progress[1:]))
     for _, reward, info in trace[1:]:
         assert reward == pytest.approx(sum(info["rewards"].values()))
-        assert set(info["rewards"]) == {"progress", "completion", "collision", "failure", "offroad"}
+        assert set(info["rewards"]) == {"progress", "completion", "collision", "failure", "offroad", "switch"}
+        assert info["rewards"]["switch"] == 0.0  # the paper's reward has no switching cost
         assert len(info["substeps"]["t"]) <= 10
     assert sum(info["rewards"]["progress"] for _, _, info in trace[1:]) == pytest.approx(10.0 * progress[-1])
 
@@ -321,6 +322,28 @@ def test_observation_ends_with_the_driving_controller_the_route_frame_pose_and_t
             if terminated or truncated:
                 break
     assert len(set(np.round(seen_laterals, 4))) > 1  # the offset moves with the ego
+    env.close()
+    paper.close()
+
+
+def test_switch_cost_is_paid_on_each_change_of_controller_and_changes_nothing_else():
+    bundled("roundabout")
+    env = gym.make("hctrl/Roundabout-v0", config={"split": "test", "reward": {"switch": -0.5}})
+    paper = SubprocessEnv(functools.partial(make_env, "hctrl/Roundabout-v0", {"split": "test"}))  # one SUMO a process
+    env.reset(seed=5)
+    paper.reset(seed=5)
+    paid = []
+    for action in (8, 8, 2, 2, 8):
+        obs, reward, terminated, truncated, info = env.step(action)
+        base_obs, base_reward, *_ = paper.step(action)
+        assert np.array_equal(obs, base_obs)
+        assert reward == pytest.approx(base_reward + info["rewards"]["switch"])
+        assert reward == pytest.approx(sum(info["rewards"].values()))
+        paid.append(info["rewards"]["switch"])
+        assert not (terminated or truncated)
+    assert paid == [0.0, 0.0, -0.5, 0.0, -0.5]  # the first choice is no switch
+    env.reset(seed=5)
+    assert env.step(2)[4]["rewards"]["switch"] == 0.0  # nor is the first choice after a reset
     env.close()
     paper.close()
 

@@ -80,7 +80,7 @@ YAW_SMOOTHING = 0.7
 """Weight of the previous estimate in each vehicle's exponentially smoothed yaw rate (per 0.1 s frame)."""
 
 _NESTED = ("observation", "action", "reward", "ego_noise")
-_REWARD_KEYS = ("progress", "completion", "collision", "failure", "offroad")
+_REWARD_KEYS = ("progress", "completion", "collision", "failure", "offroad", "switch")
 _NOISE_KEYS = ("lateral_std", "longitudinal_std", "heading_std", "speed_std")
 MAX_START_LATERAL_M = 0.4
 """The start's lateral noise is clipped to this (m), so the ego starts inside its lane."""
@@ -153,7 +153,8 @@ class CoordinatorEnv(AbstractEnv):
           k = 8 within 50 m; ``controller``, ``route_frame`` and ``time`` add ego features; a partial table keeps
           the other keys) or any highway-env type (replaces the table).
         - ``reward``: ``progress`` (for the whole route), ``completion`` bonus, penalties ``collision``,
-          ``failure`` (controller failure), ``offroad``.
+          ``failure`` (controller failure), ``offroad``, and ``switch``, added each time the coordinator changes
+          controller (a deliberation cost for training; 0, the paper's reward, by default).
         - ``ego_noise``: start perturbation std: ``lateral_std`` [m] (clipped to +-0.4 m, inside the lane),
           ``longitudinal_std`` [m] (folded forward, into the map), ``heading_std`` [rad], ``speed_std`` [m/s].
         - ``planner_obstacles``: nearest vehicles given to the controller (default 8).
@@ -182,7 +183,7 @@ class CoordinatorEnv(AbstractEnv):
                             "controller": False, "route_frame": False, "time": False},
             "action": {"type": "ControllerBank"},
             "reward": {"progress": 10.0, "completion": 5.0, "collision": -20.0, "failure": -20.0,
-                       "offroad": -20.0},
+                       "offroad": -20.0, "switch": 0.0},
             "ego_noise": {"lateral_std": 0.2, "longitudinal_std": 1.0, "heading_std": 0.03, "speed_std": 0.5},
             "planner_obstacles": 8,
             "offroad_distance": 3.0,
@@ -408,6 +409,8 @@ class CoordinatorEnv(AbstractEnv):
         self.substeps = {k: np.zeros(0) for k in SUBSTEP_KEYS}
         self.elapsed = 0.0
         self._prev_accel = 0.0
+        self._last_choice: int | None = None
+        self.switched = False
         self._build_road()
 
     def _leader_speed(self, tracks: Tracks, x: float, y: float, h: float) -> float:
@@ -584,6 +587,10 @@ class CoordinatorEnv(AbstractEnv):
         if action is not None:
             self.action_type.act(action)
         index = self.action_type.selected
+        # a change of controller by the coordinator (the first choice of an episode is none)
+        self.switched = self._last_choice is not None and index != self._last_choice
+        if self.config["ego_driver"] == "cilqr":
+            self._last_choice = index
         world = self._world
         c = self.config
         dt = 1.0 / c["simulation_frequency"]
@@ -672,6 +679,7 @@ class CoordinatorEnv(AbstractEnv):
             "collision": w["collision"] * float(self.crashed),
             "failure": w["failure"] * float(self.failure is not None and not self.crashed),
             "offroad": w["offroad"] * float(self.offroad and not self.crashed),
+            "switch": w["switch"] * float(self.switched),
         }
         self.progress = new_progress
         return rewards
