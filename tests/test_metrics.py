@@ -252,6 +252,16 @@ def _spaces():
     return env.observation_space, env.action_space
 
 
+def _wait_for_episodes(proc, out, n, timeout=60.0):
+    """Until the evaluation ``proc`` writing into ``out`` has journaled ``n`` episodes (or ends, or time is up)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        journals = list((out / "episodes").glob("*.jsonl")) if (out / "episodes").is_dir() else []
+        if sum(len(p.read_text().splitlines()) - 1 for p in journals) >= n:
+            return
+        time.sleep(0.01)
+
+
 def test_evaluation_killed_half_way_resumes_without_redoing_episodes(tmp_path):
     names, episodes = "cilqr:2,cilqr:4,random", 6
     code = (
@@ -267,13 +277,8 @@ def test_evaluation_killed_half_way_resumes_without_redoing_episodes(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(TESTS_DIR)}
     killed = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-c", code, str(killed)], env=env, start_new_session=True)
-    deadline = time.monotonic() + 60
     try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            journals = list((killed / "episodes").glob("*.jsonl")) if (killed / "episodes").is_dir() else []
-            if sum(len(p.read_text().splitlines()) - 1 for p in journals) >= 8:
-                break
-            time.sleep(0.01)
+        _wait_for_episodes(proc, killed, 8)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
@@ -443,13 +448,8 @@ def test_ctrl_c_on_a_parallel_evaluation_keeps_only_finished_episodes(tmp_path):
     out = tmp_path / "eval"
     proc = subprocess.Popen([sys.executable, str(script), str(out)], env=env, start_new_session=True,
                             stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
     try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            journals = list((out / "episodes").glob("*.jsonl")) if (out / "episodes").is_dir() else []
-            if sum(len(p.read_text().splitlines()) - 1 for p in journals) >= 3:
-                break
-            time.sleep(0.01)
+        _wait_for_episodes(proc, out, 3)
         os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
         _, err = proc.communicate(timeout=30)
     finally:
