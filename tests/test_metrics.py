@@ -431,11 +431,13 @@ def test_a_policy_that_breaks_stops_the_others_with_no_half_episode_journaled(tm
 def test_ctrl_c_on_a_parallel_evaluation_keeps_only_finished_episodes(tmp_path):
     names, episodes = "cilqr:2,cilqr:4", 8
     code = (
-        "import functools, sys\n"
+        "import functools, signal, sys\n"
         "from hctrl_sumo.agents.envs import SubprocessEnv, make_env\n"
         "from hctrl_sumo.agents.policies import make_policies\n"
         "from hctrl_sumo.eval.evaluate import evaluate\n"
         "if __name__ == '__main__':\n"
+        # as in a terminal, even when this test runs with SIGINT ignored (a background job inherits that)
+        "    signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         f"    cfg = {{'duration': 30.0, 'split': 'test', 'step_seconds': 0.02}}\n"
         f"    mk = lambda o: SubprocessEnv(functools.partial(make_env, {TINY!r}, {{**cfg, **o}}))\n"
         f"    env = make_env({TINY!r}, cfg)\n"
