@@ -4,7 +4,8 @@ Episode ``i`` of every policy is ``env.reset(seed=seed + i)``, so recording, sta
 match across policies. Each finished episode is appended (one JSON line, flushed to disk) to
 ``out_dir/episodes/<policy>.jsonl``; a run started again on the same folder skips the episodes found there.
 An episode whose simulator fails (:class:`~hctrl_sumo.errors.SimulationError`) is recorded as failed with that
-reason, and the next episode gets a fresh environment.
+reason, and the next episode gets a fresh environment. With ``jobs`` > 1 the policies run side by side, each
+in a thread driving its own simulator process; which thread runs which episode changes nothing recorded.
 """
 
 from __future__ import annotations
