@@ -463,3 +463,12 @@ def test_ctrl_c_on_a_parallel_evaluation_keeps_only_finished_episodes(tmp_path):
     records = [r for n in names.split(",") for r in _complete_records(out, n)]
     assert 3 <= len(records) < 2 * episodes
     assert not any(r["failed"] for r in records)  # no episode cut short by the interrupt was journaled
+
+
+def test_evaluate_scenario_refuses_a_non_positive_jobs_before_any_output(tmp_path):
+    from hctrl_sumo.eval.evaluate import evaluate_scenario
+
+    out = tmp_path / "eval"
+    with pytest.raises(ConfigError, match="jobs: expected a positive number of policies at once, got 0"):
+        evaluate_scenario("intersection", None, "cilqr:9", 1, 0, out, progress=False, show=False, jobs=0)
+    assert not out.exists()
