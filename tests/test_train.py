@@ -112,6 +112,20 @@ def test_one_env_cpu_training_is_deterministic(tmp_path):
     assert not all(np.array_equal(pa[k], v) for k, v in _params(c / "model.zip").items())
 
 
+def test_held_exploration_run_is_deterministic_changes_training_and_resumes(tmp_path):
+    spec = dataclasses.replace(SMALL, exploration_hold=5, eval_every=0)
+    runs = {name: tmp_path / name for name in ("a", "b", "plain")}
+    for name, out in runs.items():
+        train(TINY, None, spec if name != "plain" else dataclasses.replace(spec, exploration_hold=1), 200, 1, 7,
+              out, progress=False)
+    pa, pb, plain = (_params(runs[n] / "model.zip") for n in ("a", "b", "plain"))
+    assert all(np.array_equal(pa[k], pb[k]) for k in pa)
+    assert not all(np.array_equal(pa[k], v) for k, v in plain.items())  # other actions were explored
+    assert load_run_spec(runs["a"] / "run.toml").exploration_hold == 5
+    resume(runs["a"], progress=False, timesteps=300)
+    assert DoubleDQN.load(runs["a"] / "model.zip", device="cpu").num_timesteps == 300
+
+
 def test_sigkill_half_way_then_resume_reaches_the_same_total(tmp_path):
     out = tmp_path / "run"
     spec = dataclasses.replace(SMALL, checkpoint_every=50)

@@ -43,6 +43,9 @@ class RunSpec:
     )
     exploration_initial_eps: float = field(default=1.0, metadata={"min": 0.0, "max": 1.0, "doc": "initial epsilon"})
     exploration_final_eps: float = field(default=0.05, metadata={"min": 0.0, "max": 1.0, "doc": "final epsilon"})
+    exploration_hold: int = field(default=1, metadata={
+        "positive": True, "doc": "an exploring step holds its random controller for up to this many steps "
+                                 "(zeta(2) lengths, ez-greedy); 1: SB3's epsilon-greedy"})
     max_grad_norm: float = field(default=10.0, metadata={"positive": True, "doc": "gradient-norm clipping"})
     checkpoint_every: int = field(
         default=5_000, metadata={"positive": True, "doc": "environment steps between checkpoints (model + buffer)"}

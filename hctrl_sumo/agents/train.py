@@ -35,6 +35,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from hctrl_sumo.agents.ddqn import DoubleDQN, DuelingDQNPolicy
 from hctrl_sumo.agents.envs import SubprocessEnv, make_env
+from hctrl_sumo.agents.exploration import with_held_exploration
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
 from hctrl_sumo.errors import ConfigError, SimulationError
 from hctrl_sumo.fileio import atomic_open, atomic_write_json, atomic_write_text, check_folder
@@ -311,7 +312,7 @@ def train(
     if start >= timesteps and (out / "model.zip").is_file():
         return out / "model.zip"
     created = not out.exists()
-    cls = ALGOS[spec.algo]
+    cls = with_held_exploration(ALGOS[spec.algo], spec.exploration_hold)
     # The coordinator's MLP is small: one torch thread per process is faster than several fighting over the
     # cores that the environments (one SUMO and one planner each) need.
     torch.set_num_threads(1)
