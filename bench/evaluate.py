@@ -1,11 +1,13 @@
-"""Wall time of ``hctrl evaluate`` (the Table I policies) with policies side by side, against one at a time.
+"""Wall time of ``hctrl evaluate`` with ``--jobs N`` episodes side by side, against one at a time.
 
-Both runs evaluate the shipped coordinator and the four baselines on the same seeded test episodes of a bundled
-scenario, in fresh folders; the anchor is ``jobs=1`` (one policy after the other, the evaluation before
-``--jobs``). The two tables must be byte-identical, or the benchmark fails. Prints one JSON object on its last
-line; medians over ``--repeats`` pairs of runs.
+Both runs evaluate the same policies (default: the shipped coordinator and the four Table I baselines; e.g.
+``--policies cilqr:9`` for one policy alone, as in a validation run) on the same seeded test episodes of a
+bundled scenario, in fresh folders; the anchor is ``jobs=1`` (one episode after the other). The two tables must be
+byte-identical, or the benchmark fails. Prints one JSON object on its last line; medians over ``--repeats`` pairs
+of runs.
 
     python bench/evaluate.py --json [--scenario intersection] [--episodes 6] [--jobs 2] [--repeats 3]
+                                    [--policies P,Q,...]
 """
 
 from __future__ import annotations
@@ -34,9 +36,10 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=6)
     parser.add_argument("--jobs", type=int, default=available_cpus())
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--policies", help="comma-separated policy names (default: H-CtRL and the baselines)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    policies = ",".join([f"hctrl:{shipped_model(args.scenario)}", *BASELINES])
+    policies = args.policies or ",".join([f"hctrl:{shipped_model(args.scenario)}", *BASELINES])
     one, side = [], []
     with tempfile.TemporaryDirectory() as d:
         for k in range(args.repeats):

@@ -125,7 +125,7 @@ def _jobs_arg(text: str) -> int:
     return jobs
 
 
-_JOBS_HELP = "policies evaluated at once, one simulator process each (default: the CPUs); results do not change"
+_JOBS_HELP = "episodes run at once, one simulator process each (default: the CPUs); results do not change"
 
 
 def _frames_arg(text: str) -> tuple[int, int]:

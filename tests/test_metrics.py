@@ -375,12 +375,13 @@ def _complete_records(out, name):
     return [json.loads(ln) for ln in lines]
 
 
-def test_policies_side_by_side_give_the_same_episodes_journals_and_table(tmp_path):
+def _counting_remote(step_seconds):
+    """An env factory (one tiny-env process each) that counts the envs alive: (factory, [live], [peak])."""
     live, peak = [0], [0]
 
     def remote(cfg):
         env = SubprocessEnv(functools.partial(make_env, TINY, {"duration": 30.0, "split": "test",
-                                                                "step_seconds": 0.005, **cfg}))
+                                                                "step_seconds": step_seconds, **cfg}))
         close = env.close
 
         def counted_close():
@@ -392,18 +393,40 @@ def test_policies_side_by_side_give_the_same_episodes_journals_and_table(tmp_pat
         peak[0] = max(peak[0], live[0])
         return env
 
+    return remote, live, peak
+
+
+def _same_outputs(a, b, names):
+    for f in ("results.md", "results.csv", "results.json"):
+        assert (a / f).read_bytes() == (b / f).read_bytes()
+    for n in names:
+        assert _journal_lines(a, n) == _journal_lines(b, n)
+
+
+def test_policies_side_by_side_give_the_same_episodes_journals_and_table(tmp_path):
+    remote, live, peak = _counting_remote(0.005)
     names = "cilqr:0,cilqr:2,cilqr:4,random"
     outs = {}
     for jobs in (1, 3):
         peak[0] = 0
         outs[jobs] = tmp_path / f"jobs{jobs}"
         evaluate(remote, make_policies(names, *_spaces(), BANK), 5, 20, outs[jobs], progress=False, jobs=jobs)
-        assert peak[0] == jobs  # that many policies (one simulator each) ran at once, never more
+        assert peak[0] == jobs  # that many simulators ran at once, never more
         assert live[0] == 0
-    for f in ("results.md", "results.csv", "results.json"):
-        assert (outs[1] / f).read_bytes() == (outs[3] / f).read_bytes()
-    for n in names.split(","):
-        assert _journal_lines(outs[1], n) == _journal_lines(outs[3], n)
+    _same_outputs(outs[1], outs[3], names.split(","))
+
+
+def test_one_policys_episodes_are_shared_out_among_the_jobs(tmp_path):
+    # random keeps per-episode state (its generator): each worker drives its own copy, re-seeded per episode
+    remote, live, peak = _counting_remote(0.005)
+    outs = {}
+    for jobs in (1, 3):
+        peak[0] = 0
+        outs[jobs] = tmp_path / f"jobs{jobs}"
+        evaluate(remote, make_policies("random", *_spaces(), BANK), 9, 40, outs[jobs], progress=False, jobs=jobs)
+        assert peak[0] == jobs and live[0] == 0
+    _same_outputs(outs[1], outs[3], ["random"])
+    assert [json.loads(ln)["episode"] for ln in _journal_lines(outs[3], "random")[1:]] == list(range(9))
 
 
 def test_a_policy_that_breaks_stops_the_others_with_no_half_episode_journaled(tmp_path):
@@ -469,6 +492,6 @@ def test_evaluate_scenario_refuses_a_non_positive_jobs_before_any_output(tmp_pat
     from hctrl_sumo.eval.evaluate import evaluate_scenario
 
     out = tmp_path / "eval"
-    with pytest.raises(ConfigError, match="jobs: expected a positive number of policies at once, got 0"):
+    with pytest.raises(ConfigError, match="jobs: expected a positive number of episodes at once, got 0"):
         evaluate_scenario("intersection", None, "cilqr:9", 1, 0, out, progress=False, show=False, jobs=0)
     assert not out.exists()

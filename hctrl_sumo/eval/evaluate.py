@@ -4,18 +4,23 @@ Episode ``i`` of every policy is ``env.reset(seed=seed + i)``, so recording, sta
 match across policies. Each finished episode is appended (one JSON line, flushed to disk) to
 ``out_dir/episodes/<policy>.jsonl``; a run started again on the same folder skips the episodes found there.
 An episode whose simulator fails (:class:`~hctrl_sumo.errors.SimulationError`) is recorded as failed with that
-reason, and the next episode gets a fresh environment. With ``jobs`` > 1 the policies run side by side, each
-in a thread driving its own simulator process; which thread runs which episode changes nothing recorded.
+reason, and the next episode gets a fresh environment. With ``jobs`` > 1, that many workers (threads, each
+driving its own simulator process) run at once: each takes a policy no one has started, and when none is left,
+helps the policy with the most episodes to go (with its own shallow copy of the policy, which ``reset`` makes
+independent). Which worker runs which episode changes nothing recorded: journals are put in episode order at the
+end.
 """
 
 from __future__ import annotations
 
+import copy
 import functools
 import hashlib
 import json
 import os
 import re
 import threading
+from collections import deque
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
@@ -155,9 +160,11 @@ def evaluate(
     :param meta: extra top-level keys of ``results.json`` (``episodes`` and ``seed`` are always there); they
         name the episodes (scenario, split, traffic), so journals of other episodes are refused on resume.
     :param title: heading of the Markdown table.
-    :param jobs: policies evaluated at once, each in its own thread; the envs ``make_env`` builds must then be
-        able to run side by side (one process each, as :func:`evaluate_scenario`'s). The journals, the table and
-        every episode are the same for any ``jobs``.
+    :param jobs: episodes run at once, each worker in its own thread: one per policy first, then more on the
+        policies with the most episodes left. The envs ``make_env`` builds must then be able to run side by side
+        (one process each, as :func:`evaluate_scenario`'s), and a policy's per-episode state must be set in its
+        ``reset`` (helpers use shallow copies). The journals, the table and every episode are the same for any
+        ``jobs``.
     :return: name -> aggregate row (see :func:`~hctrl_sumo.eval.metrics.aggregate`).
     :raises ConfigError: journals in ``out_dir`` from another seed, model or set of episodes (``meta``).
     """
@@ -175,22 +182,53 @@ def evaluate(
         if not path.exists():
             _append(path, {"policy": name, "seed": seed, "identity": identity,
                            "episodes_of": None if meta is None else dict(meta)})
-    todo = sum(1 for name in policies for i in range(episodes) if i not in done[name])
+    pending = {name: deque(i for i in range(episodes) if i not in done[name]) for name in policies}
     bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                    console=Console(stderr=True), disable=not progress, transient=True)
     stop = threading.Event()
-    running: list[str] = []
     lock = threading.Lock()
+    started: list[str] = []  # policies in the order a worker first took them
+    owners: set[str] = set()  # policies whose own object a worker holds (helpers get copies)
+    running: list[str] = []
 
-    def run_policy(name: str, policy: Policy) -> None:
-        with lock:
-            running.append(name)
-            bar.update(task, description=", ".join(running))
+    def claim(current: str | None) -> tuple[str, int] | None:
+        """The next episode for a worker on ``current`` (under ``lock``): its own policy's next one, else the
+        first policy no one has started, else the next one of the policy with the most episodes left unclaimed."""
+        if current is None or not pending[current]:
+            fresh = [n for n in policies if n not in started and pending[n]]
+            left = [n for n in policies if pending[n]]
+            if not left:
+                return None
+            current = fresh[0] if fresh else max(left, key=lambda n: len(pending[n]))
+            if current not in started:
+                started.append(current)
+        return current, pending[current].popleft()
+
+    def worker() -> None:
         env: gym.Env | None = None
+        current: str | None = None
+        own: dict[str, Policy] = {}
         try:
-            for i in range(episodes):
-                if i in done[name]:
-                    continue
+            while True:
+                with lock:
+                    task = None if stop.is_set() else claim(current)
+                    if task is not None and task[0] != current:
+                        if current is not None:
+                            running.remove(current)
+                        running.append(task[0])
+                        bar.update(job, description=", ".join(dict.fromkeys(running)))
+                if task is None:
+                    return
+                name, i = task
+                if name != current and env is not None:
+                    env.close()
+                    env = None
+                current = name
+                if name not in own:  # the policy itself for its first worker, a shallow copy for helpers
+                    with lock:
+                        own[name] = policies[name] if name not in owners else copy.copy(policies[name])
+                        owners.add(name)
+                policy = own[name]
                 try:
                     if env is None:
                         env = make_env(dict(policy.env_config))
@@ -204,9 +242,10 @@ def evaluate(
                 if record.failed and env is not None:  # the simulator may be in any state: start afresh
                     _close_quietly(env)
                     env = None
-                _append(journal_path(out, name), record.to_json())
-                done[name][i] = record
-                bar.advance(task)
+                with lock:
+                    _append(journal_path(out, name), record.to_json())
+                    done[name][i] = record
+                    bar.advance(job)
         finally:
             if env is not None:
                 if stop.is_set():
@@ -214,15 +253,17 @@ def evaluate(
                 else:
                     env.close()
             with lock:
-                running.remove(name)
+                if current is not None and current in running:
+                    running.remove(current)
 
     with bar:
-        task = bar.add_task("evaluating", total=todo)
-        if jobs <= 1 or len(policies) <= 1:
-            for name, policy in policies.items():
-                run_policy(name, policy)
+        job = bar.add_task("evaluating", total=sum(len(q) for q in pending.values()))
+        if jobs <= 1:
+            worker()
         else:
-            _run_side_by_side(run_policy, policies, jobs, stop)
+            _run_side_by_side(worker, jobs, stop)
+    for name in policies:  # helpers journal episodes as they end; the journal is kept in episode order
+        _sort_journal(journal_path(out, name))
     results = {name: aggregate([done[name][i] for i in range(episodes)]) for name in policies}
     write_results(results, out, meta={"episodes": episodes, "seed": seed, **(meta or {})}, title=title)
     return results
@@ -236,12 +277,11 @@ def available_cpus() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _run_side_by_side(run_policy: Callable[[str, Policy], None], policies: Mapping[str, Policy], jobs: int,
-                      stop: threading.Event) -> None:
-    """``run_policy`` for every policy, ``jobs`` at a time; the first error (or Ctrl-C) stops the others after
-    their current step, with their unfinished episodes left out of the journals, and is raised."""
+def _run_side_by_side(worker: Callable[[], None], jobs: int, stop: threading.Event) -> None:
+    """``jobs`` threads running ``worker``; the first error (or Ctrl-C) stops the others after their current
+    step, with their unfinished episodes left out of the journals, and is raised."""
     with ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="evaluate") as pool:
-        futures = [pool.submit(run_policy, name, policy) for name, policy in policies.items()]
+        futures = [pool.submit(worker) for _ in range(jobs)]
         try:
             for future in as_completed(futures):
                 future.result()
@@ -250,6 +290,15 @@ def _run_side_by_side(run_policy: Callable[[str, Policy], None], policies: Mappi
             for future in futures:
                 future.cancel()
             raise
+
+
+def _sort_journal(path: Path) -> None:
+    """Rewrite a journal's episode lines in episode order (atomically; untouched when already in order)."""
+    lines = path.read_text(encoding="utf-8").splitlines()
+    records = lines[1:]
+    ordered = sorted(records, key=lambda ln: json.loads(ln)["episode"])
+    if ordered != records:
+        atomic_write_text(path, "".join(ln + "\n" for ln in [lines[0], *ordered]))
 
 
 def _close_quietly(env: gym.Env) -> None:
@@ -288,14 +337,14 @@ def evaluate_scenario(
     :param show: print the table on stderr.
     :param env_config: further env config keys for every policy's env (``--env-config``), e.g. the observation
         a model was trained with; recorded in the results and journals, so journals of other configs are refused.
-    :param jobs: policies evaluated at once (default: the CPUs this process may use); each has its own simulator
-        process, and the results do not depend on it.
+    :param jobs: episodes run at once (default: the CPUs this process may use), each with its own simulator
+        process; the results do not depend on it.
     :raises PolicyError, ScenarioError, ConfigError: bad input, before any output.
     """
     if split not in SPLITS:
         raise ConfigError(f"split: expected one of {', '.join(SPLITS)}, got {split!r}")
     if jobs is not None and jobs < 1:
-        raise ConfigError(f"jobs: expected a positive number of policies at once, got {jobs}")
+        raise ConfigError(f"jobs: expected a positive number of episodes at once, got {jobs}")
     env_id = env_id_for(scenario, dataset_dir)
     split_policy_names(policies)  # names and model files first: no simulator started for a typo
     config = {**env_config_for(scenario, dataset_dir, agents, env_config), "split": split}
