@@ -31,8 +31,8 @@ def hold_duration(cap: int) -> int:
 class HeldExploration:
     """Mixin over SB3's ``DQN`` (or a subclass) replacing its per-step exploration with held random actions.
 
-    Needs ``exploration_hold`` (an int > 1) set on the instance; the hold state is per environment of the vector
-    env and is not saved (a resumed run starts with no action held).
+    Made by :func:`with_held_exploration`, which sets ``exploration_hold`` (an int > 1) on the subclass; the hold
+    state is per environment of the vector env and is not saved (a resumed run starts with no action held).
     """
 
     exploration_hold: int = 1

@@ -187,27 +187,28 @@ def evaluate(
                    console=Console(stderr=True), disable=not progress, transient=True)
     stop = threading.Event()
     lock = threading.Lock()
-    started: list[str] = []  # policies in the order a worker first took them
-    owners: set[str] = set()  # policies whose own object a worker holds (helpers get copies)
+    started: set[str] = set()  # policies a worker has taken: the first worker holds the policy, helpers copies
     running: list[str] = []
 
-    def claim(current: str | None) -> tuple[str, int] | None:
+    def claim(current: str | None) -> tuple[str, int, bool] | None:
         """The next episode for a worker on ``current`` (under ``lock``): its own policy's next one, else the
-        first policy no one has started, else the next one of the policy with the most episodes left unclaimed."""
+        first policy no one has started, else the next one of the policy with the most episodes left unclaimed;
+        with whether this worker is the first to take that policy."""
+        first = False
         if current is None or not pending[current]:
             fresh = [n for n in policies if n not in started and pending[n]]
             left = [n for n in policies if pending[n]]
             if not left:
                 return None
             current = fresh[0] if fresh else max(left, key=lambda n: len(pending[n]))
-            if current not in started:
-                started.append(current)
-        return current, pending[current].popleft()
+            first = current not in started
+            started.add(current)
+        return current, pending[current].popleft(), first
 
     def worker() -> None:
         env: gym.Env | None = None
         current: str | None = None
-        own: dict[str, Policy] = {}
+        policy: Policy | None = None
         try:
             while True:
                 with lock:
@@ -219,16 +220,14 @@ def evaluate(
                         bar.update(job, description=", ".join(dict.fromkeys(running)))
                 if task is None:
                     return
-                name, i = task
-                if name != current and env is not None:
-                    env.close()
-                    env = None
-                current = name
-                if name not in own:  # the policy itself for its first worker, a shallow copy for helpers
-                    with lock:
-                        own[name] = policies[name] if name not in owners else copy.copy(policies[name])
-                        owners.add(name)
-                policy = own[name]
+                name, i, first = task
+                if name != current:
+                    if env is not None:
+                        env.close()
+                        env = None
+                    current = name
+                    policy = policies[name] if first else copy.copy(policies[name])
+                assert policy is not None
                 try:
                     if env is None:
                         env = make_env(dict(policy.env_config))
