@@ -305,3 +305,16 @@ def test_lanelet_with_zero_length_centreline_is_one_clear_map_error(tmp_path):
     else:
         pytest.fail("a lanelet without length converted")
     assert not out.exists()
+
+
+def test_no_road_piece_starts_and_ends_at_one_junction(interaction_dir: Path, tmp_path: Path) -> None:
+    """FT: a 1 m ring piece between a merge and a diverge of one junction area is folded into that junction (it
+    was a self-looped edge that netconvert dropped, then failed on); every lanelet and successor stays in SUMO."""
+    osm = interaction_dir / "maps" / "DR_USA_Roundabout_FT.osm"
+    topo = build_topology(load_map(osm))
+    assert all(e.from_node != e.to_node for e in topo.edges.values())
+    report = convert_map(osm, tmp_path)
+    assert report.lanelets_mapped == report.lanelets == 48
+    assert report.successors_connected == report.routing_successors > 0
+    log = (tmp_path / "DR_USA_Roundabout_FT.netconvert.log").read_text()
+    assert "self-looped" not in log and "Error" not in log

@@ -306,6 +306,36 @@ def _assign_nodes(geoms: dict[int, LaneletGeometry], pieces: dict[int, list[Piec
     return uf
 
 
+def _fold_self_loops(
+    geoms: dict[int, LaneletGeometry], junction: dict[int, list[tuple[float, float]]], conflicts
+) -> tuple[dict[int, list[Piece]] | None, _UnionFind | int]:
+    """Pieces and nodes such that no road piece starts and ends at the same node.
+
+    A road piece whose two ends fall into one junction area (a short stretch between a merge and a diverge of
+    that area, or a lanelet that leaves the area and comes back) would be a self-looped edge, which netconvert
+    drops. It becomes a junction piece of that area instead: the ways through it are connections of that one
+    node, so every conflict between them stays known to SUMO's junction logic, and its centreline is part of
+    their internal lanes. Folding one piece can close another loop, hence the repetition (each round turns at
+    least one road piece into a junction piece, so it ends).
+
+    :returns: (pieces, node union-find), or (None, id of a lanelet with a zero-length centreline).
+    """
+    while True:
+        pieces = {lid: _make_pieces(g, junction[lid]) for lid, g in geoms.items()}
+        empty = sorted(lid for lid, plist in pieces.items() if not plist)
+        if empty:
+            return None, empty[0]
+        uf = _assign_nodes(geoms, pieces, conflicts)
+        loops = [
+            p for plist in pieces.values() for p in plist
+            if not p.junction and uf.find(p.start_key) == uf.find(p.end_key)
+        ]
+        if not loops:
+            return pieces, uf
+        for p in loops:
+            junction[p.lanelet] = geo.merge_intervals(junction[p.lanelet] + [(p.s0, p.s1)], 1e-6)
+
+
 def _lane_order(group: list[Piece], geoms: dict[int, LaneletGeometry]) -> list[list[Piece]]:
     """Split pieces sharing both end nodes into edges, each a chain of side-by-side lanes, rightmost first."""
     by_lanelet = {p.lanelet: p for p in group}
@@ -348,11 +378,10 @@ def build_topology(lmap: LaneletMap) -> Topology:
     raw: dict[int, list[tuple[float, float]]] = defaultdict(list)
     for (a, _b), ivs in conflicts.items():
         raw[a].extend(ivs)
-    pieces = {lid: _make_pieces(g, _junction_intervals(g, raw[lid])) for lid, g in geoms.items()}
-    empty = sorted(lid for lid, plist in pieces.items() if not plist)
-    if empty:
-        raise MapError(f"{lmap.path}: lanelet {empty[0]} has a centreline of zero length (its points coincide)")
-    uf = _assign_nodes(geoms, pieces, conflicts)
+    junction = {lid: _junction_intervals(g, raw[lid]) for lid, g in geoms.items()}
+    pieces, uf = _fold_self_loops(geoms, junction, conflicts)
+    if pieces is None:
+        raise MapError(f"{lmap.path}: lanelet {uf} has a centreline of zero length (its points coincide)")
 
     roots: dict = {}
     members: dict = defaultdict(list)
