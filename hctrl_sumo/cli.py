@@ -12,7 +12,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from hctrl_sumo.errors import HctrlError
+from hctrl_sumo.errors import EnvironmentCrash, HctrlError
 
 
 def _one_line(message: object) -> str:
@@ -320,6 +320,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except HctrlError as exc:
         sys.stderr.write(f"hctrl: error: {_one_line(exc)}\n")
         return 2
+    except EnvironmentCrash as exc:  # a bug inside an environment's process: its cause, not its traceback
+        sys.stderr.write(f"hctrl: internal error: {_one_line(exc)}\n")
+        return 1
     except KeyboardInterrupt:
         sys.stderr.write("hctrl: interrupted\n")
         return 130

@@ -1,7 +1,9 @@
 """Exception classes for a user's mistakes.
 
 Every error a user can cause (a bad file, key or value) is a subclass of :class:`HctrlError`. The CLI prints
-its message as one line on stderr and exits with status 2; anything else is a bug and keeps its traceback.
+its message as one line on stderr and exits with status 2; anything else is a bug and keeps its traceback,
+except :class:`EnvironmentCrash`, a bug inside an environment's own process, which the CLI reports as one line
+naming its cause (exit status 1).
 """
 
 
@@ -39,3 +41,15 @@ class OutputError(HctrlError):
 
 class PolicyError(HctrlError):
     """An unknown policy name, a missing model, or a model that does not fit the environment."""
+
+
+class EnvironmentCrash(RuntimeError):
+    """An unexpected exception (a bug, not a user's mistake) inside an environment's child process.
+
+    Its message is one line: the exception and where it was raised. :attr:`child_traceback` holds the child's
+    full traceback.
+    """
+
+    def __init__(self, message: str, child_traceback: str) -> None:
+        super().__init__(f"environment process failed: {message}")
+        self.child_traceback = child_traceback

@@ -17,7 +17,7 @@ from typing import Any
 import cloudpickle
 import gymnasium as gym
 
-from hctrl_sumo.errors import ConfigError, HctrlError, ScenarioError, SimulationError
+from hctrl_sumo.errors import ConfigError, EnvironmentCrash, HctrlError, ScenarioError, SimulationError
 
 BUNDLED_ENV_IDS = {"intersection": "hctrl/Intersection-v0", "roundabout": "hctrl/Roundabout-v0"}
 DATASET_ENV_ID = "hctrl/INTERACTION-v0"
@@ -110,10 +110,24 @@ def make_env(env_id: str, config: Mapping[str, Any] | None = None, **kwargs: Any
         raise ConfigError(f"environment '{env_id}': {exc}") from None
 
 
+def _crash_report(exc: BaseException) -> tuple[str, str]:
+    """One line naming an unexpected exception and the innermost frame that raised it, and its full traceback."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    where = f" (at {Path(frames[-1].filename).name}:{frames[-1].lineno} in {frames[-1].name})" if frames else ""
+    message = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {message}{where}", "".join(traceback.format_exception(exc))
+
+
 def _worker(conn: multiprocessing.connection.Connection, payload: bytes) -> None:
     env = None
     try:
-        env = cloudpickle.loads(payload)()
+        try:
+            env = cloudpickle.loads(payload)()
+        except HctrlError:
+            raise
+        except Exception as exc:  # reported to the parent; nothing is printed by the child
+            conn.send(("crash", _crash_report(exc)))
+            return
         conn.send(("ok", (env.observation_space, env.action_space)))
         while True:
             cmd, args = conn.recv()
@@ -130,7 +144,7 @@ def _worker(conn: multiprocessing.connection.Connection, payload: bytes) -> None
             except HctrlError as exc:
                 conn.send(("error", exc))
             except Exception as exc:
-                conn.send(("crash", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
+                conn.send(("crash", _crash_report(exc)))
     except HctrlError as exc:
         conn.send(("error", exc))
     except (EOFError, KeyboardInterrupt, BrokenPipeError):
@@ -144,8 +158,9 @@ def _worker(conn: multiprocessing.connection.Connection, payload: bytes) -> None
 class SubprocessEnv(gym.Env):
     """An environment built by ``env_fn`` in a child process, driven through a pipe.
 
-    The user's errors raised inside (:class:`HctrlError`) are re-raised here unchanged; a child that dies
-    (killed, segfault in the simulator) becomes a :class:`SimulationError` naming its exit code.
+    The user's errors raised inside (:class:`HctrlError`) are re-raised here unchanged, any other exception as
+    an :class:`EnvironmentCrash` naming it (the child prints nothing); a child that dies (killed, segfault in the
+    simulator) becomes a :class:`SimulationError` naming its exit code.
 
     :param env_fn: builds the environment; pickled with cloudpickle, so a closure is fine.
     """
@@ -172,7 +187,7 @@ class SubprocessEnv(gym.Env):
         if status == "error":
             raise value
         if status == "crash":
-            raise RuntimeError(f"environment process failed: {value}")
+            raise EnvironmentCrash(*value)
         return value
 
     def _call(self, cmd: str, args: Any) -> Any:
