@@ -30,8 +30,13 @@ def _print_json(obj: Any) -> None:
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
-    from hctrl_sumo.maps.convert import convert_map
+    from pathlib import Path
 
+    from hctrl_sumo.errors import MapError
+    from hctrl_sumo.maps.convert import convert_folder, convert_map
+
+    if Path(args.map).is_dir():
+        return _convert_folder(convert_folder(args.map, args.out), args.json)
     report = convert_map(args.map, args.out)
     if args.json:
         _print_json(report.to_json())
@@ -42,6 +47,41 @@ def _cmd_convert(args: argparse.Namespace) -> int:
             f"{r['successors_connected']}/{r['routing_successors']} successors connected, "
             f"max centreline deviation {r['max_centerline_deviation_m']:.3f} m\n"
         )
+    if report.problems:
+        raise MapError(f"{args.map}: converted into {report.net}, but {'; '.join(report.problems)}")
+    return 0
+
+
+_CONVERT_COLUMNS = ("map", "lanelets", "mapped", "successors", "connected", "deviation", "seconds", "status")
+
+
+def _convert_folder(results: Any, as_json: bool) -> int:
+    """Print a row (or a JSON object) per map as it is converted; a MapError naming the failed ones at the end."""
+    from hctrl_sumo.errors import MapError
+
+    failed = []
+    if not as_json:
+        sys.stdout.write(("{:40s} {:>8s} {:>6s} {:>10s} {:>9s} {:>9s} {:>7s}  {}\n").format(*_CONVERT_COLUMNS))
+    for osm, result in results:
+        if isinstance(result, MapError):
+            failed.append(osm.name)
+            row = {"map": str(osm), "status": "failed", "error": _one_line(result)}
+            cells = [osm.name, "-", "-", "-", "-", "-", "-", f"failed: {_one_line(result)}"]
+        else:
+            r = result.to_json()
+            row = {**r, "status": "failed" if result.problems else "ok"}
+            if result.problems:
+                failed.append(osm.name)
+            cells = [osm.name, r["lanelets"], r["lanelets_mapped"], r["routing_successors"], r["successors_connected"],
+                     f"{r['max_centerline_deviation_m']:.3f}", f"{r['seconds']:.2f}",
+                     "failed: " + "; ".join(result.problems) if result.problems else "ok"]
+        if as_json:
+            _print_json(row)
+        else:
+            sys.stdout.write("{:40s} {:>8} {:>6} {:>10} {:>9} {:>9} {:>7}  {}\n".format(*cells))
+        sys.stdout.flush()
+    if failed:
+        raise MapError(f"{len(failed)} map(s) failed to convert: {', '.join(failed)}")
     return 0
 
 
@@ -218,10 +258,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="hctrl", description="Safe hierarchical behaviour planning in recorded traffic, on SUMO.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     # One block per sub-command: p = sub.add_parser(...); arguments; p.set_defaults(func=_cmd_name).
-    p = sub.add_parser("convert", help="convert a Lanelet2 map into a SUMO network")
-    p.add_argument("map", help="Lanelet2 .osm map (INTERACTION conventions)")
+    p = sub.add_parser("convert", help="convert a Lanelet2 map, or every map of a folder, into SUMO networks")
+    p.add_argument("map", help="Lanelet2 .osm map (INTERACTION conventions), or a folder: each of its .osm maps")
     p.add_argument("--out", required=True, help="output folder for <stem>.net.xml, plain XML and <stem>.lanes.json")
-    p.add_argument("--json", action="store_true", help="print the conversion report as one JSON object")
+    p.add_argument("--json", action="store_true",
+                   help="print the conversion report as one JSON object (a folder: one per map, one a line)")
     p.set_defaults(func=_cmd_convert)
     p = sub.add_parser("train", help="train the coordinator (Double DQN) on a scenario")
     p.add_argument("--scenario", help="bundled scenario (intersection, roundabout) or one of --dataset-dir")

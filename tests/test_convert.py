@@ -19,7 +19,7 @@ from hctrl_sumo.maps.lanelet_map import load_map
 from hctrl_sumo.maps.sumo_topology import build_topology
 from hctrl_sumo.paths import MAPS_DIR
 
-REAL_MAPS = ["DR_USA_Roundabout_SR.osm", "TC_BGR_Intersection_VA.osm"]
+REAL_MAPS = ["DR_USA_Roundabout_SR.osm", "TC_BGR_Intersection_VA.osm", "DR_USA_Roundabout_FT.osm"]
 BUNDLED_MAPS = ["hctrl_intersection.osm", "hctrl_roundabout.osm"]
 
 
@@ -44,7 +44,7 @@ def test_report_meets_the_targets(converted) -> None:
     r = report.to_json()
     assert list(r) == [
         "map", "lanelets", "lanelets_mapped", "routing_successors", "successors_connected",
-        "max_centerline_deviation_m", "netconvert_ok",
+        "max_centerline_deviation_m", "netconvert_ok", "structure_warnings", "seconds", "problems",
     ]
     lmap = load_map(osm)
     assert r["lanelets"] == len(lmap.lanelet_map.laneletLayer) > 0
@@ -53,6 +53,8 @@ def test_report_meets_the_targets(converted) -> None:
     assert r["successors_connected"] == r["routing_successors"]
     assert 0.0 <= r["max_centerline_deviation_m"] <= 0.3
     assert r["netconvert_ok"] is True
+    assert r["structure_warnings"] == [] and r["problems"] == []
+    assert 0.0 < r["seconds"] < 60.0
 
 
 def test_outputs_plain_xml_net_and_lane_index(converted) -> None:
@@ -318,3 +320,58 @@ def test_no_road_piece_starts_and_ends_at_one_junction(interaction_dir: Path, tm
     assert report.successors_connected == report.routing_successors > 0
     log = (tmp_path / "DR_USA_Roundabout_FT.netconvert.log").read_text()
     assert "self-looped" not in log and "Error" not in log
+
+
+# --- a folder of maps ------------------------------------------------------------------------------------------
+
+
+def test_folder_converts_every_map_and_names_the_failed_ones(tmp_path: Path, capsys) -> None:
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    for name in BUNDLED_MAPS:
+        (maps / name).write_bytes((MAPS_DIR / name).read_bytes())
+    (maps / "broken.osm").write_text(_osm(_NODES + _WAYS))  # no lanelets
+    (maps / "notes.txt").write_text("not a map")
+    out = tmp_path / "out"
+    rc = cli.main(["convert", str(maps), "--out", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 2
+    assert captured.err.count("\n") == 1 and "broken.osm" in captured.err and "1 map(s) failed" in captured.err
+    header, *rows = captured.out.strip().splitlines()
+    assert header.split() == ["map", "lanelets", "mapped", "successors", "connected", "deviation", "seconds", "status"]
+    by_name = {row.split()[0]: row.split() for row in rows}
+    assert sorted(by_name) == sorted(["broken.osm", *BUNDLED_MAPS])
+    assert by_name["broken.osm"][7] == "failed:" and "no lanelets" in " ".join(by_name["broken.osm"])
+    for name in BUNDLED_MAPS:
+        cells = by_name[name]
+        assert cells[1] == cells[2] and cells[3] == cells[4] and float(cells[5]) <= 0.3 and cells[7] == "ok"
+        assert (out / f"{Path(name).stem}.net.xml").is_file()
+    assert not any(p.name.startswith("broken") for p in out.iterdir())
+
+    rc = cli.main(["convert", str(maps), "--out", str(tmp_path / "out2"), "--json"])
+    captured = capsys.readouterr()
+    objects = [json.loads(line) for line in captured.out.strip().splitlines()]
+    assert rc == 2 and [Path(o["map"]).name for o in objects] == sorted(["broken.osm", *BUNDLED_MAPS])
+    assert [o["status"] for o in objects] == ["failed", "ok", "ok"] and "no lanelets" in objects[0]["error"]
+    assert objects[1]["lanelets_mapped"] == objects[1]["lanelets"] == 20
+
+
+def test_folder_without_maps_is_one_line_exit_2(tmp_path: Path, capsys) -> None:
+    rc = cli.main(["convert", str(tmp_path), "--out", str(tmp_path / "out")])
+    captured = capsys.readouterr()
+    assert rc == 2 and captured.out == "" and captured.err.count("\n") == 1 and "no .osm map" in captured.err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_conversion_that_misses_a_guarantee_is_exit_2(tmp_path: Path, capsys, monkeypatch) -> None:
+    """A network whose check finds a centreline too far from its lanes is written, reported, and exits 2."""
+    from hctrl_sumo.maps import convert as convert_module
+
+    monkeypatch.setattr(convert_module, "MAX_CENTERLINE_DEVIATION_M", 0.0)
+    osm = MAPS_DIR / BUNDLED_MAPS[0]
+    rc = cli.main(["convert", str(osm), "--out", str(tmp_path), "--json"])
+    captured = capsys.readouterr()
+    assert rc == 2
+    report = json.loads(captured.out)
+    assert report["problems"] and "from its SUMO lanes" in report["problems"][0]
+    assert captured.err.count("\n") == 1 and str(osm) in captured.err and "from its SUMO lanes" in captured.err

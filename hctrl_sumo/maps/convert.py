@@ -34,10 +34,18 @@ Outputs in ``out_dir``: ``<stem>.nod.xml``, ``<stem>.edg.xml``, ``<stem>.con.xml
 ``<stem>.net.xml`` (netconvert of the eclipse-sumo package; its messages in ``<stem>.netconvert.log``) and
 ``<stem>.lanes.json`` (lanelet id -> SUMO lane ids, edge lanes first, then the internal lanes of the connections
 through it). All are staged and moved into ``out_dir`` only when the conversion succeeds.
+
+What a conversion guarantees, and its report checks on the written network: every lanelet is carried by a SUMO
+lane, every successor of lanelet2's routing graph is a SUMO connection, every centreline lies within
+:data:`MAX_CENTERLINE_DEVIATION_M` of its lanes (both ways), and netconvert says nothing about the network's
+structure (:data:`STRUCTURE_WARNINGS`). A conversion that misses one of them still writes its outputs, for
+inspection, and names each miss in :attr:`ConversionReport.problems`.
 """
 
 from __future__ import annotations
 
+import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -50,6 +58,16 @@ from hctrl_sumo.maps.lanelet_map import LaneletMap, load_map
 from hctrl_sumo.maps.sumo_check import check_net
 from hctrl_sumo.maps.sumo_plain import run_netconvert, write_plain
 from hctrl_sumo.maps.sumo_topology import build_topology
+
+MAX_CENTERLINE_DEVIATION_M = 0.3
+"""Largest distance allowed between a lanelet centreline and its SUMO lanes, metres."""
+
+STRUCTURE_WARNINGS = (
+    "self-looped", "is not connected", "is not known", "could not be set", "could not set connection",
+    "removing", "removed", "ignoring",
+)
+"""netconvert warnings (lower-case fragments) that mean the network's structure is not the one written: an edge
+or connection dropped, a lane nobody drives into or out of."""
 
 
 @dataclass(frozen=True)
@@ -65,6 +83,8 @@ class ConversionReport:
         metres, measured both ways on the written network (centreline to lanes, lanes to the centrelines they
         carry), edge lanes and internal lanes together.
     :param netconvert_ok: netconvert wrote the network.
+    :param structure_warnings: netconvert's warnings about the network's structure (:data:`STRUCTURE_WARNINGS`).
+    :param seconds: wall time of the conversion, netconvert included.
     :param net: the written ``.net.xml``.
     :param lanes: the written ``.lanes.json``.
     """
@@ -76,16 +96,38 @@ class ConversionReport:
     successors_connected: int
     max_centerline_deviation_m: float
     netconvert_ok: bool
+    structure_warnings: tuple[str, ...]
+    seconds: float
     net: str
     lanes: str
+
+    @property
+    def problems(self) -> list[str]:
+        """Each guarantee of the module docstring that this conversion misses, as a short phrase."""
+        out = []
+        if self.lanelets_mapped < self.lanelets:
+            out.append(f"{self.lanelets - self.lanelets_mapped} of {self.lanelets} lanelets have no SUMO lane")
+        if self.successors_connected < self.routing_successors:
+            missing = self.routing_successors - self.successors_connected
+            out.append(f"{missing} of {self.routing_successors} lanelet successors are not connected")
+        if not self.max_centerline_deviation_m <= MAX_CENTERLINE_DEVIATION_M:
+            out.append(f"a centreline is {self.max_centerline_deviation_m:.2f} m from its SUMO lanes "
+                       f"(at most {MAX_CENTERLINE_DEVIATION_M} m)")
+        if self.structure_warnings:
+            out.append(f"netconvert: {self.structure_warnings[0]}"
+                       + (f" (and {len(self.structure_warnings) - 1} more)" if len(self.structure_warnings) > 1 else ""))
+        return out
 
     def to_json(self) -> dict[str, Any]:
         """The ``hctrl convert --json`` object."""
         keys = (
             "map", "lanelets", "lanelets_mapped", "routing_successors", "successors_connected",
-            "max_centerline_deviation_m", "netconvert_ok",
+            "max_centerline_deviation_m", "netconvert_ok", "structure_warnings", "seconds",
         )
-        return {k: asdict(self)[k] for k in keys}
+        out = {k: asdict(self)[k] for k in keys}
+        out["structure_warnings"] = list(self.structure_warnings)
+        out["problems"] = self.problems
+        return out
 
 
 def convert_map(osm_path: str | Path, out_dir: str | Path) -> ConversionReport:
@@ -96,6 +138,7 @@ def convert_map(osm_path: str | Path, out_dir: str | Path) -> ConversionReport:
     :returns: the conversion report.
     :raises MapError: the map cannot be read, or netconvert fails on it.
     """
+    started = time.perf_counter()
     lmap = load_map(osm_path)
     stem = Path(osm_path).stem.lstrip(".") or "map"
     topo = build_topology(lmap)
@@ -120,8 +163,51 @@ def convert_map(osm_path: str | Path, out_dir: str | Path) -> ConversionReport:
         successors_connected=len(pairs & check.transitions),
         max_centerline_deviation_m=round(check.max_deviation_m, 4),
         netconvert_ok=ok,
+        structure_warnings=structure_warnings(messages),
+        seconds=round(time.perf_counter() - started, 3),
         net=str(out / f"{stem}.net.xml"),
         lanes=str(out / f"{stem}.lanes.json"),
+    )
+
+
+def convert_folder(folder: str | Path, out_dir: str | Path) -> Iterator[tuple[Path, ConversionReport | MapError]]:
+    """Convert every ``.osm`` map of ``folder`` (hidden ones too) into ``out_dir``, one after the other.
+
+    A map that cannot be converted is yielded with its error, and the others are still converted.
+
+    :param folder: folder of Lanelet2 maps.
+    :param out_dir: folder for the outputs of all of them (``<stem>.*`` per map).
+    :returns: (map, its report or its error), in the order of the maps' names.
+    :raises MapError: ``folder`` is no folder or holds no ``.osm`` file.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise MapError(f"{folder}: map folder not found")
+    maps = sorted(p for p in folder.glob("*.osm") if p.is_file())
+    if not maps:
+        raise MapError(f"{folder}: no .osm map in this folder")
+    return _convert_each(maps, Path(out_dir))
+
+
+def _convert_each(maps: list[Path], out_dir: Path) -> Iterator[tuple[Path, ConversionReport | MapError]]:
+    stems: dict[str, Path] = {}
+    for osm in maps:
+        stem = osm.stem.lstrip(".") or "map"
+        if stem in stems:
+            yield osm, MapError(f"{osm}: its outputs would overwrite those of {stems[stem].name} ({stem}.*)")
+            continue
+        stems[stem] = osm
+        try:
+            yield osm, convert_map(osm, out_dir)
+        except MapError as exc:
+            yield osm, exc
+
+
+def structure_warnings(messages: str) -> tuple[str, ...]:
+    """netconvert's warnings in ``messages`` that concern the network's structure (:data:`STRUCTURE_WARNINGS`)."""
+    return tuple(
+        line.strip() for line in messages.splitlines()
+        if line.startswith("Warning") and any(w in line.lower() for w in STRUCTURE_WARNINGS)
     )
 
 
@@ -167,4 +253,7 @@ def unroutable_pairs(lmap: LaneletMap, net_path: str | Path, lanes: dict[str, li
     return failing
 
 
-__all__ = ["ConversionReport", "convert_map", "successor_pairs", "unroutable_pairs"]
+__all__ = [
+    "MAX_CENTERLINE_DEVIATION_M", "ConversionReport", "convert_folder", "convert_map", "structure_warnings", "successor_pairs",
+    "unroutable_pairs",
+]

@@ -131,3 +131,43 @@ def convex_hull(points: np.ndarray) -> np.ndarray:
 
     lower, upper = half(pts), half(pts[::-1])
     return np.array(lower[:-1] + upper[:-1])
+
+
+def crossings(line: np.ndarray, ring: np.ndarray, eps: float = 1e-9) -> np.ndarray:
+    """Arc lengths along ``line`` (n, 2) at which it meets the border of the closed polygon ``ring`` (k, 2).
+
+    Touching counts (a shared vertex gives its arc length); where a segment of ``line`` runs along the border,
+    the far end of that overlap counts, as netconvert's cut at a node takes the farthest meeting point.
+    """
+    closed = np.vstack((ring, ring[:1]))
+    p, r = line[:-1], np.diff(line, axis=0)
+    q, s = closed[:-1], np.diff(closed, axis=0)
+    s_at = arc_lengths(line)[:-1]
+    seg_len = np.linalg.norm(r, axis=1)
+    denom = r[:, None, 0] * s[None, :, 1] - r[:, None, 1] * s[None, :, 0]
+    qp = q[None, :, :] - p[:, None, :]
+    scale = np.maximum(seg_len[:, None] * np.linalg.norm(s, axis=1)[None, :], 1e-12)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (qp[..., 0] * s[None, :, 1] - qp[..., 1] * s[None, :, 0]) / denom
+        u = (qp[..., 0] * r[:, None, 1] - qp[..., 1] * r[:, None, 0]) / denom
+    proper = np.abs(denom) > eps * scale
+    tol = 1e-7
+    hit = proper & (t >= -tol) & (t <= 1 + tol) & (u >= -tol) & (u <= 1 + tol)
+    out = list((s_at[:, None] + np.clip(t, 0.0, 1.0) * seg_len[:, None])[hit])
+    # Collinear overlaps: parallel segments on one line.
+    on_line = np.abs(qp[..., 0] * r[:, None, 1] - qp[..., 1] * r[:, None, 0]) <= 1e-6 * np.maximum(seg_len[:, None], 1e-12)
+    for i, j in zip(*np.nonzero(~proper & on_line), strict=True):
+        rr = max(float(np.dot(r[i], r[i])), 1e-18)
+        t0, t1 = (float(np.dot(x - p[i], r[i])) / rr for x in (q[j], q[j] + s[j]))
+        lo, hi = max(0.0, min(t0, t1)), min(1.0, max(t0, t1))
+        if hi >= lo - tol:
+            out.append(float(s_at[i] + hi * seg_len[i]))
+    return np.array(sorted(out))
+
+
+def extended(line: np.ndarray, by: float) -> np.ndarray:
+    """``line`` with its first and last segments prolonged by ``by`` metres (netconvert's ``extrapolate2D``)."""
+    d0, d1 = line[1] - line[0], line[-1] - line[-2]
+    d0 = d0 / max(float(np.linalg.norm(d0)), 1e-12)
+    d1 = d1 / max(float(np.linalg.norm(d1)), 1e-12)
+    return np.vstack((line[:1] - by * d0, line, line[-1:] + by * d1))

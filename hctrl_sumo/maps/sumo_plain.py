@@ -71,9 +71,11 @@ def write_plain(topo: Topology, folder: Path, stem: str) -> tuple[Path, Path, Pa
 
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<connections>"]
     for c in topo.connections:
+        # A way from one lane straight into the next (a plain node) has no shape of its own: netconvert's is a point.
+        shape = f" shape={_shape(c.shape)}" if len(c.shape) >= 2 else ""
         lines.append(
             f"    <connection from={quoteattr(c.from_edge)} to={quoteattr(c.to_edge)} fromLane=\"{c.from_lane}\" "
-            f'toLane="{c.to_lane}" shape={_shape(c.shape)}/>'
+            f'toLane="{c.to_lane}"{shape}/>'
         )
     written = set()
     for a, b in topo.prohibitions:

@@ -21,6 +21,8 @@ import numpy as np
 from hctrl_sumo.errors import MapError
 from hctrl_sumo.maps import sumo_geometry as geo
 from hctrl_sumo.maps.lanelet_map import LaneletMap
+from hctrl_sumo.maps.sumo_nodes import Node
+from hctrl_sumo.maps.sumo_right_of_way import right_of_way
 
 #: Spacing of centreline samples used to find overlaps, metres.
 SAMPLE_STEP_M = 0.5
@@ -31,10 +33,6 @@ OVERLAP_TOLERANCE_M = 0.3
 SNAP_M = 3.0
 #: Junction intervals on one lanelet closer than this are joined, metres.
 JOIN_GAP_M = 4.0
-#: Node outlines smaller than this are replaced by a thin hull around the lane ends, square metres.
-MIN_NODE_AREA_M2 = 0.5
-#: Half-size of that hull around each lane end, metres.
-NODE_PAD_M = 0.05
 #: Narrowest SUMO lane written (a lanelet that tapers to zero width still needs a drivable lane), metres.
 MIN_LANE_WIDTH_M = 1.0
 #: Length kept as a road piece at a lanelet with no predecessor (successor) whose start (end) is in conflict.
@@ -84,32 +82,6 @@ class Piece:
     @property
     def key(self) -> tuple[int, int]:
         return (self.lanelet, self.index)
-
-
-@dataclass
-class Node:
-    id: str
-    x: float
-    y: float
-    junction: bool
-    incoming: list[str] = field(default_factory=list)
-    outgoing: list[str] = field(default_factory=list)
-    border: list[np.ndarray] = field(default_factory=list)
-
-    def shape(self) -> np.ndarray:
-        """The node's outline through the end points of its lanes, so that netconvert neither cuts nor extends them.
-
-        With three or more end points spanning an area the outline visits them in order of angle around their
-        centroid; otherwise (a continuation, a dead end) it is a thin hull around the end points.
-        """
-        pts = np.unique(np.round(np.array(self.border), 3), axis=0)
-        centre = pts.mean(axis=0)
-        if len(pts) >= 3:
-            ring = pts[np.argsort(np.arctan2(pts[:, 1] - centre[1], pts[:, 0] - centre[0]))]
-            if geo.polygon_area(ring) >= MIN_NODE_AREA_M2:
-                return ring
-        corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=float) * NODE_PAD_M
-        return geo.convex_hull((pts[:, None, :] + corners[None, :, :]).reshape(-1, 2))
 
 
 @dataclass
@@ -431,10 +403,10 @@ def build_topology(lmap: LaneletMap) -> Topology:
 
     for edge in edges.values():
         for p in edge.lanes:
-            nodes[edge.from_node].border.append(p.centerline[0])
-            nodes[edge.to_node].border.append(p.centerline[-1])
+            nodes[edge.from_node].ends.append(p.centerline)
+            nodes[edge.to_node].ends.append(p.centerline[::-1])
     connections, duplicates = _connections(geoms, pieces)
-    prohibitions = _right_of_way(lmap, nodes, edges, connections, conflicts)
+    prohibitions = right_of_way(lmap, nodes, edges, connections, conflicts)
     return Topology(geoms, pieces, nodes, edges, connections, duplicates, prohibitions)
 
 
@@ -476,66 +448,3 @@ def _connections(geoms: dict[int, LaneletGeometry], pieces: dict[int, list[Piece
                 via = sorted({p.lanelet for p in path[:-1]})
                 out.append(Connection(start.edge, start.lane, cur.edge, cur.lane, shape[keep], lanelets, via))
     return out, duplicates
-
-
-def _right_of_way(
-    lmap: LaneletMap, nodes: dict[str, Node], edges: dict[str, Edge], connections: list[Connection], conflicts
-) -> list[tuple[Connection, Connection]]:
-    """Set edge priorities and return (prohibitor, prohibited) connection pairs (rule in convert.py's docstring).
-
-    At a junction node a ``right_of_way`` element applies where it names lanelets on (or upstream, through plain
-    nodes, of) the ways through it. An incoming edge whose lanelets are named more often as right of way than as
-    yield gets priority ``n_lanes + 3``, one named more often as yield gets 1, the others ``1 + n_lanes``; and
-    each way through a yield lanelet must wait for each conflicting way through a right-of-way lanelet.
-    """
-
-    def upstream(eid: str, depth: int = 0) -> set[int]:
-        edge = edges[eid]
-        lanelets = {p.lanelet for p in edge.lanes}
-        start = nodes[edge.from_node]
-        if not start.junction and depth < 6:
-            for up in start.incoming:
-                lanelets |= upstream(up, depth + 1)
-        return lanelets
-
-    rules = []
-    for reg in {r.id: r for ll in lmap.lanelet_map.laneletLayer for r in ll.regulatoryElements}.values():
-        if hasattr(reg, "rightOfWayLanelets"):
-            rules.append(({x.id for x in reg.rightOfWayLanelets()}, {x.id for x in reg.yieldLanelets()}))
-    ups = {eid: upstream(eid) for eid in edges}
-    by_node: dict[str, list[Connection]] = defaultdict(list)
-    for c in connections:
-        by_node[edges[c.from_edge].to_node].append(c)
-
-    def conflict(a: Connection, b: Connection) -> bool:
-        if a.from_edge == b.from_edge:
-            return False
-        if (a.to_edge, a.to_lane) == (b.to_edge, b.to_lane) or set(a.via_lanelets) & set(b.via_lanelets):
-            return True
-        return any((x, y) in conflicts for x in a.via_lanelets for y in b.via_lanelets)
-
-    rows: dict[str, int] = defaultdict(int)
-    yields: dict[str, int] = defaultdict(int)
-    pairs: set[tuple[int, int]] = set()
-    for node_id, cons in by_node.items():
-        if not nodes[node_id].junction:
-            continue
-        named = [set(c.lanelets) | ups[c.from_edge] for c in cons]
-        for row, yld in rules:
-            r_idx = [i for i, ls in enumerate(named) if ls & row]
-            y_idx = [i for i, ls in enumerate(named) if ls & yld and not ls & row]
-            if not r_idx or not y_idx:
-                continue
-            for i in r_idx:
-                rows[cons[i].from_edge] += 1
-            for j in y_idx:
-                yields[cons[j].from_edge] += 1
-                pairs.update((id(cons[i]), id(cons[j])) for i in r_idx if conflict(cons[i], cons[j]))
-    for eid, edge in edges.items():
-        n = len(edge.lanes)
-        edge.priority = n + 3 if rows[eid] > yields[eid] else (1 if yields[eid] > rows[eid] else 1 + n)
-    # Contradicting elements (each way waiting for the other) would deadlock the junction: leave such pairs out.
-    kept = [
-        (c, d) for c in connections for d in connections if (id(c), id(d)) in pairs and (id(d), id(c)) not in pairs
-    ]
-    return kept
