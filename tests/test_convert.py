@@ -5,12 +5,14 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 import pytest
 import sumolib
+from hypothesis import HealthCheck, given, settings
 
 from hctrl_sumo import cli
 from hctrl_sumo.maps import sumo_geometry as geo
@@ -18,6 +20,8 @@ from hctrl_sumo.maps.convert import ConversionReport, convert_map, successor_pai
 from hctrl_sumo.maps.lanelet_map import load_map
 from hctrl_sumo.maps.sumo_topology import build_topology
 from hctrl_sumo.paths import MAPS_DIR
+from map_strategies import MapSpec, intersections, ramps, roundabouts
+from strategies import report_tally, tally  # noqa: F401
 
 REAL_MAPS = ["DR_USA_Roundabout_SR.osm", "TC_BGR_Intersection_VA.osm", "DR_USA_Roundabout_FT.osm"]
 BUNDLED_MAPS = ["hctrl_intersection.osm", "hctrl_roundabout.osm"]
@@ -375,3 +379,42 @@ def test_a_conversion_that_misses_a_guarantee_is_exit_2(tmp_path: Path, capsys, 
     report = json.loads(captured.out)
     assert report["problems"] and "from its SUMO lanes" in report["problems"][0]
     assert captured.err.count("\n") == 1 and str(osm) in captured.err and "from its SUMO lanes" in captured.err
+
+
+# --- generated maps --------------------------------------------------------------------------------------------
+
+GENERATED = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+
+
+def _converts_completely(spec: MapSpec, test: str) -> None:
+    """The generated map converts with every guarantee of the converter (report.problems lists any miss)."""
+    with tempfile.TemporaryDirectory() as d, tally("gen-maps", test):
+        osm = spec.write(Path(d) / f"{spec.kind}.osm")
+        topo = build_topology(load_map(osm))
+        assert all(e.from_node != e.to_node for e in topo.edges.values())
+        report = convert_map(osm, Path(d) / "out")
+        assert report.problems == [], (spec, report.problems)
+        assert report.lanelets == report.lanelets_mapped and report.routing_successors > 0
+        log = (Path(d) / "out" / f"{spec.kind}.netconvert.log").read_text()
+        assert "self-looped" not in log and "not connected" not in log
+
+
+@pytest.mark.slow
+@settings(GENERATED, max_examples=14)
+@given(spec=roundabouts())
+def test_generated_roundabouts_convert_completely(spec: MapSpec, report_tally: None) -> None:  # noqa: F811
+    _converts_completely(spec, "roundabouts: 1-3 ring lanes, short ring pieces")
+
+
+@pytest.mark.slow
+@settings(GENERATED, max_examples=8)
+@given(spec=intersections())
+def test_generated_intersections_convert_completely(spec: MapSpec, report_tally: None) -> None:  # noqa: F811
+    _converts_completely(spec, "intersections: turns crossing twice")
+
+
+@pytest.mark.slow
+@settings(GENERATED, max_examples=12)
+@given(spec=ramps())
+def test_generated_ramps_convert_completely(spec: MapSpec, report_tally: None) -> None:  # noqa: F811
+    _converts_completely(spec, "ramps: merges and diverges a few metres apart")

@@ -7,8 +7,10 @@ and so its lanelet's centreline, only when the outline meets it at its end point
 all, prolonged ends included). An outline through the lane ends in order of angle has that property for most
 nodes; but a lane end that lies inside the outline of the others (lanes of one edge ending at staggered places,
 nearly collinear ends) or a lane that runs back across the outline (a short piece between close junctions)
-is cut, by as much as the lane's length. So each candidate outline is tested as netconvert would cut with it,
-and the first that cuts no lane is written:
+is cut, by as much as the lane's length; and netconvert's own rounding makes a lane that runs within
+millimetres of the outline meet it there. So each candidate outline is tested as netconvert would cut with it,
+and must also keep clear of every lane (:data:`CLEARANCE_M`, or :data:`CLEARANCE_ANGLE_DEG` near the lane's
+end); the first that passes is written:
 
 1. the lane ends in order of angle around their centroid (when that spans an area);
 2. a star: each lane end a tip, joined through points close to the centre;
@@ -33,6 +35,12 @@ STAR_OFFSET_M = 0.1
 TRIANGLE_M = 0.02
 #: A lane cut by less than this keeps its shape (coordinates are written to the millimetre), metres.
 CUT_TOLERANCE_M = 0.005
+#: Distance an outline keeps from a lane, away from the lane's end, metres.
+CLEARANCE_M = 0.05
+#: Near its end, a lane leaves the outline at least at this angle (the clearance grows with it), degrees.
+CLEARANCE_ANGLE_DEG = 5.0
+#: Spacing of the lane points tested for clearance, metres.
+CLEARANCE_STEP_M = 0.1
 #: How far netconvert prolongs a lane's end segments when looking for the outline, metres (NBEdge::startShapeAt).
 NETCONVERT_EXTRAPOLATION_M = 100.0
 
@@ -57,7 +65,7 @@ class Node:
         ends = [np.round(e, 3) for e in self.ends]
         candidates = [c for c in (_angle_ring(ends), _star(ends)) if c is not None]
         for ring in candidates:
-            if max_cut(ring, ends) <= CUT_TOLERANCE_M:
+            if max_cut(ring, ends) <= CUT_TOLERANCE_M and _clear_of(ring, ends):
                 return ring
         triangle = _clear_triangle(ends)
         if triangle is not None:
@@ -81,6 +89,22 @@ def max_cut(ring: np.ndarray, ends: list[np.ndarray]) -> float:
         if met.size:  # netconvert moves the end onto the outline along the prolonged segment
             worst = max(worst, abs(float(met.max()) - NETCONVERT_EXTRAPOLATION_M))
     return worst
+
+
+def _clear_of(ring: np.ndarray, ends: list[np.ndarray]) -> bool:
+    """Whether every lane, past its end point, lies outside ``ring`` and keeps the clearance from its border."""
+    closed = np.vstack((ring, ring[:1]))
+    slope = np.sin(np.radians(CLEARANCE_ANGLE_DEG))
+    for lane in ends:
+        pts, s = geo.resample(lane, CLEARANCE_STEP_M)
+        pts, s = pts[s > 1e-6], s[s > 1e-6]
+        if not len(pts):
+            continue
+        if geo.points_in_polygon(pts, ring).any():
+            return False
+        if np.any(geo.point_segment_distances(pts, closed) < np.minimum(CLEARANCE_M, s * slope) - 1e-9):
+            return False
+    return True
 
 
 def _tips(ends: list[np.ndarray]) -> np.ndarray:
@@ -128,6 +152,8 @@ def _clear_triangle(ends: list[np.ndarray]) -> np.ndarray | None:
     for radius in (0.0, 0.1, 0.3, 0.6, 1.0, 2.0):
         for angle in np.linspace(0.0, 2.0 * np.pi, 12, endpoint=False):
             ring = centre + radius * np.array([np.cos(angle), np.sin(angle)]) + corners
-            if all(geo.crossings(line, ring).size == 0 for line in lines):
+            if all(geo.crossings(line, ring).size == 0 for line in lines) and all(
+                geo.point_segment_distances(ring, line).min() >= CLEARANCE_M for line in lines
+            ):
                 return ring
     return None
