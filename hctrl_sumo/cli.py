@@ -89,7 +89,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import dataclasses
     import shlex
 
-    from hctrl_sumo.agents.envs import env_config_for, env_id_for, load_env_config
+    from hctrl_sumo.agents.envs import load_env_config, scenario_envs
     from hctrl_sumo.agents.runspec import load_run_spec
     from hctrl_sumo.agents.train import resume, train
     from hctrl_sumo.errors import ConfigError
@@ -107,9 +107,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if args.algo:
             spec = dataclasses.replace(spec, algo=args.algo)
         overrides = load_env_config(args.env_config) if args.env_config else None
-        path = train(env_id_for(args.scenario, args.dataset_dir),
-                     env_config_for(args.scenario, args.dataset_dir, args.agents, overrides), spec, args.timesteps,
-                     args.n_envs, args.seed, args.out, progress=not args.no_progress, command=command)
+        envs = scenario_envs(args.scenario, args.dataset_dir, args.agents, overrides, args.fold)
+        path = train(*envs[0], spec, args.timesteps, args.n_envs, args.seed, args.out,
+                     progress=not args.no_progress, command=command, more_envs=envs[1:])
     sys.stderr.write(f"{path}\n")
     return 0
 
@@ -121,7 +121,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     overrides = load_env_config(args.env_config) if args.env_config else None
     result = evaluate_scenario(args.scenario, args.dataset_dir, args.policies, args.episodes, args.seed, args.out,
                                agents=args.agents, progress=not args.no_progress, split=args.split,
-                               env_config=overrides, jobs=args.jobs)
+                               env_config=overrides, jobs=args.jobs, reference=args.reference, fold=args.fold)
     if args.json:
         _print_json(result)
     return 0
@@ -153,6 +153,19 @@ def _seed_arg(text: str) -> int:
     if not 0 <= seed <= MAX_SEED:
         raise argparse.ArgumentTypeError(f"seed {seed} out of range (0 to {MAX_SEED})")
     return seed
+
+
+def _fold_arg(text: str) -> int:
+    try:
+        fold = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid fold {text!r} (expected a track-file number)") from None
+    if fold < 0:
+        raise argparse.ArgumentTypeError(f"fold must be a track-file number >= 0, got {fold}")
+    return fold
+
+
+_FOLD_HELP = "leave-one-recording-out: track file K is the test split, the scenario's other recordings train"
 
 
 def _jobs_arg(text: str) -> int:
@@ -265,12 +278,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print the conversion report as one JSON object (a folder: one per map, one a line)")
     p.set_defaults(func=_cmd_convert)
     p = sub.add_parser("train", help="train the coordinator (Double DQN) on a scenario")
-    p.add_argument("--scenario", help="bundled scenario (intersection, roundabout) or one of --dataset-dir")
+    p.add_argument("--scenario", help="bundled scenario (intersection, roundabout) or one of --dataset-dir; "
+                                      "several, comma-separated, train one coordinator in all (one env each "
+                                      "with --n-envs, a multiple of their number)")
     p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
     p.add_argument("--spec", help="run spec TOML ([run] table; default: hctrl_sumo/agents/default_run.toml)")
     p.add_argument("--env-config", metavar="FILE", help=_ENV_CONFIG_HELP)
     p.add_argument("--algo", choices=("ddqn", "dqn"), help="override the spec's algorithm")
+    p.add_argument("--fold", metavar="K", type=_fold_arg, help=_FOLD_HELP)
     p.add_argument("--timesteps", type=int, help="total coordinator steps (with --resume: a new total)")
     p.add_argument("--n-envs", type=int, default=1, help="parallel environments, one process each (default 1)")
     p.add_argument("--seed", type=_seed_arg, default=0, help="random seed (default 0)")
@@ -282,7 +298,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
     p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
-    p.add_argument("--policies", required=True, help="comma-separated: hctrl:MODEL.zip, cilqr:K, random, sumo")
+    p.add_argument("--policies", required=True,
+                   help="comma-separated: hctrl:MODEL.zip, cilqr:K, cilqr:all (every controller of the bank), "
+                        "random, sumo")
+    p.add_argument("--reference", metavar="POLICY",
+                   help="the policy every other is compared with on the same episodes (paired bootstrap 95 %% "
+                        "interval of the return difference; default the best cilqr:K evaluated, by mean return)")
     p.add_argument("--episodes", type=int, default=100, help="episodes per policy (default 100)")
     p.add_argument("--seed", type=_seed_arg, default=0, help="episode i is reset with seed + i (default 0)")
     p.add_argument("--out", required=True, help="folder for results.{md,csv,json} and episodes/ journals")
@@ -290,6 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", choices=("test", "train"), default="test",
                    help="test recordings (default; Table I), or training recordings: where to choose between "
                         "models or planner settings, so that test only reports the choice")
+    p.add_argument("--fold", metavar="K", type=_fold_arg, help=_FOLD_HELP)
     p.add_argument("--jobs", type=_jobs_arg, help=_JOBS_HELP)
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

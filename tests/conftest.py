@@ -1,4 +1,4 @@
-"""Shared fixtures: the real INTERACTION folder (skips without HCTRL_INTERACTION_DIR)."""
+"""Shared fixtures: the real INTERACTION folders (skip without HCTRL_INTERACTION_DIR, HCTRL_INTERACTION_SR_DIR)."""
 
 from __future__ import annotations
 
@@ -8,15 +8,25 @@ from pathlib import Path
 import pytest
 
 
-@pytest.fixture(scope="session")
-def interaction_dir() -> Path:
-    value = os.environ.get("HCTRL_INTERACTION_DIR")
+def _folder_of(variable: str, what: str) -> Path:
+    value = os.environ.get(variable)
     if not value:
-        pytest.skip("HCTRL_INTERACTION_DIR is not set (real INTERACTION files not available)")
+        pytest.skip(f"{variable} is not set ({what} not available)")
     path = Path(value)
     if not path.is_dir():
-        pytest.skip(f"HCTRL_INTERACTION_DIR={value} is not a folder")
+        pytest.skip(f"{variable}={value} is not a folder")
     return path
+
+
+@pytest.fixture(scope="session")
+def interaction_dir() -> Path:
+    return _folder_of("HCTRL_INTERACTION_DIR", "real INTERACTION files")
+
+
+@pytest.fixture(scope="session")
+def interaction_sr_dir() -> Path:
+    """A dataset folder with two or more SR recordings (000 and 002), for train on one, test on the other."""
+    return _folder_of("HCTRL_INTERACTION_SR_DIR", "real SR recordings 000 and 002")
 
 
 # CI runs the generated-input tests on the same examples every time (a failure there is reproducible);

@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hctrl_sumo.agents.runspec import DEFAULT_RUN_SPEC, RunSpec, load_run_spec
-from hctrl_sumo.dataset.scenario import ScenarioSpec
+from hctrl_sumo.dataset.scenario import DatasetScenarioSpec, ScenarioSpec, read_spec_file
 from hctrl_sumo.dataset.scenario import load_spec_file as load_scenario_spec
 from hctrl_sumo.errors import HctrlError, ScenarioError, SpecError
 from hctrl_sumo.paths import CONTROLLERS_DIR, SCENARIOS_DIR
@@ -88,6 +88,8 @@ CASES = [
     SpecCase("run", RunSpec, DEFAULT_RUN_SPEC, "run", load_run_spec, SpecError,
              ("exploration_initial_eps", "exploration_final_eps")),
     SpecCase("scenario", ScenarioSpec, SCENARIOS_DIR / "intersection.toml", "scenario", load_scenario_spec,
+             ScenarioError, ("start_frames", "name")),
+    SpecCase("dataset scenario", DatasetScenarioSpec, SCENARIOS_DIR / "sr_paper.toml", "scenario", read_spec_file,
              ScenarioError, ("start_frames", "name")),
 ]
 IDS = [c.name for c in CASES]

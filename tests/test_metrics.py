@@ -183,7 +183,11 @@ def test_evaluate_end_to_end_with_a_trained_model(tmp_path):
     assert {json.loads(ln)["reason"] for ln in _journal_lines(out, "cilqr:0")[1:]} == {"time limit"}
     # the env-driven ego waits for the crossing vehicle: it never collides and completes every episode
     assert (data["policies"]["rule"]["collision_rate"], data["policies"]["rule"]["completion_rate"]) == (0.0, 1.0)
-    assert len((out / "results.md").read_text().splitlines()) == 2 + 5  # header, rule, one row per policy
+    md = (out / "results.md").read_text().splitlines()
+    assert len(md[:md.index("")]) == 2 + 5  # header, rule, one row per policy
+    # then every policy against the better of the two fixed controllers, and the best of them per episode
+    best = max(("cilqr:0", "cilqr:4"), key=lambda n: results[n]["avg_return"])
+    assert md[8] == f"### Paired against {best} (same episodes)" and len(md[10:]) == 2 + 5 + 1
 
     # the same command again reuses every journaled episode and writes the same tables
     before = (out / "results.json").read_bytes()
@@ -314,7 +318,7 @@ def test_evaluation_killed_half_way_resumes_without_redoing_episodes(tmp_path):
     ("policies", "message"),
     [
         ("hctrl:missing/model.zip,random", "hctrl: error: missing/model.zip: model file not found"),
-        ("cilqr:3,greedy", "hctrl: error: unknown policy 'greedy' (expected hctrl:PATH, cilqr:K, random or sumo)"),
+        ("cilqr:3,greedy", "hctrl: error: unknown policy 'greedy' (expected hctrl:PATH, cilqr:K, cilqr:all, random or sumo)"),
         ("random,random", "hctrl: error: policy 'random' given twice"),
     ],
 )

@@ -237,7 +237,7 @@ def test_model_policy_acts_greedily(tmp_path, dueling):
     [
         ("cilqr:5", "policy 'cilqr:5': no controller with v_ref 5 m/s in the bank (0, 2, 4)"),
         ("cilqr:fast", "policy 'cilqr:fast': expected cilqr:<reference speed in m/s>"),
-        ("greedy", "unknown policy 'greedy' (expected hctrl:PATH, cilqr:K, random or sumo)"),
+        ("greedy", "unknown policy 'greedy' (expected hctrl:PATH, cilqr:K, cilqr:all, random or sumo)"),
         ("random,random", "policy 'random' given twice"),
         (" , ", "no policies given"),
         ("hctrl:/nonexistent/model.zip", "/nonexistent/model.zip: model file not found"),

@@ -17,6 +17,7 @@ from typing import Any
 import cloudpickle
 import gymnasium as gym
 
+from hctrl_sumo.dataset.scenario import dataset_spec_names, load_scenario
 from hctrl_sumo.errors import ConfigError, EnvironmentCrash, HctrlError, ScenarioError, SimulationError
 
 BUNDLED_ENV_IDS = {"intersection": "hctrl/Intersection-v0", "roundabout": "hctrl/Roundabout-v0"}
@@ -32,6 +33,8 @@ def env_id_for(scenario: str, dataset_dir: str | Path | None) -> str:
     """
     if dataset_dir is not None:
         return DATASET_ENV_ID
+    if scenario in dataset_spec_names():
+        raise ScenarioError(f"scenario '{scenario}' is a spec of an INTERACTION dataset scenario; pass --dataset-dir")
     if scenario not in BUNDLED_ENV_IDS:
         raise ScenarioError(
             f"unknown scenario '{scenario}' (bundled: {', '.join(BUNDLED_ENV_IDS)}; pass --dataset-dir for others)"
@@ -39,7 +42,7 @@ def env_id_for(scenario: str, dataset_dir: str | Path | None) -> str:
     return BUNDLED_ENV_IDS[scenario]
 
 
-SET_BY_COMMAND = ("scenario", "dataset_dir", "split", "agents", "ego_driver")
+SET_BY_COMMAND = ("scenario", "dataset_dir", "split", "fold", "agents", "ego_driver")
 """Env config keys an ``--env-config`` file may not set: the command's own options and policies set them."""
 
 
@@ -67,18 +70,40 @@ def load_env_config(path: str | Path) -> dict[str, Any]:
 
 
 def env_config_for(scenario: str, dataset_dir: str | Path | None, agents: str | None = None,
-                   overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                   overrides: Mapping[str, Any] | None = None, fold: int | None = None) -> dict[str, Any]:
     """The env config selecting ``scenario`` (of ``dataset_dir`` when given) and the traffic mode.
 
     :param agents: ``replay`` or ``reactive`` (the env's default when ``None``).
     :param overrides: further env config keys (from :func:`load_env_config`).
+    :param fold: leave-one-recording-out: this track-file number is the test split, the others train.
+    :raises ScenarioError: a ``fold`` that is not a recording of the scenario (checked here, before any env).
     """
     config: dict[str, Any] = dict(overrides or {})
     if dataset_dir is not None:
         config.update(scenario=scenario, dataset_dir=str(dataset_dir))
     if agents is not None:
         config["agents"] = agents
+    if fold is not None:
+        load_scenario(scenario, dataset_dir).fold(fold)
+        config["fold"] = fold
     return config
+
+
+def scenario_envs(scenarios: str, dataset_dir: str | Path | None, agents: str | None = None,
+                  overrides: Mapping[str, Any] | None = None,
+                  fold: int | None = None) -> list[tuple[str, dict[str, Any]]]:
+    """(env id, env config) of each of comma-separated ``scenarios`` (``intersection,roundabout``), for one
+    coordinator trained in all of them; arguments as :func:`env_config_for`.
+
+    :raises ConfigError: no scenario, one given twice, or ``fold`` with several scenarios.
+    :raises ScenarioError: an unknown scenario, a bad ``fold``.
+    """
+    names = [s.strip() for s in scenarios.split(",")]
+    if not all(names) or len(set(names)) < len(names):
+        raise ConfigError(f"scenario {scenarios!r}: expected one or more different scenarios, separated by commas")
+    if len(names) > 1 and fold is not None:
+        raise ConfigError("fold: leave-one-recording-out picks a recording of one scenario, not of several")
+    return [(env_id_for(n, dataset_dir), env_config_for(n, dataset_dir, agents, overrides, fold)) for n in names]
 
 
 def controller_v_refs(env: gym.Env) -> tuple[float, ...]:

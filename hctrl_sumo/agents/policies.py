@@ -4,6 +4,7 @@ Policy names as written on the command line:
 
 - ``hctrl:PATH``  a trained stable-baselines3 model (``model.zip``), greedy;
 - ``cilqr:K``     the bank's controller with reference speed K m/s, alone;
+- ``cilqr:all``   every controller of the bank, each alone (``cilqr:K`` for each K of the bank, in bank order);
 - ``random``      a uniformly drawn controller at every coordinator step;
 - ``sumo``        the ego driven by SUMO's default driver models: the env drives (config ``ego_driver = "sumo"``)
                   and the action is ignored.
@@ -142,6 +143,8 @@ class ModelPolicy:
 
 
 SUMO_DRIVER_CONFIG: Mapping[str, Any] = {"ego_driver": "sumo"}
+ALL_FIXED = "cilqr:all"
+"""The policy name that stands for every fixed controller of the bank."""
 
 
 def check_policy_name(name: str) -> None:
@@ -153,13 +156,15 @@ def check_policy_name(name: str) -> None:
     if kind == "hctrl" and arg:
         if not Path(arg).is_file():
             raise PolicyError(f"{arg}: model file not found")
+    elif name == ALL_FIXED:
+        return
     elif kind == "cilqr" and arg:
         try:
             float(arg)
         except ValueError:
             raise PolicyError(f"policy '{name}': expected cilqr:<reference speed in m/s>") from None
     elif name not in ("random", "sumo"):
-        raise PolicyError(f"unknown policy '{name}' (expected hctrl:PATH, cilqr:K, random or sumo)")
+        raise PolicyError(f"unknown policy '{name}' (expected hctrl:PATH, cilqr:K, cilqr:all, random or sumo)")
 
 
 def split_policy_names(names: str) -> list[str]:
@@ -186,13 +191,15 @@ def make_policy(
 ) -> FixedPolicy | RandomPolicy | EnvDriverPolicy | ModelPolicy:
     """The policy a command-line name stands for (see the module docstring).
 
-    :param name: ``hctrl:PATH``, ``cilqr:K``, ``random`` or ``sumo``.
+    :param name: ``hctrl:PATH``, ``cilqr:K``, ``random`` or ``sumo`` (not ``cilqr:all``: see :func:`make_policies`).
     :param observation_space: the env's observation space (a model is checked against it).
     :param action_space: the env's action space, ``Discrete(n)`` over the controller bank.
     :param controller_index: the bank's reference speed (m/s) -> action index.
     :raises PolicyError: an unknown name, an unknown v_ref, a bad model.
     """
     check_policy_name(name)
+    if name == ALL_FIXED:
+        raise PolicyError(f"policy '{ALL_FIXED}' stands for every controller of the bank; here name one, cilqr:K")
     kind, _, arg = name.partition(":")
     if kind == "hctrl":
         return ModelPolicy(arg, observation_space, action_space, device=device)
@@ -216,9 +223,14 @@ def make_policies(
     controller_index: Mapping[float, int],
     device: str = "cpu",
 ) -> dict[str, FixedPolicy | RandomPolicy | EnvDriverPolicy | ModelPolicy]:
-    """Policies for a comma-separated list of names, keyed by the name as written.
+    """Policies for a comma-separated list of names, keyed by the name as written; ``cilqr:all`` becomes
+    ``cilqr:K`` for each controller of the bank (a controller also named on its own is evaluated once).
 
     :raises PolicyError: an empty list, a repeated name, or any bad name (see :func:`make_policy`).
     """
+    expanded: list[str] = []
+    for n in split_policy_names(names):
+        expanded += [f"cilqr:{v:g}" for v in sorted(controller_index, key=controller_index.get)] \
+            if n == ALL_FIXED else [n]
     return {n: make_policy(n, observation_space, action_space, controller_index, device=device)
-            for n in split_policy_names(names)}
+            for n in dict.fromkeys(expanded)}

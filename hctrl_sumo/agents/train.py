@@ -21,7 +21,7 @@ import json
 import shlex
 import shutil
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -75,10 +75,15 @@ def _worker_env(env_id: str, config: Mapping[str, Any] | None, monitor_file: str
     return Monitor(RestartOnSimulationError(lambda: make_env(env_id, config)), filename=monitor_file)
 
 
-def _vec_env(env_id: str, config: Mapping[str, Any] | None, n_envs: int, monitor_prefix: Path) -> VecEnv:
+EnvChoice = tuple[str, Mapping[str, Any] | None]
+"""An env id and its config."""
+
+
+def _vec_env(envs: Sequence[EnvChoice], n_envs: int, monitor_prefix: Path) -> VecEnv:
+    """``n_envs`` envs, env ``rank`` of ``envs[rank % len(envs)]`` (one scenario after the other)."""
     monitor_prefix.parent.mkdir(parents=True, exist_ok=True)
     fns = [
-        (lambda rank=rank: _worker_env(env_id, config, f"{monitor_prefix}.env{rank}"))
+        (lambda rank=rank: _worker_env(*envs[rank % len(envs)], f"{monitor_prefix}.env{rank}"))
         for rank in range(n_envs)
     ]
     # one simulator per process when parallel (libsumo allows one simulation per process)
@@ -240,9 +245,32 @@ def _algo_kwargs(spec: RunSpec) -> dict[str, Any]:
 
 
 def _run_record(env_id: str, env_config: Mapping[str, Any] | None, timesteps: int, n_envs: int,
-                seed: int) -> dict[str, Any]:
-    return {"env_id": env_id, "env_config": None if env_config is None else dict(env_config),
-            "timesteps": timesteps, "n_envs": n_envs, "seed": seed}
+                seed: int, more_envs: Sequence[EnvChoice] = ()) -> dict[str, Any]:
+    record = {"env_id": env_id, "env_config": None if env_config is None else dict(env_config),
+              "timesteps": timesteps, "n_envs": n_envs, "seed": seed}
+    if more_envs:
+        record["more_envs"] = [[i, None if c is None else dict(c)] for i, c in more_envs]
+    return record
+
+
+def _check_envs(envs: Sequence[EnvChoice], n_envs: int) -> None:
+    """Each env (of several scenarios) builds, and all have the same spaces (one model acts in all of them).
+
+    :raises ConfigError: fewer envs than scenarios, or a number of envs that gives them unequal shares; spaces
+        that differ.
+    """
+    if len(envs) > 1 and n_envs % len(envs):
+        raise ConfigError(f"n_envs {n_envs}: one coordinator for {len(envs)} scenarios needs a multiple of "
+                          f"{len(envs)} envs (one env per scenario or more, the same number each)")
+    spaces = []
+    for env_id, config in envs:  # a bad config raised in a SubprocVecEnv worker would only show as a broken pipe
+        probe = SubprocessEnv(functools.partial(make_env, env_id, config))
+        spaces.append((probe.observation_space, probe.action_space))
+        probe.close()
+    for (env_id, config), space in zip(envs[1:], spaces[1:]):
+        if space != spaces[0]:
+            raise ConfigError(f"{env_id} ({(config or {}).get('scenario', 'its scenario')}): observation and "
+                              f"action spaces {space} differ from the first scenario's {spaces[0]}")
 
 
 def load_run(out_dir: str | Path) -> dict[str, Any]:
@@ -258,9 +286,10 @@ def load_run(out_dir: str | Path) -> dict[str, Any]:
 
 def _check_same_run(out: Path, record: dict[str, Any], spec: RunSpec) -> None:
     stored = load_run(out)
-    for key in ("env_id", "env_config", "n_envs", "seed"):
-        if stored.get(key) != record[key]:
-            raise ConfigError(f"{out}/run.json: {key} is {stored.get(key)!r}, the resumed run asks for {record[key]!r}")
+    for key in ("env_id", "env_config", "n_envs", "seed", "more_envs"):
+        if stored.get(key) != record.get(key):
+            raise ConfigError(f"{out}/run.json: {key} is {stored.get(key)!r}, the resumed run asks for "
+                              f"{record.get(key)!r}")
     if (out / "run.toml").read_text() != run_spec_toml(spec):
         raise ConfigError(f"{out}/run.toml: the resumed run's spec differs from the one the run started with")
 
@@ -278,6 +307,7 @@ def train(
     eval_env_config: Mapping[str, Any] | None = None,
     command: str | None = None,
     device: str = "cpu",
+    more_envs: Sequence[EnvChoice] = (),
 ) -> Path:
     """Train a coordinator on ``env_id`` until ``timesteps`` environment steps in total; return ``model.zip``.
 
@@ -294,14 +324,18 @@ def train(
     :param eval_env_config: config of the evaluation env; default ``env_config`` with ``split = "test"``.
     :param command: the command line recorded in ``command.txt`` (default: this process's argv).
     :param device: torch device; ``cpu`` keeps a one-env run deterministic for a fixed seed.
+    :param more_envs: further (env id, config) pairs, e.g. other scenarios: one coordinator learns in all of
+        them, env ``i`` of the vector env being of the ``i % (1 + len(more_envs))``-th; ``n_envs`` must be a
+        multiple of their number. Evaluations during training run on ``env_id``.
     :raises ConfigError: a fresh run into a folder that already holds one, a resume with other arguments than
-        the run started with.
+        the run started with; scenarios whose spaces differ.
     """
     if timesteps <= 0 or n_envs <= 0:
         raise ConfigError(f"timesteps and n_envs must be positive, got {timesteps} and {n_envs}")
     out = check_folder(out_dir)
     ckpt_dir = out / "checkpoints"
-    record = json.loads(json.dumps(_run_record(env_id, env_config, timesteps, n_envs, seed)))  # as stored
+    record = json.loads(json.dumps(_run_record(env_id, env_config, timesteps, n_envs, seed, more_envs)))  # as stored
+    envs: list[EnvChoice] = [(env_id, env_config), *more_envs]
     command = command if command is not None else shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])
     checkpoint = latest_checkpoint(ckpt_dir) if resume else None
     if resume:
@@ -326,9 +360,9 @@ def train(
                 eval_fn = functools.partial(SubprocessEnv, functools.partial(make_env, env_id, eval_config))
                 evaluation = _Evaluation(eval_fn, spec, out / "evaluations.csv",
                                          _read_evaluations(out / "evaluations.csv", start))
-            if n_envs > 1:  # a bad config raised in a SubprocVecEnv worker would only show as a broken pipe
-                SubprocessEnv(functools.partial(make_env, env_id, env_config)).close()
-            venv = _vec_env(env_id, env_config, n_envs, out / "monitor" / f"from{start}")
+            if n_envs > 1 or more_envs:
+                _check_envs(envs, n_envs)
+            venv = _vec_env(envs, n_envs, out / "monitor" / f"from{start}")
             if checkpoint is None:
                 policy = DuelingDQNPolicy if spec.dueling else "MlpPolicy"
                 model = cls(policy, venv, tensorboard_log=str(out / "tb"), seed=seed, device=device,
@@ -376,7 +410,8 @@ def resume(out_dir: str | Path, progress: bool = True, timesteps: int | None = N
     stored = load_run(out_dir)
     spec = load_run_spec(Path(out_dir) / "run.toml")
     return train(stored["env_id"], stored["env_config"], spec, timesteps or stored["timesteps"],
-                 stored["n_envs"], stored["seed"], out_dir, resume=True, progress=progress, command=command)
+                 stored["n_envs"], stored["seed"], out_dir, resume=True, progress=progress, command=command,
+                 more_envs=[(i, c) for i, c in stored.get("more_envs", ())])
 
 
 __all__ = ["ALGOS", "RestartOnSimulationError", "greedy_episode", "latest_checkpoint", "load_run", "resume",

@@ -9,10 +9,19 @@ A scenario comes from one of two places (:func:`load_scenario`):
   ``recorded_trackfiles/<name>/vehicle_tracks_NNN.csv``; its recordings split as the last fifth (at least
   one) for test and the rest for train; a single recording serves both, split in time (test episodes start in
   its last 30 % of frames, training episodes end before them); episodes may start anywhere else.
+
+A spec may also name a scenario of a dataset folder instead of a map (``dataset_scenario = "DR_USA_Roundabout_SR"``,
+:class:`DatasetScenarioSpec`): it then sets that scenario's recordings for train and test (by number; the folder's
+split where not given), its start-frame window and time limit, and resolves only with a dataset folder
+(``--dataset-dir``). ``scenarios/sr_paper.toml`` and ``va_paper.toml`` are the paper's protocol that way.
+
+:meth:`Scenario.fold` is leave-one-recording-out: recording K is the test split, every other recording of the
+scenario the training split.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -22,7 +31,7 @@ from pathlib import Path
 from hctrl_sumo.dataset.tracks import FRAME_S, Tracks
 from hctrl_sumo.errors import ScenarioError, TrackFileError
 from hctrl_sumo.paths import SCENARIOS_DIR
-from hctrl_sumo.spec import load_spec
+from hctrl_sumo.spec import load_spec, read_toml
 
 _TRACK_FILE = re.compile(r"^vehicle_tracks_(\d+)\.csv$")
 SHARED_TEST_SHARE = 0.3
@@ -55,8 +64,33 @@ class ScenarioSpec:
     recording: RecordingSpec = field(default_factory=RecordingSpec, metadata={"doc": "how the recordings were made"})
 
     def __post_init__(self) -> None:
-        if self.start_frames[0] > self.start_frames[1]:
-            raise ValueError(f"start_frames: first {self.start_frames[0]} is after last {self.start_frames[1]}")
+        _check_window(self.start_frames)
+
+
+def _check_window(start_frames: tuple[int, int] | None) -> None:
+    if start_frames is not None and start_frames[0] > start_frames[1]:
+        raise ValueError(f"start_frames: first {start_frames[0]} is after last {start_frames[1]}")
+
+
+@dataclass(frozen=True)
+class DatasetScenarioSpec:
+    """The ``[scenario]`` table of a spec naming a scenario of a dataset folder (``dataset_scenario``)."""
+
+    name: str = field(metadata={"non_empty": True, "doc": "scenario name (the file's stem)"})
+    dataset_scenario: str = field(metadata={
+        "non_empty": True, "doc": "scenario of the dataset folder: maps/<it>.osm, recorded_trackfiles/<it>/"})
+    train: tuple[int, ...] | None = field(default=None, metadata={
+        "non_empty": True, "non_negative": True,
+        "doc": "track-file numbers for training (default: the folder's recordings not in test)"})
+    test: tuple[int, ...] | None = field(default=None, metadata={
+        "non_empty": True, "non_negative": True,
+        "doc": "track-file numbers for testing (default: the folder's last fifth, or those not in train)"})
+    start_frames: tuple[int, int] | None = field(default=None, metadata={
+        "min": 1, "doc": "first and last frame an episode may start at (default: anywhere in the recording)"})
+    time_limit_s: float = field(default=50.0, metadata={"positive": True, "doc": "episode time limit (s)"})
+
+    def __post_init__(self) -> None:
+        _check_window(self.start_frames)
 
 
 def track_file_name(number: int) -> str:
@@ -129,6 +163,22 @@ class Scenario:
         except TrackFileError as exc:
             raise ScenarioError(str(exc)) from None
 
+    def fold(self, number: int) -> Scenario:
+        """Leave-one-recording-out: track file ``number`` is the test split, the scenario's other recordings
+        (of train and test) the training split.
+
+        :raises ScenarioError: ``number`` is not a recording of the scenario, or it has no other one.
+        """
+        pool = tuple(sorted(set(self.train) | set(self.test)))
+        have = ", ".join(f"{k:03d}" for k in pool) or "none"
+        if number not in pool:
+            raise ScenarioError(f"fold {number}: scenario '{self.name}' has no recording {number:03d} "
+                                f"(it has: {have})")
+        if len(pool) < 2:
+            raise ScenarioError(f"fold {number}: scenario '{self.name}' has only recording {have}; "
+                                "leave-one-recording-out needs two or more")
+        return dataclasses.replace(self, train=tuple(k for k in pool if k != number), test=(number,))
+
     def shared(self, number: int) -> bool:
         """Whether track file ``number`` serves both splits (a dataset folder with a single recording)."""
         return number in self.train and number in self.test
@@ -162,20 +212,81 @@ class Scenario:
         return lo, hi
 
 
+def _spec_stems(dataset: bool) -> list[str]:
+    return sorted(p.stem for p in SCENARIOS_DIR.glob("*.toml")
+                  if ("dataset_scenario" in read_toml(p, ScenarioError).get("scenario", {})) == dataset)
+
+
 def bundled_names() -> list[str]:
-    """Names of the scenario specs in ``scenarios/``."""
-    return sorted(p.stem for p in SCENARIOS_DIR.glob("*.toml"))
+    """Names of the scenario specs in ``scenarios/`` that ship with their map and recordings."""
+    return _spec_stems(dataset=False)
 
 
-def load_spec_file(path: str | os.PathLike[str]) -> Scenario:
-    """A scenario from a spec TOML (paths in it relative to the file)."""
+def dataset_spec_names() -> list[str]:
+    """Names of the scenario specs in ``scenarios/`` that name a scenario of a dataset folder."""
+    return _spec_stems(dataset=True)
+
+
+def read_spec_file(path: str | os.PathLike[str]) -> ScenarioSpec | DatasetScenarioSpec:
+    """The checked ``[scenario]`` table of a spec TOML: a :class:`DatasetScenarioSpec` when it names
+    ``dataset_scenario``, else a :class:`ScenarioSpec`.
+
+    :raises ScenarioError: a missing or malformed file, key or value (the message names the file and the key).
+    """
     p = Path(path)
-    spec = load_spec(ScenarioSpec, p, table="scenario", error=ScenarioError)
+    table = read_toml(p, ScenarioError).get("scenario")
+    if isinstance(table, dict) and "dataset_scenario" not in table and "map" not in table:
+        raise ScenarioError(f"{p}: scenario.map: missing required key (or scenario.dataset_scenario, "
+                            "a scenario of --dataset-dir)")
+    cls = DatasetScenarioSpec if isinstance(table, dict) and "dataset_scenario" in table else ScenarioSpec
+    spec = load_spec(cls, p, table="scenario", error=ScenarioError)
     if spec.name != p.stem:
         raise ScenarioError(f"{p}: scenario.name: '{spec.name}' differs from the file name '{p.stem}'")
-    base = p.resolve().parent
-    return Scenario(spec.name, (base / spec.map).resolve(), (base / spec.recordings).resolve(), spec.train, spec.test,
-                    spec.start_frames, spec.time_limit_s, p, spec.recording)
+    return spec
+
+
+def load_spec_file(path: str | os.PathLike[str], dataset_dir: str | os.PathLike[str] | None = None) -> Scenario:
+    """A scenario from a spec TOML (paths in it relative to the file; a ``dataset_scenario`` in ``dataset_dir``).
+
+    :raises ScenarioError: a malformed spec, a dataset spec without ``dataset_dir``, or one whose scenario or
+        recordings the folder does not have.
+    """
+    p = Path(path)
+    spec = read_spec_file(p)
+    if isinstance(spec, ScenarioSpec):
+        base = p.resolve().parent
+        return Scenario(spec.name, (base / spec.map).resolve(), (base / spec.recordings).resolve(), spec.train,
+                        spec.test, spec.start_frames, spec.time_limit_s, p, spec.recording)
+    if dataset_dir is None:
+        raise ScenarioError(f"{p}: scenario '{spec.name}' is scenario '{spec.dataset_scenario}' of an INTERACTION "
+                            "dataset folder; pass --dataset-dir")
+    found = from_dataset(_dataset_root(dataset_dir), spec.dataset_scenario, spec.time_limit_s)
+    have = found.available()
+    for key in ("train", "test"):
+        missing = [k for k in getattr(spec, key) or () if k not in have]
+        if missing:
+            listed = ", ".join(f"{k:03d}" for k in have) or "none"
+            raise ScenarioError(f"{p}: scenario.{key}: no recording {missing[0]:03d} in {found.recordings_dir} "
+                                f"(it has: {listed})")
+    train, test = spec.train, spec.test
+    if test is None and train is not None:
+        test = tuple(k for k in have if k not in train)
+    elif train is None and test is not None:
+        train = tuple(k for k in have if k not in test)
+    elif train is None:
+        train, test = found.train, found.test
+    if have and (not train or not test):  # a folder without recordings fails when they are asked for
+        which = "train" if not train else "test"
+        raise ScenarioError(f"{p}: scenario.{which}: no recording of {found.recordings_dir} is left for it")
+    return dataclasses.replace(found, name=spec.name, train=train, test=test, start_frames=spec.start_frames,
+                               spec_path=p)
+
+
+def _dataset_root(dataset_dir: str | os.PathLike[str]) -> Path:
+    root = Path(dataset_dir)
+    if not root.is_dir():
+        raise ScenarioError(f"{root}: dataset folder not found")
+    return root
 
 
 def dataset_scenarios(dataset_dir: str | os.PathLike[str]) -> list[str]:
@@ -206,22 +317,22 @@ def from_dataset(dataset_dir: str | os.PathLike[str], name: str, time_limit_s: f
 def load_scenario(name: str | os.PathLike[str], dataset_dir: str | os.PathLike[str] | None = None) -> Scenario:
     """Resolve a scenario by name: a spec file path, a scenario of ``dataset_dir``, or a bundled spec.
 
-    :param name: ``intersection`` / ``roundabout`` (bundled), a map stem of ``dataset_dir``, or a ``.toml`` path.
+    :param name: ``intersection`` / ``roundabout`` (bundled), a map stem of ``dataset_dir``, a spec of a dataset
+        scenario (``sr_paper``, ``va_paper``; with ``dataset_dir``), or a ``.toml`` path.
     :param dataset_dir: an INTERACTION dataset folder (official layout), or ``None``.
     :raises ScenarioError: an unknown scenario (the message lists the known ones) or a malformed spec.
     """
     text = str(name)
     if text.endswith(".toml"):
-        return load_spec_file(text)
+        return load_spec_file(text, dataset_dir)
     if dataset_dir is not None:
-        root = Path(dataset_dir)
-        if not root.is_dir():
-            raise ScenarioError(f"{root}: dataset folder not found")
-        if (root / "maps" / f"{text}.osm").is_file() or text not in bundled_names():
+        root = _dataset_root(dataset_dir)
+        specs = bundled_names() + dataset_spec_names()
+        if (root / "maps" / f"{text}.osm").is_file() or text not in specs:
             return from_dataset(root, text)
     spec = SCENARIOS_DIR / f"{text}.toml"
     if not spec.is_file():
         raise ScenarioError(
             f"unknown scenario '{text}' (bundled: {', '.join(bundled_names()) or 'none'}; "
             "for an INTERACTION scenario pass --dataset-dir)")
-    return load_spec_file(spec)
+    return load_spec_file(spec, dataset_dir)

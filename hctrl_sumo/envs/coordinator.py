@@ -144,6 +144,8 @@ class CoordinatorEnv(AbstractEnv):
         - ``scenario``: bundled spec name (``intersection``, ``roundabout``) or a scenario of ``dataset_dir``.
         - ``dataset_dir``: an INTERACTION folder in the official layout, or None for the bundled data.
         - ``split``: ``train`` or ``test`` recordings. ``agents``: ``replay`` or ``reactive``.
+        - ``fold``: None, or a track-file number K: leave-one-recording-out, recording K is the test split and the
+          scenario's other recordings the training split.
         - ``controllers``: controller-bank spec (path or bundled name, default ``cilqr9``).
         - ``ego_driver``: ``cilqr`` (the chosen controller drives) or ``sumo`` (SUMO's default driver drives
           the ego on the same route; the action is ignored).
@@ -172,6 +174,7 @@ class CoordinatorEnv(AbstractEnv):
             "scenario": "roundabout",
             "dataset_dir": None,
             "split": "train",
+            "fold": None,
             "agents": "replay",
             "controllers": "cilqr9",
             "ego_driver": "cilqr",
@@ -235,6 +238,9 @@ class CoordinatorEnv(AbstractEnv):
             value = c[key]
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 or not math.isfinite(value):
                 raise ConfigError(f"config: '{key}' must be a positive number, got {value!r}")
+        fold = c["fold"]
+        if fold is not None and (isinstance(fold, bool) or not isinstance(fold, int) or fold < 0):
+            raise ConfigError(f"config: 'fold' must be a track-file number >= 0 or None, got {fold!r}")
         if c["simulation_frequency"] % c["policy_frequency"]:
             raise ConfigError("config: 'simulation_frequency' must be a multiple of 'policy_frequency'")
         if not c["tasks"] or any(t not in TASK_NAMES for t in c["tasks"]):
@@ -257,7 +263,7 @@ class CoordinatorEnv(AbstractEnv):
 
     def _world_key(self) -> tuple[Any, ...]:
         c = self.config
-        return (c["scenario"], str(c["dataset_dir"]), str(c["controllers"]), int(c["sumo_seed"]))
+        return (c["scenario"], str(c["dataset_dir"]), c["fold"], str(c["controllers"]), int(c["sumo_seed"]))
 
     def _ensure_world(self) -> _World:
         key = self._world_key()
@@ -266,6 +272,8 @@ class CoordinatorEnv(AbstractEnv):
         self._close_world()
         c = self.config
         scenario = load_scenario(c["scenario"], c["dataset_dir"])
+        if c["fold"] is not None:
+            scenario = scenario.fold(c["fold"])
         lmap = load_map(scenario.map_path)
         routes = task_routes(lmap)
         network = network_for(scenario.map_path)

@@ -32,10 +32,11 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from hctrl_sumo.agents.envs import SubprocessEnv, controller_v_refs, env_config_for, env_id_for
 from hctrl_sumo.agents.envs import make_env as make_gym_env
-from hctrl_sumo.agents.policies import Policy, make_policies, split_policy_names
-from hctrl_sumo.errors import ConfigError, SimulationError
+from hctrl_sumo.agents.policies import ALL_FIXED, Policy, make_policies, split_policy_names
+from hctrl_sumo.errors import ConfigError, PolicyError, SimulationError
 from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, episode_metrics, failed_episode
-from hctrl_sumo.eval.table import print_results, results_json, write_results
+from hctrl_sumo.eval.paired import default_reference, paired_comparison
+from hctrl_sumo.eval.table import print_results, write_results
 from hctrl_sumo.fileio import atomic_write_text, check_folder
 
 SPLITS = ("test", "train")
@@ -145,6 +146,7 @@ def evaluate(
     meta: Mapping[str, Any] | None = None,
     title: str | None = None,
     jobs: int = 1,
+    reference: str | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Run every policy on episodes ``reset(seed=seed + i)``, ``i < episodes``; write and return the table.
 
@@ -165,11 +167,16 @@ def evaluate(
         (one process each, as :func:`evaluate_scenario`'s), and a policy's per-episode state must be set in its
         ``reset`` (helpers use shallow copies). The journals, the table and every episode are the same for any
         ``jobs``.
+    :param reference: the policy every other one is compared with on the same episodes
+        (:mod:`~hctrl_sumo.eval.paired`; written into the three results files); default the best ``cilqr:K``
+        policy by mean return, none when there is no such policy.
     :return: name -> aggregate row (see :func:`~hctrl_sumo.eval.metrics.aggregate`).
     :raises ConfigError: journals in ``out_dir`` from another seed, model or set of episodes (``meta``).
+    :raises PolicyError: a ``reference`` that is not among ``policies``.
     """
     if episodes <= 0:
         raise ConfigError(f"episodes must be positive, got {episodes}")
+    check_reference(reference, policies)
     out = check_folder(out_dir)
     (out / JOURNAL_DIR).mkdir(parents=True, exist_ok=True)
     done: dict[str, dict[int, EpisodeMetrics]] = {}
@@ -263,9 +270,22 @@ def evaluate(
             _run_side_by_side(worker, jobs, stop)
     for name in policies:  # helpers journal episodes as they end; the journal is kept in episode order
         _sort_journal(journal_path(out, name))
-    results = {name: aggregate([done[name][i] for i in range(episodes)]) for name in policies}
-    write_results(results, out, meta={"episodes": episodes, "seed": seed, **(meta or {})}, title=title)
+    records = {name: [done[name][i] for i in range(episodes)] for name in policies}
+    results = {name: aggregate(records[name]) for name in policies}
+    reference = reference or default_reference(results)
+    paired = paired_comparison(records, reference) if reference is not None else None
+    write_results(results, out, meta={"episodes": episodes, "seed": seed, **(meta or {})}, title=title,
+                  paired=paired)
     return results
+
+
+def check_reference(reference: str | None, policies: Any) -> None:
+    """Check that a paired comparison's ``reference`` (if any) is one of ``policies`` (names).
+
+    :raises PolicyError: it is not.
+    """
+    if reference is not None and reference not in policies:
+        raise PolicyError(f"reference '{reference}' is not one of the policies evaluated ({', '.join(policies)})")
 
 
 def available_cpus() -> int:
@@ -320,6 +340,8 @@ def evaluate_scenario(
     split: str = "test",
     env_config: Mapping[str, Any] | None = None,
     jobs: int | None = None,
+    reference: str | None = None,
+    fold: int | None = None,
 ) -> dict[str, Any]:
     """Evaluate comma-separated ``policies`` on a scenario's test split; return the results JSON object.
 
@@ -338,6 +360,9 @@ def evaluate_scenario(
         a model was trained with; recorded in the results and journals, so journals of other configs are refused.
     :param jobs: episodes run at once (default: the CPUs this process may use), each with its own simulator
         process; the results do not depend on it.
+    :param reference: the policy the others are compared with, episode by episode (see :func:`evaluate`);
+        ``cilqr:all`` in ``policies`` names every controller of the bank.
+    :param fold: leave-one-recording-out: this track-file number is the test split, the others train.
     :raises PolicyError, ScenarioError, ConfigError: bad input, before any output.
     """
     if split not in SPLITS:
@@ -345,25 +370,32 @@ def evaluate_scenario(
     if jobs is not None and jobs < 1:
         raise ConfigError(f"jobs: expected a positive number of episodes at once, got {jobs}")
     env_id = env_id_for(scenario, dataset_dir)
-    split_policy_names(policies)  # names and model files first: no simulator started for a typo
-    config = {**env_config_for(scenario, dataset_dir, agents, env_config), "split": split}
+    names = split_policy_names(policies)  # names and model files first: no simulator started for a typo
+    if reference is not None and ALL_FIXED not in names:
+        check_reference(reference, names)
+    config = {**env_config_for(scenario, dataset_dir, agents, env_config, fold), "split": split}
     probe = SubprocessEnv(functools.partial(make_gym_env, env_id, config))
     try:
         index = {v: i for i, v in enumerate(probe.call(controller_v_refs))}
         named = make_policies(policies, probe.observation_space, probe.action_space, index)
     finally:
         probe.close()
+    check_reference(reference, named)
 
     def remote_env(overrides: Mapping[str, Any]) -> gym.Env:
         return SubprocessEnv(functools.partial(make_gym_env, env_id, {**config, **overrides}))
 
     meta = {"scenario": scenario, "env_id": env_id, "agents": agents, "split": split}
+    if fold is not None:
+        meta["fold"] = fold
     if env_config:
         meta["env_config"] = dict(env_config)
-    what = "" if split == "test" else f", {split} split"
+    what = ("" if split == "test" else f", {split} split") + ("" if fold is None else f", fold {fold:03d}")
     results = evaluate(remote_env, named, episodes, seed, out_dir, progress=progress, meta=meta,
                        title=f"{scenario}: {episodes} episodes, seed {seed}{what}",
-                       jobs=available_cpus() if jobs is None else jobs)
+                       jobs=available_cpus() if jobs is None else jobs, reference=reference)
+    written = json.loads((Path(out_dir) / "results.json").read_text(encoding="utf-8"))
     if show:
-        print_results(results, title=f"{scenario} ({episodes} episodes, seed {seed}{what})")
-    return results_json(results, {"episodes": episodes, "seed": seed, **meta})
+        print_results(results, title=f"{scenario} ({episodes} episodes, seed {seed}{what})",
+                      paired=written.get("paired"))
+    return written

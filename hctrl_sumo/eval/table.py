@@ -3,6 +3,11 @@
 ``results`` maps a policy's name (as written on the command line) to its :func:`~hctrl_sumo.eval.metrics.aggregate`
 row. JSON: ``{"policies": {NAME: {"avg_return", "collision_rate", "completion_rate", ...}}, ...meta}``, with
 undefined values (nan, and inf for a time-to-collision never reached) as ``null``.
+
+With a paired comparison (:func:`~hctrl_sumo.eval.paired.paired_comparison`), the JSON gets its ``paired`` object,
+the CSV its columns ``paired_reference``, ``return_diff`` (with ``_ci_low``, ``_ci_high``), ``better``, ``worse``,
+``tied`` and ``paired_episodes``, and the Markdown a second table, with the per-episode best fixed controller
+(``oracle``) as its last row.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from rich.console import Console
 from rich.table import Table
 
 from hctrl_sumo.eval.metrics import AGGREGATE_KEYS
+from hctrl_sumo.eval.paired import ORACLE_NAME
 from hctrl_sumo.fileio import atomic_write_text
 
 RESULT_FILES = ("results.md", "results.csv", "results.json")
@@ -32,9 +38,16 @@ def _json_value(v: Any) -> Any:
     return v
 
 
-def results_json(results: Mapping[str, Mapping[str, Any]], meta: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The JSON object of the results: ``{"policies": {...}, **meta}`` with non-finite numbers as null."""
-    return {"policies": {name: _json_value(dict(row)) for name, row in results.items()}, **(meta or {})}
+def results_json(results: Mapping[str, Mapping[str, Any]], meta: Mapping[str, Any] | None = None,
+                 paired: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The JSON object of the results: ``{"policies": {...}, **meta}`` (and ``"paired"`` when given) with
+    non-finite numbers as null."""
+    out = {"policies": {name: _json_value(dict(row)) for name, row in results.items()}, **(meta or {})}
+    if paired is not None:
+        out["paired"] = {"reference": paired["reference"],
+                         "policies": {n: _json_value(dict(r)) for n, r in paired["policies"].items()},
+                         "oracle": None if paired["oracle"] is None else _json_value(dict(paired["oracle"]))}
+    return out
 
 
 def _num(v: Any, digits: int = 2) -> str:
@@ -69,38 +82,77 @@ def _cells(name: str, row: Mapping[str, Any]) -> list[str]:
     ]
 
 
-def results_markdown(results: Mapping[str, Mapping[str, Any]], title: str | None = None) -> str:
-    """A Markdown table, one row per policy."""
+PAIRED_COLUMNS = ("Policy", "Return − reference [95% CI]", "Better / worse / tied", "Paired episodes")
+
+
+def _paired_cells(name: str, row: Mapping[str, Any]) -> list[str]:
+    return [name, f"{_num(row['mean_diff'])} [{_num(row['ci_low'])}, {_num(row['ci_high'])}]",
+            f"{row['better']} / {row['worse']} / {row['tied']}", str(row["episodes"])]
+
+
+def _paired_rows(paired: Mapping[str, Any]) -> list[list[str]]:
+    rows = [_paired_cells(n, r) for n, r in paired["policies"].items()]
+    if paired["oracle"] is not None:
+        rows.append(_paired_cells(ORACLE_NAME, paired["oracle"]))
+    return rows
+
+
+def _markdown_table(columns: tuple[str, ...], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(columns) + " |",
+             "|" + "|".join("---" if i == 0 else "---:" for i in range(len(columns))) + "|"]
+    return lines + ["| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |" for cells in rows]
+
+
+def results_markdown(results: Mapping[str, Mapping[str, Any]], title: str | None = None,
+                     paired: Mapping[str, Any] | None = None) -> str:
+    """A Markdown table, one row per policy; with ``paired``, a second table of each policy against its
+    reference (paired bootstrap interval, episodes better / worse / tied)."""
     lines = [f"## {title}", ""] if title else []
-    lines.append("| " + " | ".join(COLUMNS) + " |")
-    lines.append("|" + "|".join("---" if i == 0 else "---:" for i in range(len(COLUMNS))) + "|")
-    for name, row in results.items():
-        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in _cells(name, row)) + " |")
+    lines += _markdown_table(COLUMNS, [_cells(name, row) for name, row in results.items()])
+    if paired is not None:
+        lines += ["", f"### Paired against {paired['reference']} (same episodes)", ""]
+        lines += _markdown_table(PAIRED_COLUMNS, _paired_rows(paired))
     return "\n".join(lines) + "\n"
 
 
-def results_csv(results: Mapping[str, Mapping[str, Any]]) -> str:
-    """CSV, one row per policy, columns ``policy`` and :data:`AGGREGATE_KEYS` (full precision)."""
+CSV_PAIRED_KEYS = {"return_diff": "mean_diff", "return_diff_ci_low": "ci_low", "return_diff_ci_high": "ci_high",
+                   "better": "better", "worse": "worse", "tied": "tied", "paired_episodes": "episodes"}
+"""CSV column -> key of a paired row."""
+
+
+def _csv_value(v: Any) -> Any:
+    return repr(v) if isinstance(v, float) else v
+
+
+def results_csv(results: Mapping[str, Mapping[str, Any]], paired: Mapping[str, Any] | None = None) -> str:
+    """CSV, one row per policy, columns ``policy`` and :data:`AGGREGATE_KEYS` (full precision), then with
+    ``paired`` the reference and :data:`CSV_PAIRED_KEYS`."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["policy", *AGGREGATE_KEYS])
+    extra = ["paired_reference", *CSV_PAIRED_KEYS] if paired is not None else []
+    writer.writerow(["policy", *AGGREGATE_KEYS, *extra])
     for name, row in results.items():
-        writer.writerow([name, *(repr(row[k]) if isinstance(row[k], float) else row[k] for k in AGGREGATE_KEYS)])
+        cells = [name, *(_csv_value(row[k]) for k in AGGREGATE_KEYS)]
+        if paired is not None:
+            prow = paired["policies"][name]
+            cells += [paired["reference"], *(_csv_value(prow[k]) for k in CSV_PAIRED_KEYS.values())]
+        writer.writerow(cells)
     return buf.getvalue()
 
 
 def write_results(
     results: Mapping[str, Mapping[str, Any]], out_dir: str | Path, meta: Mapping[str, Any] | None = None,
-    title: str | None = None,
+    title: str | None = None, paired: Mapping[str, Any] | None = None,
 ) -> list[Path]:
     """Write ``results.md``, ``results.csv`` and ``results.json`` into ``out_dir``, each atomically.
 
     :param meta: extra top-level JSON keys (e.g. episodes, seed, scenario).
+    :param paired: a :func:`~hctrl_sumo.eval.paired.paired_comparison` to add, or ``None``.
     :return: the three paths.
     """
     out = Path(out_dir)
-    texts = (results_markdown(results, title), results_csv(results),
-             json.dumps(results_json(results, meta), indent=2, allow_nan=False) + "\n")
+    texts = (results_markdown(results, title, paired), results_csv(results, paired),
+             json.dumps(results_json(results, meta, paired), indent=2, allow_nan=False) + "\n")
     paths = [out / name for name in RESULT_FILES]
     for path, text in zip(paths, texts):
         atomic_write_text(path, text)
@@ -116,6 +168,13 @@ def console_table(results: Mapping[str, Mapping[str, Any]], title: str | None = 
 
 
 def print_results(results: Mapping[str, Mapping[str, Any]], title: str | None = None,
-                  console: Console | None = None) -> None:
-    """Print :func:`console_table` (to stderr by default, so that stdout can carry JSON)."""
-    (console or Console(stderr=True)).print(console_table(results, title))
+                  console: Console | None = None, paired: Mapping[str, Any] | None = None) -> None:
+    """Print :func:`console_table` (to stderr by default, so that stdout can carry JSON), and the paired
+    comparison's table when given."""
+    console = console or Console(stderr=True)
+    console.print(console_table(results, title))
+    if paired is not None:
+        table = Table(*PAIRED_COLUMNS, title=f"paired against {paired['reference']}")
+        for cells in _paired_rows(paired):
+            table.add_row(*cells)
+        console.print(table)
