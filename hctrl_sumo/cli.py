@@ -155,27 +155,26 @@ def _seed_arg(text: str) -> int:
     return seed
 
 
-def _fold_arg(text: str) -> int:
+def _int_at_least(text: str, low: int, name: str, what: str, expected: str) -> int:
+    """``text`` as an integer of at least ``low``, else argparse's error (``what``: the invalid value's name)."""
     try:
-        fold = int(text)
+        value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid fold {text!r} (expected a track-file number)") from None
-    if fold < 0:
-        raise argparse.ArgumentTypeError(f"fold must be a track-file number >= 0, got {fold}")
-    return fold
+        raise argparse.ArgumentTypeError(f"invalid {what} {text!r} (expected {expected})") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"{name} must be at least {low}, got {value}")
+    return value
+
+
+def _fold_arg(text: str) -> int:
+    return _int_at_least(text, 0, "fold", "fold", "a track-file number")
 
 
 _FOLD_HELP = "leave-one-recording-out: track file K is the test split, the scenario's other recordings train"
 
 
 def _jobs_arg(text: str) -> int:
-    try:
-        jobs = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid number of jobs {text!r} (expected a positive integer)") from None
-    if jobs < 1:
-        raise argparse.ArgumentTypeError(f"jobs must be at least 1, got {jobs}")
-    return jobs
+    return _int_at_least(text, 1, "jobs", "number of jobs", "a positive integer")
 
 
 _JOBS_HELP = "episodes run at once, one simulator process each (default: the CPUs); results do not change"

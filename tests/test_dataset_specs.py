@@ -109,7 +109,7 @@ def test_cli_refuses_a_dataset_spec_without_the_folder_and_a_fold_it_does_not_ha
     with pytest.raises(SystemExit) as exit_info:
         main(["evaluate", "--scenario", "intersection", "--policies", "cilqr:9", "--fold", "-1", "--out", str(out)])
     assert exit_info.value.code == 2
-    assert capsys.readouterr().err.endswith("argument --fold: fold must be a track-file number >= 0, got -1\n")
+    assert capsys.readouterr().err.endswith("argument --fold: fold must be at least 0, got -1\n")
     assert not out.exists()
 
 
