@@ -7,6 +7,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -16,6 +17,9 @@ import pytest
 import sumolib
 from gymnasium.utils.env_checker import check_env
 from highway_env.road.lane import LineType, PolyLane, StraightLane
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from map_strategies import MapSpec, intersections, ramps, roundabouts
 
 import hctrl_sumo.envs  # noqa: F401  (registers the ids)
 from hctrl_sumo.agents.envs import SubprocessEnv
@@ -91,6 +95,36 @@ def test_a_lane_of_a_single_point_is_a_short_segment_along_the_traffic():
         assert cos > 0.99 and np.linalg.norm(d) == pytest.approx(0.1)
 
 
+def _record_on(osm: Path, tracks: Path, duration_s: float = 100.0) -> None:
+    """A recording of SUMO's drivers on the converted network of ``osm`` (after 30 s of warm-up)."""
+    tracks.mkdir(parents=True)
+    record_traffic(network_for(osm).net, tracks / "vehicle_tracks_000.csv", seed=3, duration_s=duration_s,
+                   spec=DemandSpec(warmup_s=30.0))
+
+
+def _run_episode(config: dict) -> None:
+    """The gymnasium checker passes, and an episode runs to its end with finite observations and rewards."""
+    env = gym.make("hctrl/INTERACTION-v0", config=config, render_mode="rgb_array")
+    try:
+        _assert_every_lane_kept(Path(env.unwrapped._world.network.net))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            check_env(env.unwrapped)
+        env.reset(seed=1)
+        steps = 0
+        done = False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(6)
+            assert np.all(np.isfinite(obs)) and math.isfinite(reward)
+            done = terminated or truncated
+            steps += 1
+        assert steps >= 1
+        frame = env.render()
+        assert frame.ndim == 3 and frame.std() > 0  # the map is drawn
+    finally:
+        env.close()
+
+
 def _dataset_with_recording(osm: Path, tmp: Path) -> Path:
     """A dataset folder for ``osm``: its real recordings where the folder has any, else one made by SUMO's
     drivers on its converted network (100 s after 30 s of warm-up)."""
@@ -104,36 +138,26 @@ def _dataset_with_recording(osm: Path, tmp: Path) -> Path:
         tracks.parent.mkdir(parents=True)
         tracks.symlink_to(real, target_is_directory=True)
     else:
-        tracks.mkdir(parents=True)
-        net = network_for(root / "maps" / osm.name)
-        record_traffic(net.net, tracks / "vehicle_tracks_000.csv", seed=3, duration_s=100.0,
-                       spec=DemandSpec(warmup_s=30.0))
+        _record_on(root / "maps" / osm.name, tracks)
     return root
 
 
 @pytest.mark.parametrize("osm", _real_maps(), ids=lambda p: p.stem)
 def test_an_episode_runs_on_every_real_map(osm, tmp_path, interaction_dir):
     root = _dataset_with_recording(osm, tmp_path)
-    config = {"scenario": osm.stem, "dataset_dir": str(root), "duration": 6.0}
-    env = gym.make("hctrl/INTERACTION-v0", config=config, render_mode="rgb_array")
-    try:
-        _assert_every_lane_kept(Path(env.unwrapped._world.network.net))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            check_env(env.unwrapped)
-        obs, info = env.reset(seed=1)
-        steps = 0
-        done = False
-        while not done:
-            obs, reward, terminated, truncated, info = env.step(6)
-            assert np.all(np.isfinite(obs)) and math.isfinite(reward)
-            done = terminated or truncated
-            steps += 1
-        assert steps >= 1
-        frame = env.render()
-        assert frame.ndim == 3 and frame.std() > 0  # the map is drawn
-    finally:
-        env.close()
+    _run_episode({"scenario": osm.stem, "dataset_dir": str(root), "duration": 6.0})
+
+
+@pytest.mark.slow
+@settings(deadline=None, max_examples=4, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@given(spec=st.one_of(roundabouts(), intersections(), ramps()))
+def test_an_episode_runs_on_generated_maps(spec: MapSpec) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        root = Path(d)
+        (root / "maps").mkdir()
+        osm = spec.write(root / "maps" / f"generated_{spec.kind}.osm")
+        _record_on(osm, root / "recorded_trackfiles" / osm.stem, duration_s=40.0)
+        _run_episode({"scenario": osm.stem, "dataset_dir": str(root), "duration": 6.0})
 
 
 def _broken_env() -> gym.Env:
