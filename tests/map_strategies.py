@@ -9,7 +9,7 @@ INTERACTION maps and the bundled ones (``maps/build_maps.py``, whose builder the
 ``UtmProjector(Origin(0, 0))`` so that the x/y of the map lie around (100, 100) m.
 
 - :func:`roundabouts`: 3-5 arms, 1-3 ring lanes, entries merging into and exits leaving the outer ring lane,
-  with ring pieces between an entry and the next exit (or an exit and its arm's entry) as short as 1 m;
+  with ring pieces between an entry and the next exit as short as 1 m, and right-turn bypasses;
 - :func:`intersections`: 3-5 arms, a turning lanelet from every arm to every other, curved so that some
   turning lanelets cross each other more than once;
 - :func:`ramps`: a road of 1-2 lanes with on- and off-ramps on its right, merges and diverges a few metres apart.
@@ -157,7 +157,7 @@ MIN_OUTER_RADIUS_M = 12.0
 
 
 def build_roundabout(front: list[float], between: list[float], ring_lanes: int, width: float,
-                     yield_entries: bool):
+                     yield_entries: bool, bypass: list[bool], approach: float):
     """A counter-clockwise roundabout whose size follows from its ring pieces.
 
     Going round the outer ring lane, arm k's exit leaves it, ``front[k]`` metres on arm k's entry joins it,
@@ -169,6 +169,10 @@ def build_roundabout(front: list[float], between: list[float], ring_lanes: int, 
     :param ring_lanes: 1-3 side-by-side ring lanes; entries and exits meet the outer one.
     :param width: lane width, metres.
     :param yield_entries: each entry yields to the ring lanelet it merges with (``right_of_way``).
+    :param bypass: per arm, whether a right-turn lane leaves its entry before the ring and joins the next arm's
+        exit (with a short ring piece from the entry to that exit, a loop through one junction area, as on FT).
+    :param approach: distance from the outer ring lane to the legs' inner ends, metres (longer where the legs of
+        neighbouring arms would overlap).
     """
     b = _MapBuilder(speed_limit="30kmh")
     pieces = [x for pair in zip(front, between, strict=True) for x in pair]
@@ -189,7 +193,7 @@ def build_roundabout(front: list[float], between: list[float], ring_lanes: int, 
         ring.append([b.lanelet(lines[i], lines[i + 1], _circle(radius + i * width, a0, a1)) for i in range(ring_lanes)])
     axes = [0.5 * (cuts[2 * k] + cuts[2 * k + 1]) for k in range(len(front))]
     gaps = [(axes[(k + 1) % len(axes)] - axes[k]) % (2.0 * math.pi) for k in range(len(axes))]
-    near = max(outer + 10.0, (2.0 * width + 3.0) / min(gaps))
+    near = max(outer + approach, (2.0 * width + 3.0) / min(gaps))
     for k, axis in enumerate(axes):
         u, n = _unit(axis), _left(_unit(axis))
         _leg(b, axis, near, 25.0, width)
@@ -204,6 +208,13 @@ def build_roundabout(front: list[float], between: list[float], ring_lanes: int, 
         entry = _lane(b, _bezier(start, -u, p_in, t_in, arm, arm), width, -u, t_in)
         if yield_entries:
             b.right_of_way([ring[2 * k][-1]], [entry], None)
+    for k, axis in enumerate(axes):
+        if bypass[k]:
+            u, u_next = _unit(axis), _unit(axes[(k + 1) % len(axes)])
+            start = CENTRE + near * u + 0.5 * width * _left(u)
+            end = CENTRE + near * u_next - 0.5 * width * _left(u_next)
+            arm = 0.35 * float(np.linalg.norm(end - start))
+            _lane(b, _bezier(start, -u, end, u_next, arm, arm), width, -u, u_next)
     return b.map
 
 
@@ -217,6 +228,8 @@ def roundabouts(draw: st.DrawFn) -> MapSpec:
     spec = MapSpec("roundabout", {
         "front": front, "between": between, "ring_lanes": draw(st.integers(1, 3), label="ring lanes"),
         "width": draw(st.floats(3.0, 4.0), label="width"), "yield_entries": draw(st.booleans(), label="yield"),
+        "bypass": draw(st.lists(st.booleans(), min_size=n, max_size=n), label="right-turn bypasses"),
+        "approach": draw(st.floats(4.0, 12.0), label="approach"),
     })
     assume(well_formed(spec.build()))
     return spec

@@ -12,6 +12,11 @@ How lanelets become SUMO elements (:mod:`hctrl_sumo.maps.sumo_topology`):
 - The other stretches are road pieces: SUMO edge lanes whose shapes are the lanelet centrelines and whose
   widths are the mean distance between the lanelet's boundaries. Side-by-side lanelets (lanelet2 neighbours)
   that start and end at the same nodes become lanes of one edge. Consecutive road pieces meet at plain nodes.
+  A road piece whose two ends fall into one junction area (a short stretch between a merge and a diverge of it)
+  becomes part of that junction: no edge starts and ends at one node, and every conflict between the ways
+  through it stays within one SUMO junction.
+- Node outlines pass through the ends of their lanes and keep clear of the lanes otherwise, so that netconvert
+  neither cuts nor extends a lane (:mod:`hctrl_sumo.maps.sumo_nodes`).
 - Edge and lane ids are made from the lanelet ids: ``30014`` is the lanelet's whole length, ``30017#1`` its
   second piece, ``30021+30014`` an edge whose lane 0 is lanelet 30021 and lane 1 is lanelet 30014.
 
