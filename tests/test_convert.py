@@ -418,3 +418,19 @@ def test_generated_intersections_convert_completely(spec: MapSpec, report_tally:
 @given(spec=ramps())
 def test_generated_ramps_convert_completely(spec: MapSpec, report_tally: None) -> None:  # noqa: F811
     _converts_completely(spec, "ramps: merges and diverges a few metres apart")
+
+
+def test_netconvert_structure_warnings_are_picked_out() -> None:
+    from hctrl_sumo.maps.convert import structure_warnings
+
+    log = "\n".join([
+        "Success.",
+        "Warning: Ignoring self-looped edge '30020#1' at junction 'j4'",
+        "Warning: Found sharp turn with radius 7.72 at the start of edge '30004'.",
+        "Warning: Lane '30001+30002_1' is not connected from any incoming edge at junction 'n0'.",
+        "Warning: Connection '30004_1->30054_0' is only 0.00m short.",
+    ])
+    assert structure_warnings(log) == (
+        "Warning: Ignoring self-looped edge '30020#1' at junction 'j4'",
+        "Warning: Lane '30001+30002_1' is not connected from any incoming edge at junction 'n0'.",
+    )
