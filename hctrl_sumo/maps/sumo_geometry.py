@@ -140,9 +140,14 @@ def crossings(line: np.ndarray, ring: np.ndarray, eps: float = 1e-9) -> np.ndarr
     the far end of that overlap counts, as netconvert's cut at a node takes the farthest meeting point.
     """
     closed = np.vstack((ring, ring[:1]))
-    p, r = line[:-1], np.diff(line, axis=0)
+    lo, hi = ring.min(axis=0) - 1e-6, ring.max(axis=0) + 1e-6
+    # Only segments whose bounding box meets the ring's can meet it (most of a long lane does not).
+    near = np.all((np.minimum(line[:-1], line[1:]) <= hi) & (np.maximum(line[:-1], line[1:]) >= lo), axis=1)
+    if not near.any():
+        return np.empty(0)
+    p, r = line[:-1][near], np.diff(line, axis=0)[near]
     q, s = closed[:-1], np.diff(closed, axis=0)
-    s_at = arc_lengths(line)[:-1]
+    s_at = arc_lengths(line)[:-1][near]
     seg_len = np.linalg.norm(r, axis=1)
     denom = r[:, None, 0] * s[None, :, 1] - r[:, None, 1] * s[None, :, 0]
     qp = q[None, :, :] - p[:, None, :]

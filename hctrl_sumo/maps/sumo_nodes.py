@@ -95,9 +95,11 @@ def _clear_of(ring: np.ndarray, ends: list[np.ndarray]) -> bool:
     """Whether every lane, past its end point, lies outside ``ring`` and keeps the clearance from its border."""
     closed = np.vstack((ring, ring[:1]))
     slope = np.sin(np.radians(CLEARANCE_ANGLE_DEG))
+    lo, hi = ring.min(axis=0) - CLEARANCE_M, ring.max(axis=0) + CLEARANCE_M
     for lane in ends:
         pts, s = geo.resample(lane, CLEARANCE_STEP_M)
-        pts, s = pts[s > 1e-6], s[s > 1e-6]
+        keep = (s > 1e-6) & np.all((pts >= lo) & (pts <= hi), axis=1)  # farther points are clear anyway
+        pts, s = pts[keep], s[keep]
         if not len(pts):
             continue
         if geo.points_in_polygon(pts, ring).any():
