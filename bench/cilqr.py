@@ -15,12 +15,12 @@ speedup_vs_ipopt, cost_ratio_vs_ipopt {median, max}, constraint_violations (and 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
 import numpy as np
 
+from hctrl_sumo.fileio import json_text
 from hctrl_sumo.planning.bank import load_spec_file, make_controller
 from hctrl_sumo.planning.benchmark import KINDS, Comparison, compare, make_world
 from hctrl_sumo.planning.mpc_ipopt import IpoptSolver
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         "constraint_violations": result.violations,
         "controller_failures": result.controller_failures,
     }
-    print(json.dumps(out))
+    print(json_text(out))
     return 0
 
 

@@ -10,7 +10,6 @@ Prints one JSON object on its last line; medians over ``--repeats`` timed runs o
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 import warnings
@@ -20,6 +19,7 @@ import highway_env  # noqa: F401  (registers highway-env's ids)
 import numpy as np
 
 import hctrl_sumo.envs  # noqa: F401
+from hctrl_sumo.fileio import json_text
 
 
 def steps_per_s(env: gym.Env, steps: int, seed: int) -> float:
@@ -72,7 +72,7 @@ def main() -> None:
         "steps": args.steps,
         "repeats": args.repeats,
     }
-    print(json.dumps(result) if args.json else json.dumps(result, indent=2))
+    print(json_text(result) if args.json else json_text(result, indent=2))
 
 
 if __name__ == "__main__":

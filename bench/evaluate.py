@@ -13,7 +13,6 @@ of runs.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import tempfile
@@ -22,6 +21,7 @@ from pathlib import Path
 
 from hctrl_sumo.eval.demo import BASELINES, shipped_model
 from hctrl_sumo.eval.evaluate import available_cpus, evaluate_scenario
+from hctrl_sumo.fileio import json_text
 
 
 def timed(scenario: str, policies: str, episodes: int, jobs: int, out: Path) -> float:
@@ -54,7 +54,7 @@ def main() -> None:
               "jobs": args.jobs, "wall_s_side_by_side": round(t_side, 2), "wall_s_one_at_a_time": round(t_one, 2),
               "speedup_vs_one_at_a_time": round(t_one / t_side, 3), "repeats": args.repeats,
               "wall_s_all": {"one_at_a_time": [round(t, 2) for t in one], "side_by_side": [round(t, 2) for t in side]}}
-    print(json.dumps(result) if args.json else json.dumps(result, indent=2))
+    print(json_text(result) if args.json else json_text(result, indent=2))
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import resource
 import time
 import warnings
@@ -20,6 +19,7 @@ import gymnasium as gym
 import numpy as np
 
 import hctrl_sumo.envs  # noqa: F401
+from hctrl_sumo.fileio import json_text
 
 
 def rss_mb() -> float:
@@ -68,7 +68,7 @@ def main() -> None:
         "first_errors": errors[:5],
         "end_reasons": dict(reasons),
     }
-    print(json.dumps(result) if args.json else json.dumps(result, indent=2))
+    print(json_text(result) if args.json else json_text(result, indent=2))
 
 
 if __name__ == "__main__":

@@ -11,11 +11,11 @@ The last line printed is one JSON object: ``replay_steps_per_s``, ``bare_sumo_st
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from hctrl_sumo.dataset.scenario import load_scenario
 from hctrl_sumo.dataset.tracks import load_tracks
+from hctrl_sumo.fileio import json_text
 from hctrl_sumo.sim.network import network_for
 from hctrl_sumo.sim.reactive import lane_index_for, run_reactive
 from hctrl_sumo.sim.replay import run_replay
@@ -30,8 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print only the JSON line")
     args = ap.parse_args(argv)
     sc = load_scenario(args.scenario, args.dataset_dir)
-    tracks = load_tracks(sc.track_file(args.track_file))
-    net = network_for(sc.map_path).net
+    files = network_for(sc.map_path)
+    tracks = load_tracks(sc.track_file(args.track_file), files.extent())
+    net = files.net
     lane_index_for(net)  # map matching is set-up, not stepping: build the index before timing
     replay = [run_replay(str(net), tracks) for _ in range(args.repeat)]
     reactive = [run_reactive(net, tracks) for _ in range(args.repeat)]
@@ -50,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.write(
             f"{out['track_file']} of {sc.name}: replay {out['replay_steps_per_s']} steps/s, "
             f"reactive {out['reactive_steps_per_s']} steps/s, bare SUMO {out['bare_sumo_steps_per_s']} steps/s\n")
-    sys.stdout.write(json.dumps(out) + "\n")
+    sys.stdout.write(json_text(out) + "\n")
     return 0
 
 

@@ -7,7 +7,6 @@ Each sub-command is one ``_cmd_*`` function registered in :func:`build_parser`. 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -26,7 +25,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _print_json(obj: Any) -> None:
-    sys.stdout.write(json.dumps(obj) + "\n")
+    from hctrl_sumo.fileio import json_text
+
+    sys.stdout.write(json_text(obj) + "\n")
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:

@@ -1,13 +1,18 @@
-"""Atomic file output: write to a temporary file in the same folder, then rename over the target."""
+"""Atomic file output: write to a temporary file in the same folder, then rename over the target.
+
+Also the one place JSON text is made (:func:`json_text`), for files and for ``--json`` output alike: it is
+strict JSON, with ``null`` where a number is undefined, never ``NaN`` or ``Infinity``.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
 
@@ -75,9 +80,31 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
         fh.write(text)
 
 
+def _undefined_as_null(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {k: _undefined_as_null(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_undefined_as_null(v) for v in obj]
+    return obj
+
+
+def json_text(obj: Any, indent: int | None = None) -> str:
+    """``obj`` as strict JSON text (RFC 8259): a NaN or infinite float, a value left undefined, becomes ``null``.
+
+    ``allow_nan=False`` guards the result: a non-finite number that got past the conversion (a type that
+    ``json`` turns into a float on its own) raises ``ValueError`` instead of writing ``NaN``.
+
+    :param obj: dicts, lists, tuples, strings, numbers, booleans and ``None``.
+    :param indent: as :func:`json.dumps` (``None``, the default: one line).
+    """
+    return json.dumps(_undefined_as_null(obj), indent=indent, allow_nan=False)
+
+
 def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> None:
-    """Write ``obj`` as indented JSON to ``path`` atomically."""
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+    """Write ``obj`` as indented strict JSON (:func:`json_text`) to ``path`` atomically."""
+    atomic_write_text(path, json_text(obj, indent=2) + "\n")
 
 
 def atomic_copy(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> None:

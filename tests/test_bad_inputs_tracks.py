@@ -14,13 +14,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hctrl_sumo.dataset.tracks import (
-    MAX_FRAMES,
-    VEHICLE_COLUMNS,
-    load_tracks,
-    tracks_from_rows,
-    write_tracks,
-)
+from hctrl_sumo.dataset.tracks import MAX_FRAMES, VEHICLE_COLUMNS, load_tracks
+from hctrl_sumo.dataset.writer import tracks_from_rows, write_tracks
 from hctrl_sumo.errors import HctrlError, OutputError, TrackFileError
 from strategies import assert_one_line, deadline, report_tally, tally, tree_snapshot  # noqa: F401
 

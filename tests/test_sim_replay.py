@@ -86,7 +86,7 @@ def test_real_sr_recording_replays_faithfully(interaction_dir: Path) -> None:
 
 
 def test_pedestrian_file_is_replayed_alongside(grid: tuple[Path, Path], tmp_path: Path) -> None:
-    from hctrl_sumo.dataset.tracks import tracks_from_rows, write_tracks
+    from hctrl_sumo.dataset.writer import tracks_from_rows, write_tracks
 
     net, rec = grid
     tracks = load_tracks(rec)

@@ -8,13 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hctrl_sumo.dataset.tracks import (
-    PEDESTRIAN_COLUMNS,
-    VEHICLE_COLUMNS,
-    TrackRecorder,
-    load_tracks,
-    write_tracks,
-)
+from hctrl_sumo.dataset.tracks import PEDESTRIAN_COLUMNS, VEHICLE_COLUMNS, load_tracks
+from hctrl_sumo.dataset.writer import TrackRecorder, write_tracks
 from hctrl_sumo.errors import TrackFileError
 
 HEADER = ",".join(VEHICLE_COLUMNS)

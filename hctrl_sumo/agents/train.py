@@ -38,7 +38,7 @@ from hctrl_sumo.agents.envs import SubprocessEnv, make_env
 from hctrl_sumo.agents.exploration import with_held_exploration
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
 from hctrl_sumo.errors import ConfigError, SimulationError
-from hctrl_sumo.fileio import atomic_open, atomic_write_json, atomic_write_text, check_folder
+from hctrl_sumo.fileio import atomic_open, atomic_write_json, atomic_write_text, check_folder, json_text
 
 ALGOS: dict[str, type[DQN]] = {"ddqn": DoubleDQN, "dqn": DQN}
 EVAL_COLUMNS = ("timesteps", "episodes", "failed", "mean_return", "std_return", "completion_rate", "collision_rate",
@@ -334,7 +334,7 @@ def train(
         raise ConfigError(f"timesteps and n_envs must be positive, got {timesteps} and {n_envs}")
     out = check_folder(out_dir)
     ckpt_dir = out / "checkpoints"
-    record = json.loads(json.dumps(_run_record(env_id, env_config, timesteps, n_envs, seed, more_envs)))  # as stored
+    record = json.loads(json_text(_run_record(env_id, env_config, timesteps, n_envs, seed, more_envs)))  # as stored
     envs: list[EnvChoice] = [(env_id, env_config), *more_envs]
     command = command if command is not None else shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])
     checkpoint = latest_checkpoint(ckpt_dir) if resume else None

@@ -3,12 +3,12 @@
 Vehicle files (``vehicle_tracks_NNN.csv``) have the header
 ``track_id,frame_id,timestamp_ms,agent_type,x,y,vx,vy,psi_rad,length,width``; pedestrian/bicycle files
 (``pedestrian_tracks_NNN.csv``) the first eight of those columns. Frames are 100 ms apart, x/y in metres in
-the map's projected frame, psi in radians counter-clockwise from the x axis.
+the map's projected frame, psi in radians counter-clockwise from the x axis. Values are checked against the
+physical ranges of :mod:`hctrl_sumo.dataset.bounds`; headings are normalised to (-pi, pi].
 
 :func:`load_tracks` returns a :class:`Tracks` whose column arrays are sorted by (track_id, frame_id), with
 per-track row ranges and a per-frame index so that :meth:`Tracks.frame` is a couple of array slices.
-:func:`write_tracks` writes a :class:`Tracks` back atomically; :class:`TrackRecorder` collects the states of
-a running simulation frame by frame and writes them as a recording.
+:mod:`hctrl_sumo.dataset.writer` writes them back in the same format.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from hctrl_sumo.dataset.bounds import Extent, normalise_angle, out_of_range
 from hctrl_sumo.errors import TrackFileError
-from hctrl_sumo.fileio import atomic_open
 
 FRAME_MS = 100
 """Milliseconds between two frames of an INTERACTION recording."""
@@ -31,8 +31,8 @@ FRAME_S = FRAME_MS / 1000.0
 
 VEHICLE_COLUMNS = ("track_id", "frame_id", "timestamp_ms", "agent_type", "x", "y", "vx", "vy", "psi_rad", "length", "width")
 PEDESTRIAN_COLUMNS = VEHICLE_COLUMNS[:8]
-_INT_COLUMNS = ("track_id", "frame_id", "timestamp_ms")
-_FLOAT_COLUMNS = ("x", "y", "vx", "vy", "psi_rad", "length", "width")
+INT_COLUMNS = ("track_id", "frame_id", "timestamp_ms")
+FLOAT_COLUMNS = ("x", "y", "vx", "vy", "psi_rad", "length", "width")
 
 PEDESTRIAN_LENGTH_M = 0.5
 """Footprint (length and width, m) given to agents of pedestrian files, which record no size."""
@@ -41,7 +41,8 @@ MAX_FRAMES = 10**7
 """Most frames (about 11.6 days) one track file may span: the per-frame index has an entry for each."""
 MAX_INT = 2**53
 """Largest magnitude of an id, frame or timestamp: beyond it float64 (how pandas reads them) is not exact."""
-_NA_VALUES = ("", "nan", "NaN", "NA", "null")
+NA_VALUES = ("", "nan", "NaN", "NA", "null")
+"""Cell texts read as a missing value."""
 
 
 @dataclass(frozen=True)
@@ -215,15 +216,19 @@ def _numeric(path: Path, df: pd.DataFrame, name: str) -> np.ndarray:
     return values
 
 
-def load_tracks(path: str | os.PathLike[str]) -> Tracks:
+def load_tracks(path: str | os.PathLike[str], extent: Extent | None = None) -> Tracks:
     """Read and validate one INTERACTION track file (vehicle or pedestrian).
 
     Raises :class:`~hctrl_sumo.errors.TrackFileError` naming the file, line and column on: a missing file, a
     wrong header, a row with the wrong number of fields, a non-numeric, empty or NaN value, a non-integer
-    id/frame/timestamp, a timestamp other than ``frame_id * 100``, a repeated frame or a gap inside one track,
-    an id beyond :data:`MAX_INT`, frames spanning :data:`MAX_FRAMES` or more, or bytes that are not UTF-8.
+    id/frame/timestamp, a timestamp other than ``frame_id * 100``, a negative frame, a repeated frame or a gap
+    inside one track, an id beyond :data:`MAX_INT`, frames spanning :data:`MAX_FRAMES` or more, bytes that are
+    not UTF-8, or a value outside its physical range (:func:`~hctrl_sumo.dataset.bounds.out_of_range`, the range
+    named). Headings outside (-pi, pi] but within range are normalised into it.
 
     :param path: the CSV file.
+    :param extent: the bounding box (xmin, ymin, xmax, ymax) of the map the tracks belong to, when known:
+        positions must lie within :data:`~hctrl_sumo.dataset.bounds.POSITION_MARGIN_M` of it.
     """
     p = Path(path)
     if not p.is_file():
@@ -238,7 +243,7 @@ def load_tracks(path: str | os.PathLike[str]) -> Tracks:
     try:
         df = pd.read_csv(
             p, header=0, names=list(columns), skip_blank_lines=False, dtype={"agent_type": str},
-            keep_default_na=False, na_values=list(_NA_VALUES), engine="c", index_col=False,
+            keep_default_na=False, na_values=list(NA_VALUES), engine="c", index_col=False,
         )
     except UnicodeDecodeError:
         raise TrackFileError(f"{p}: line {_first_undecodable_line(p)}: not UTF-8 text") from None
@@ -257,7 +262,7 @@ def load_tracks(path: str | os.PathLike[str]) -> Tracks:
         if name == "agent_type":
             continue
         values = _numeric(p, df, name)
-        if name in _INT_COLUMNS:
+        if name in INT_COLUMNS:
             frac = np.flatnonzero(values != np.round(values))
             if frac.size:
                 i = int(frac[0])
@@ -279,6 +284,12 @@ def load_tracks(path: str | os.PathLike[str]) -> Tracks:
         i = int(wrong_ts[0])
         raise _bad(p, i + 2, "timestamp_ms", f"{cols['timestamp_ms'][i]} disagrees with frame_id {cols['frame_id'][i]} (expected {cols['frame_id'][i] * FRAME_MS})")
 
+    negative = np.flatnonzero(cols["frame_id"] < 0)
+    if negative.size:
+        i = int(negative[0])
+        raise _bad(p, i + 2, "frame_id", f"frame {cols['frame_id'][i]} is negative (frames count from 0, "
+                   f"timestamps from 0 ms)")
+
     span = int(cols["frame_id"].max() - cols["frame_id"].min())
     if span >= MAX_FRAMES:
         i = int(np.argmax(cols["frame_id"]))
@@ -295,8 +306,13 @@ def load_tracks(path: str | os.PathLike[str]) -> Tracks:
         problem = "repeats" if step[j - 1] == 0 else f"follows frame {fid[j - 1]} (gap)"
         raise _bad(p, i + 2, "frame_id", f"frame {fid[j]} of track {tid[j]} {problem}")
 
+    bad = out_of_range(cols, agent_type, kind == "vehicle", extent)
+    if bad:
+        raise _bad(p, bad[0] + 2, bad[1], bad[2])
     sorted_cols = {name: values[order] for name, values in cols.items()}
-    if kind == "pedestrian":
+    if kind == "vehicle":
+        sorted_cols["psi_rad"] = normalise_angle(sorted_cols["psi_rad"])
+    else:
         size = np.full(order.shape[0], PEDESTRIAN_LENGTH_M)
         sorted_cols.update(psi_rad=_heading_from_velocity(tid, sorted_cols["vx"], sorted_cols["vy"]), length=size, width=size)
     return Tracks(p, kind, agent_type=agent_type[order], **sorted_cols)
@@ -309,146 +325,3 @@ def _heading_from_velocity(track_id: np.ndarray, vx: np.ndarray, vy: np.ndarray,
     last_moving = np.maximum.accumulate(np.where(np.hypot(vx, vy) >= min_speed, rows, -1))
     track_start = np.maximum.accumulate(np.where(np.r_[True, track_id[1:] != track_id[:-1]], rows, 0))
     return np.where(last_moving >= track_start, psi[np.maximum(last_moving, 0)], psi)
-
-
-def _format_column(values: np.ndarray, decimals: int | None) -> list[str]:
-    if decimals is None:
-        return [repr(v) for v in values.tolist()]
-    # np.round scales by 10**decimals: only where that stays exact (beyond, the format below rounds alone).
-    small = np.abs(values) < 2.0**52 / 10.0**decimals
-    rounded = values.astype(np.float64, copy=True)
-    rounded[small] = np.round(values[small], decimals)
-    rounded = (rounded + 0.0).tolist()  # + 0.0 turns -0.0 into 0.0
-    if decimals == 0:
-        return [f"{v:.0f}" for v in rounded]
-    return [f"{v:.{decimals}f}".rstrip("0").rstrip(".") for v in rounded]
-
-
-def _unwritable(tracks: Tracks, columns: tuple[str, ...]) -> str | None:
-    """What in ``tracks`` :func:`load_tracks` would refuse, or ``None``."""
-    if len(tracks) == 0:
-        return "an empty recording"
-
-    def where(i: int) -> str:
-        return f"track {tracks.track_id[i]} at frame {tracks.frame_id[i]}"
-
-    for name in columns:
-        if name in _FLOAT_COLUMNS:
-            bad = np.flatnonzero(~np.isfinite(getattr(tracks, name)))
-            if bad.size:
-                return f"{where(bad[0])}: {name} is {getattr(tracks, name)[bad[0]]}"
-    for i, agent in enumerate(tracks.agent_type.tolist()):
-        unencodable = agent.encode("utf-8", "replace").decode("utf-8") != agent  # lone surrogates
-        if agent in _NA_VALUES or any(c in agent for c in ',"\r\n\x00') or unencodable:
-            return f"{where(i)}: agent_type {agent!r}"
-    order = np.lexsort((tracks.frame_id, tracks.track_id))
-    tid, fid = tracks.track_id[order], tracks.frame_id[order]
-    broken = np.flatnonzero((tid[1:] == tid[:-1]) & (np.diff(fid) != 1))
-    if broken.size:
-        return f"{where(order[broken[0] + 1])}: its frames repeat or skip one"
-    return None
-
-
-def write_tracks(path: str | os.PathLike[str], tracks: Tracks, decimals: int | None = None) -> None:
-    """Write ``tracks`` as an INTERACTION track file, atomically, rows ordered by (track_id, frame_id).
-
-    :param path: the target CSV; pedestrian tracks are written with the eight pedestrian columns.
-    :param decimals: round floats to this many decimals (3 = mm, used by recordings to stay small); ``None``
-        (default) writes them exactly (shortest round-trip representation).
-    :raises TrackFileError: nothing to write, a non-finite value, an agent type that is empty, NA-like or holds
-        a comma, quote, line break or NUL, or a track whose frames repeat or skip one (nothing is written).
-    """
-    columns = PEDESTRIAN_COLUMNS if tracks.kind == "pedestrian" else VEHICLE_COLUMNS
-    problem = _unwritable(tracks, columns)
-    if problem:
-        raise TrackFileError(f"{path}: cannot write {problem} (the file would not read back)")
-    text_cols: list[list[str]] = []
-    for name in columns:
-        values = getattr(tracks, name)
-        if name in _INT_COLUMNS:
-            text_cols.append([str(v) for v in values.tolist()])
-        elif name == "agent_type":
-            text_cols.append([str(v) for v in values.tolist()])
-        else:
-            text_cols.append(_format_column(values, decimals))
-    lines = [",".join(row) for row in zip(*text_cols)]
-    with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
-        fh.write(",".join(columns) + "\n")
-        if lines:
-            fh.write("\n".join(lines) + "\n")
-
-
-def tracks_from_rows(
-    path: str | os.PathLike[str],
-    track_id: np.ndarray,
-    frame_id: np.ndarray,
-    agent_type: np.ndarray,
-    x: np.ndarray,
-    y: np.ndarray,
-    vx: np.ndarray,
-    vy: np.ndarray,
-    psi_rad: np.ndarray,
-    length: np.ndarray,
-    width: np.ndarray,
-    kind: str = "vehicle",
-) -> Tracks:
-    """Build a :class:`Tracks` from unsorted row arrays (timestamps follow from the frames).
-
-    :param path: where the recording will be written (used in messages).
-    :param kind: ``"vehicle"`` (default) or ``"pedestrian"``.
-    """
-    tid = np.asarray(track_id, dtype=np.int64)
-    fid = np.asarray(frame_id, dtype=np.int64)
-    order = np.lexsort((fid, tid))
-
-    def f(a: np.ndarray) -> np.ndarray:
-        return np.asarray(a, dtype=np.float64)[order]
-
-    return Tracks(
-        Path(path), kind, tid[order], fid[order], fid[order] * FRAME_MS, np.asarray(agent_type, dtype=str)[order],
-        f(x), f(y), f(vx), f(vy), f(psi_rad), f(length), f(width),
-    )
-
-
-class TrackRecorder:
-    """Collects agent states frame by frame and writes them as an INTERACTION vehicle track file.
-
-    Call :meth:`add` once per agent and frame (in any order), then :meth:`write`. A track that disappears and
-    reappears would break the file's one-run-per-track rule, so :meth:`add` refuses it.
-    """
-
-    def __init__(self) -> None:
-        self._rows: list[tuple[int, int, str, float, float, float, float, float, float, float]] = []
-        self._last_frame: dict[int, int] = {}
-
-    def __len__(self) -> int:
-        return len(self._rows)
-
-    def add(
-        self, track_id: int, frame_id: int, x: float, y: float, vx: float, vy: float, psi_rad: float,
-        length: float, width: float, agent_type: str = "car",
-    ) -> None:
-        """Record one agent at one frame.
-
-        :param x: centre x (m). :param y: centre y (m). :param vx: velocity x (m/s). :param vy: velocity y (m/s).
-        :param psi_rad: heading (rad, counter-clockwise from x). :param length: m. :param width: m.
-        """
-        last = self._last_frame.get(track_id)
-        if last is not None and frame_id != last + 1:
-            raise ValueError(f"track {track_id}: frame {frame_id} does not follow frame {last}")
-        self._last_frame[track_id] = frame_id
-        self._rows.append((track_id, frame_id, agent_type, x, y, vx, vy, psi_rad, length, width))
-
-    def tracks(self, path: str | os.PathLike[str] = "recording.csv") -> Tracks:
-        """The recorded rows as a :class:`Tracks`."""
-        if not self._rows:
-            raise ValueError("nothing recorded")
-        tid, fid, agent, x, y, vx, vy, psi, length, width = zip(*self._rows)
-        return tracks_from_rows(path, np.array(tid), np.array(fid), np.array(agent), np.array(x), np.array(y),
-                                np.array(vx), np.array(vy), np.array(psi), np.array(length), np.array(width))
-
-    def write(self, path: str | os.PathLike[str], decimals: int | None = 3) -> Tracks:
-        """Write the recording atomically (floats rounded to ``decimals``, default 3 = mm) and return it."""
-        tracks = self.tracks(path)
-        write_tracks(path, tracks, decimals=decimals)
-        return tracks

@@ -335,7 +335,7 @@ class CoordinatorEnv(AbstractEnv):
 
     def _tracks_for(self, path: Path) -> Tracks:
         if path not in self._tracks:
-            self._tracks[path] = load_tracks(path)
+            self._tracks[path] = load_tracks(path, self._world.network.extent())
         return self._tracks[path]
 
     def _entry_speed(self, path: Path, tracks: Tracks, route: TaskRoute) -> float:

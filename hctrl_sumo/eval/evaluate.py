@@ -37,7 +37,7 @@ from hctrl_sumo.errors import ConfigError, PolicyError, SimulationError
 from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, episode_metrics, failed_episode
 from hctrl_sumo.eval.paired import default_reference, paired_comparison
 from hctrl_sumo.eval.table import print_results, write_results
-from hctrl_sumo.fileio import atomic_write_text, check_folder
+from hctrl_sumo.fileio import atomic_write_text, check_folder, json_text
 
 SPLITS = ("test", "train")
 """Splits ``evaluate_scenario`` runs: test (reported), train (episodes of the training recordings, for choosing)."""
@@ -84,7 +84,7 @@ def read_journal(path: Path, name: str, seed: int, identity: str | None = None,
                 raise ConfigError(f"{path}: holds episodes of another {name!r} ({data.get('identity')}); "
                                   f"use another --out")
             stored = data.get("episodes_of")
-            if stored != (None if episodes_of is None else json.loads(json.dumps(dict(episodes_of)))):
+            if stored != (None if episodes_of is None else json.loads(json_text(dict(episodes_of)))):
                 raise ConfigError(f"{path}: holds episodes of {stored}, not of {dict(episodes_of or {})}; "
                                   f"use another --out")
         else:
@@ -101,7 +101,7 @@ def read_journal(path: Path, name: str, seed: int, identity: str | None = None,
 
 def _append(path: Path, obj: Mapping[str, Any]) -> None:
     with path.open("a", encoding="utf-8") as fh:
-        fh.write(json.dumps(obj, allow_nan=False) + "\n")
+        fh.write(json_text(obj) + "\n")
         fh.flush()
         os.fsync(fh.fileno())
 

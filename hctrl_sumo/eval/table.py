@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -25,7 +24,7 @@ from rich.table import Table
 
 from hctrl_sumo.eval.metrics import AGGREGATE_KEYS
 from hctrl_sumo.eval.paired import ORACLE_NAME
-from hctrl_sumo.fileio import atomic_write_text
+from hctrl_sumo.fileio import atomic_write_text, json_text
 
 RESULT_FILES = ("results.md", "results.csv", "results.json")
 
@@ -152,7 +151,7 @@ def write_results(
     """
     out = Path(out_dir)
     texts = (results_markdown(results, title, paired), results_csv(results, paired),
-             json.dumps(results_json(results, meta, paired), indent=2, allow_nan=False) + "\n")
+             json_text(results_json(results, meta, paired), indent=2) + "\n")
     paths = [out / name for name in RESULT_FILES]
     for path, text in zip(paths, texts):
         atomic_write_text(path, text)

@@ -102,8 +102,8 @@ def generate_scenario(
     if track_file is None:
         have = sc.available()
         track_file = have[0] if have else 0
-    tracks = load_tracks(sc.track_file(track_file))
     net = network_for(sc.map_path)
+    tracks = load_tracks(sc.track_file(track_file), net.extent())
     index = lane_index_for(net.net)
     routes = routes_for(index, tracks)
     departures = [d for ds in plan_departures(tracks, index, routes, tracks.first_frame).values() for d in ds]

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -33,6 +34,21 @@ class NetworkFiles:
         """The lanelet id -> SUMO lane ids mapping."""
         with self.lanes.open(encoding="utf-8") as fh:
             return {int(k): list(v) for k, v in json.load(fh).items()}
+
+    def extent(self) -> tuple[float, float, float, float]:
+        """The bounding box (xmin, ymin, xmax, ymax) of the network's roads in the map's x/y, m: SUMO's
+        ``convBoundary`` less its ``netOffset``, read from the ``<location>`` element near the file's top."""
+        with self.net.open(encoding="utf-8") as fh:
+            for line in fh:
+                if "<location" in line:
+                    attrs = dict(re.findall(r'(\w+)="([^"]*)"', line))
+                    try:
+                        dx, dy = (float(v) for v in attrs["netOffset"].split(","))
+                        x0, y0, x1, y1 = (float(v) for v in attrs["convBoundary"].split(","))
+                    except (KeyError, ValueError):
+                        break
+                    return x0 - dx, y0 - dy, x1 - dx, y1 - dy
+        raise MapError(f"{self.net}: no <location> element with netOffset and convBoundary")
 
 
 def cache_root() -> Path:

@@ -3,7 +3,7 @@
 :func:`record_traffic` draws randomised demand on every route of the network (every entry edge at the
 network's edge to every reachable exit edge), driver parameters (``sigma``, ``tau``, ``accel``, ``decel``,
 ``speedFactor``) and car sizes like real cars', lets SUMO drive them, and writes every vehicle's centre,
-velocity, heading and size each 0.1 s with :class:`~hctrl_sumo.dataset.tracks.TrackRecorder`. The same seed
+velocity, heading and size each 0.1 s with :class:`~hctrl_sumo.dataset.writer.TrackRecorder`. The same seed
 gives the same file.
 """
 
@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hctrl_sumo.dataset.tracks import FRAME_S, TrackRecorder, Tracks
+from hctrl_sumo.dataset.tracks import FRAME_S, Tracks
+from hctrl_sumo.dataset.writer import TrackRecorder
 from hctrl_sumo.sim.coords import front_to_centre, sumo_angle_to_psi
 from hctrl_sumo.sim.session import SumoSession
 
@@ -213,11 +214,9 @@ def record_scenario(
     :param out_dir: output folder (default the scenario's recordings folder).
     :returns: the summary written to ``recordings.json``.
     """
-    import json
-
     from hctrl_sumo.dataset.scenario import RecordingSpec, load_scenario, track_file_name
     from hctrl_sumo.errors import ScenarioError
-    from hctrl_sumo.fileio import atomic_write_text
+    from hctrl_sumo.fileio import atomic_write_json, json_text
     from hctrl_sumo.sim.network import network_for
 
     sc = load_scenario(scenario)
@@ -246,7 +245,7 @@ def record_scenario(
                                                      "share_of_frames_with_any": round(float((j > 0).mean()), 3)},
         })
         if progress:
-            print(json.dumps(files[-1]), flush=True)
+            print(json_text(files[-1]), flush=True)
     command = f"hctrl scenarios record --scenario {sc.name} --seed {seed} --count {count} --duration {duration_s:g}"
     summary: dict[str, object] = {
         "scenario": sc.name, "command": command, "duration_s": duration_s, "warmup_s": rec.warmup_s,
@@ -254,5 +253,5 @@ def record_scenario(
         "junction_area": "within 20 m of a junction node where 3 or more edges meet", "recordings": files,
         "total_bytes": sum(int(f["bytes"]) for f in files),
     }
-    atomic_write_text(out / "recordings.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_json(out / "recordings.json", summary)
     return summary

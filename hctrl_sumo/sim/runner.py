@@ -45,9 +45,10 @@ def run_recording(
         raise SimulationError(f"unknown agents '{agents}' (expected {' or '.join(AGENTS)})")
     sc = load_scenario(scenario, dataset_dir)
     path = sc.track_file(track_file)
-    tracks = load_tracks(path)
-    ped_file = sc.pedestrian_file(int(path.stem.rsplit("_", 1)[1]))
     net = network_for(sc.map_path)
+    tracks = load_tracks(path, net.extent())
+    ped_file = sc.pedestrian_file(int(path.stem.rsplit("_", 1)[1]))
     if agents == "replay":
-        return run_replay(str(net.net), tracks, frames, seed, None if ped_file is None else load_tracks(ped_file))
+        peds = None if ped_file is None else load_tracks(ped_file, net.extent())
+        return run_replay(str(net.net), tracks, frames, seed, peds)
     return run_reactive(net.net, tracks, frames, seed)
