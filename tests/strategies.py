@@ -1,5 +1,6 @@
-"""Shared pieces of the bad-input tests: per-example deadline, one-line error checks, a TOML writer, and the
-tally of generated inputs tried and passed (printed at the end of the pytest run)."""
+"""Shared pieces of the bad-input tests: per-example deadline, one-line error checks, a TOML writer, the tally of
+generated inputs tried and passed (printed at the end of the pytest run), track-file rows with their physical
+values (and values beyond them), and Lanelet2 maps."""
 
 from __future__ import annotations
 
@@ -11,12 +12,23 @@ import signal
 import threading
 from collections import defaultdict
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import strategies as st
 
+from hctrl_sumo.dataset.bounds import (
+    MAX_ABS_POSITION_M,
+    MAX_ABS_PSI_RAD,
+    MAX_SPEED_M_S,
+    PEDESTRIAN_SIZE_M,
+    PEDESTRIAN_TYPE,
+    VEHICLE_SIZE_M,
+    Extent,
+)
 from hctrl_sumo.errors import HctrlError
 
 
@@ -139,6 +151,102 @@ def report_tally(pytestconfig: pytest.Config) -> None:
     """Use (autouse in a module) to have the tally printed at the end of the run."""
     if not pytestconfig.pluginmanager.has_plugin("bad-input-tally"):
         pytestconfig.pluginmanager.register(_TallyReport(), "bad-input-tally")
+
+
+# --- INTERACTION track files ---------------------------------------------------------------------------------
+
+TRACK_FLOATS = ("x", "y", "vx", "vy", "psi_rad", "length", "width")
+"""The float columns of a vehicle track file, in order (a pedestrian file has the first four)."""
+
+
+@dataclass
+class Row:
+    """One row of a vehicle track file (``values`` in :data:`TRACK_FLOATS` order); its timestamp follows the frame."""
+
+    track_id: int
+    frame_id: int
+    agent_type: str
+    values: tuple[float, ...]
+
+    def cells(self, pedestrian: bool = False) -> list[str]:
+        values = self.values[:4] if pedestrian else self.values
+        return [str(self.track_id), str(self.frame_id), str(self.frame_id * 100), self.agent_type,
+                *[repr(v) for v in values]]
+
+    def text(self, pedestrian: bool = False) -> str:
+        return ",".join(self.cells(pedestrian))
+
+
+agent_types = st.one_of(
+    st.sampled_from(["car", "truck", "bus", PEDESTRIAN_TYPE, "motorcycle"]),
+    st.text(st.characters(blacklist_characters=',"\r\n\x00', blacklist_categories=("Cs",)), min_size=1,
+            max_size=10).filter(lambda s: s not in ("nan", "NaN", "NA", "null")),
+)
+
+
+def size_bounds(agent: str) -> dict[str, tuple[float, float]]:
+    """The length and width range (m) of ``agent``'s rows."""
+    return PEDESTRIAN_SIZE_M if agent == PEDESTRIAN_TYPE else VEHICLE_SIZE_M
+
+
+@st.composite
+def physical_values(draw: st.DrawFn, agent: str, extent: Extent | None = None) -> tuple[float, ...]:
+    """x, y, vx, vy, psi_rad, length, width, each inside its physical range (edges included), psi in (-pi, pi].
+
+    :param extent: the map's bounding box, which positions stay inside (default: anywhere a projected frame holds).
+    """
+    lo = (-MAX_ABS_POSITION_M,) * 2 if extent is None else extent[:2]
+    hi = (MAX_ABS_POSITION_M,) * 2 if extent is None else extent[2:]
+    x, y = (draw(st.floats(lo[k], hi[k])) for k in range(2))
+    vx = draw(st.floats(-MAX_SPEED_M_S, MAX_SPEED_M_S))
+    v_max = math.sqrt(max(MAX_SPEED_M_S**2 - vx**2, 0.0)) * (1.0 - 1e-9)  # hypot(vx, vy) stays <= 70 when rounded
+    vy = draw(st.floats(-v_max, v_max))
+    psi = draw(st.floats(-math.pi, math.pi, exclude_min=True))
+    size = size_bounds(agent)
+    return x, y, vx, vy, psi, draw(st.floats(*size["length"])), draw(st.floats(*size["width"]))
+
+
+@st.composite
+def recordings(draw: st.DrawFn, min_tracks: int = 1, extent: Extent | None = None) -> list[Row]:
+    """Valid rows with physical values, sorted by (track_id, frame_id): 1-4 tracks of 1-6 consecutive frames."""
+    ids = draw(st.lists(st.integers(0, 2**53), min_size=min_tracks, max_size=4, unique=True))
+    rows = []
+    for tid in sorted(ids):
+        first = draw(st.integers(0, 10**6))
+        agent = draw(agent_types)
+        for f in range(first, first + draw(st.integers(1, 6))):
+            rows.append(Row(tid, f, agent, draw(physical_values(agent, extent))))
+    return rows
+
+
+def _beyond(lo: float, hi: float) -> st.SearchStrategy[float]:
+    """Finite floats below ``lo`` or above ``hi``."""
+    return st.one_of(st.floats(max_value=lo, exclude_max=True, allow_infinity=False),
+                     st.floats(min_value=hi, exclude_min=True, allow_infinity=False))
+
+
+@st.composite
+def out_of_range(draw: st.DrawFn, row: Row, sized: bool = True) -> tuple[tuple[float, ...], tuple[str, ...], str]:
+    """``row``'s values with one (or, for a speed, two) finite but unphysical: ``(values, columns it may be
+    named by, text naming the range)``; ``sized=False`` (a pedestrian file) draws position and speed only."""
+    values = list(row.values)
+    what = draw(st.sampled_from(["position", "speed", "psi_rad", "length", "width"] if sized else
+                                ["position", "speed"]), label="out of range")
+    if what == "position":
+        k = draw(st.integers(0, 1), label="x or y")
+        values[k] = draw(_beyond(-MAX_ABS_POSITION_M, MAX_ABS_POSITION_M), label="position")
+        return tuple(values), (TRACK_FLOATS[k],), f"{-MAX_ABS_POSITION_M:g} to {MAX_ABS_POSITION_M:g} m"
+    if what == "speed":
+        speed = draw(st.floats(MAX_SPEED_M_S * (1 + 1e-9), 1e300), label="speed")
+        heading = draw(st.floats(-math.pi, math.pi), label="direction")
+        values[2], values[3] = speed * math.cos(heading), speed * math.sin(heading)
+        return tuple(values), ("vx", "vy"), f"above {MAX_SPEED_M_S:g} m/s"
+    if what == "psi_rad":
+        values[4] = draw(_beyond(-MAX_ABS_PSI_RAD, MAX_ABS_PSI_RAD), label="psi_rad")
+        return tuple(values), ("psi_rad",), "-8 pi to 8 pi rad"
+    lo, hi = size_bounds(row.agent_type)[what]
+    values[TRACK_FLOATS.index(what)] = draw(st.one_of(st.just(-4.8), st.just(0.0), _beyond(lo, hi)), label=what)
+    return tuple(values), (what,), f"{lo:g} to {hi:g} m"
 
 
 # --- Lanelet2 OSM maps -----------------------------------------------------------------------------------------

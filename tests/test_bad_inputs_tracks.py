@@ -1,12 +1,13 @@
-"""Bad track files, generated: each malformed, truncated or extreme file gives one TrackFileError line naming the
-file, the line and (where there is one) the column, within a second; valid files, however extreme their numbers,
-load exactly; write_tracks refuses what would not read back and leaves nothing behind."""
+"""Bad track files, generated: each malformed, truncated, extreme or unphysical file gives one TrackFileError line
+naming the file, the line and (where there is one) the column, and for a value out of its physical range that
+range, within a second; valid files, anywhere inside the physical ranges, load exactly (headings outside (-pi, pi]
+normalised); whatever is drawn either loads with physical values only or is refused; write_tracks refuses what
+would not read back and leaves nothing behind."""
 
 from __future__ import annotations
 
 import math
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -14,57 +15,40 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hctrl_sumo.dataset.tracks import MAX_FRAMES, VEHICLE_COLUMNS, load_tracks
+from hctrl_sumo.dataset.bounds import (
+    MAX_ABS_POSITION_M,
+    MAX_SPEED_M_S,
+    POSITION_MARGIN_M,
+    PEDESTRIAN_TYPE,
+    Extent,
+)
+from hctrl_sumo.dataset.tracks import MAX_FRAMES, PEDESTRIAN_COLUMNS, PEDESTRIAN_LENGTH_M, VEHICLE_COLUMNS, load_tracks
 from hctrl_sumo.dataset.writer import tracks_from_rows, write_tracks
 from hctrl_sumo.errors import HctrlError, OutputError, TrackFileError
-from strategies import assert_one_line, deadline, report_tally, tally, tree_snapshot  # noqa: F401
+from strategies import (  # noqa: F401
+    TRACK_FLOATS,
+    Row,
+    assert_one_line,
+    deadline,
+    out_of_range,
+    physical_values,
+    recordings,
+    size_bounds,
+    report_tally,
+    tally,
+    tree_snapshot,
+)
 
 SETTINGS = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 NAME = "vehicle_tracks_000.csv"
 HEADER = ",".join(VEHICLE_COLUMNS)
 NUMERIC = [c for c in VEHICLE_COLUMNS if c != "agent_type"]
-FLOATS = ["x", "y", "vx", "vy", "psi_rad", "length", "width"]
+FLOATS = list(TRACK_FLOATS)
 
 
 @pytest.fixture(autouse=True, scope="module")
 def _report(report_tally: None) -> None:  # noqa: F811
     """Print how many generated track files were tried and passed."""
-
-
-@dataclass
-class Row:
-    track_id: int
-    frame_id: int
-    agent_type: str
-    values: tuple[float, ...]  # x, y, vx, vy, psi_rad, length, width
-
-    def cells(self) -> list[str]:
-        return [str(self.track_id), str(self.frame_id), str(self.frame_id * 100), self.agent_type,
-                *[repr(v) for v in self.values]]
-
-    def text(self) -> str:
-        return ",".join(self.cells())
-
-
-_finite = st.floats(allow_nan=False, allow_infinity=False)
-_agent = st.one_of(
-    st.sampled_from(["car", "truck", "bus", "pedestrian/bicycle", "motorcycle"]),
-    st.text(st.characters(blacklist_characters=',"\r\n\x00', blacklist_categories=("Cs",)), min_size=1,
-            max_size=10).filter(lambda s: s not in ("nan", "NaN", "NA", "null")),
-)
-
-
-@st.composite
-def recordings(draw: st.DrawFn, min_tracks: int = 1) -> list[Row]:
-    """Valid rows, sorted by (track_id, frame_id): 1-4 tracks of 1-6 consecutive frames each."""
-    ids = draw(st.lists(st.integers(0, 2**53), min_size=min_tracks, max_size=4, unique=True))
-    rows = []
-    for tid in sorted(ids):
-        first = draw(st.integers(0, 10**6))
-        agent = draw(_agent)
-        for f in range(first, first + draw(st.integers(1, 6))):
-            rows.append(Row(tid, f, agent, tuple(draw(_finite) for _ in FLOATS)))
-    return rows
 
 
 def _file(lines: list[str] | bytes, newline: str = "\n") -> bytes:
@@ -73,17 +57,20 @@ def _file(lines: list[str] | bytes, newline: str = "\n") -> bytes:
     return (newline.join(lines) + newline).encode("utf-8")
 
 
-def _expect(test: str, content: bytes, line: int | None, column: str | None, *words: str) -> None:
-    """Loading ``content`` raises one line ``FILE: line L, column C: ...`` within a second."""
+def _expect(test: str, content: bytes, line: int | None, column: str | tuple[str, ...] | None, *words: str,
+            name: str = NAME, extent: Extent | None = None) -> None:
+    """Loading ``content`` raises one line ``FILE: line L, column C: ...`` within a second (C one of ``column``
+    when that is a tuple)."""
     with tempfile.TemporaryDirectory() as d, tally("tracks", test):
-        path = Path(d) / NAME
+        path = Path(d) / name
         path.write_bytes(content)
         with deadline(1.0), pytest.raises(HctrlError) as info:
-            load_tracks(path)
+            load_tracks(path, extent)
         msg = assert_one_line(info.value, path, *words, kind=TrackFileError)
         if line is not None:
-            where = f"{path}: line {line}" + (f", column {column}:" if column else "")
-            assert msg.startswith(where), (where, msg)
+            columns = column if isinstance(column, tuple) else (column,)
+            where = [f"{path}: line {line}" + (f", column {c}:" if c else "") for c in columns]
+            assert any(msg.startswith(w) for w in where), (where, msg)
 
 
 # --- one bad cell --------------------------------------------------------------------------------------------
@@ -133,6 +120,127 @@ def test_timestamp_that_disagrees_with_the_frame(rows: list[Row], data: st.DataO
     lines = [HEADER, *[x.text() for x in rows]]
     lines[r + 1] = ",".join(cells)
     _expect("timestamp", _file(lines), r + 2, "timestamp_ms", "disagrees")
+
+
+# --- values beyond their physical range ----------------------------------------------------------------------
+
+
+@SETTINGS
+@given(rows=recordings(), data=st.data())
+def test_value_out_of_physical_range_names_line_column_and_range(rows: list[Row], data: st.DataObject) -> None:
+    """A negative length, a heading of 1e308 rad, a car at 1e300 km/h: one line naming the row, column and range."""
+    r = data.draw(st.integers(0, len(rows) - 1), label="row")
+    rows[r].values, columns, bounds = data.draw(out_of_range(rows[r]))
+    _expect("out of range", _file([HEADER, *[x.text() for x in rows]]), r + 2, columns, bounds)
+
+
+_extents = st.tuples(st.floats(-1e5, 1e5), st.floats(-1e5, 1e5), st.floats(1.0, 2000.0), st.floats(1.0, 2000.0)).map(
+    lambda e: (e[0], e[1], e[0] + e[2], e[1] + e[3]))
+
+
+@SETTINGS
+@given(extent=_extents, data=st.data())
+def test_positions_stay_within_a_margin_of_the_map(extent: Extent, data: st.DataObject) -> None:
+    """Where the map is known, a position up to POSITION_MARGIN_M outside its extent loads, one beyond is refused
+    with the extent and the margin named."""
+    rows = data.draw(recordings(extent=extent), label="rows")
+    r = data.draw(st.integers(0, len(rows) - 1), label="row")
+    k = data.draw(st.integers(0, 1), label="x or y")
+    lo, hi = extent[k] - POSITION_MARGIN_M, extent[k + 2] + POSITION_MARGIN_M
+    values = list(rows[r].values)
+    inside = data.draw(st.booleans(), label="inside the margin")
+    values[k] = data.draw(st.floats(lo, hi) if inside else st.one_of(
+        st.floats(-MAX_ABS_POSITION_M, lo, exclude_max=True), st.floats(hi, MAX_ABS_POSITION_M, exclude_min=True)),
+        label="position")
+    rows[r].values = tuple(values)
+    content = _file([HEADER, *[x.text() for x in rows]])
+    if not inside:
+        _expect("beyond the map", content, r + 2, TRACK_FLOATS[k], f"grown by {POSITION_MARGIN_M:g} m",
+                extent=extent)
+        return
+    with tempfile.TemporaryDirectory() as d, tally("tracks", "within the map's margin"):
+        path = Path(d) / NAME
+        path.write_bytes(content)
+        t = load_tracks(path, extent)
+        assert getattr(t, TRACK_FLOATS[k]).tolist() == [x.values[k] for x in rows]
+
+
+@SETTINGS
+@given(rows=recordings(), data=st.data())
+def test_headings_outside_pi_are_normalised(rows: list[Row], data: st.DataObject) -> None:
+    """A heading within four turns of 0 but outside (-pi, pi] loads as the same direction inside it."""
+    turns = [data.draw(st.integers(-3, 3), label="turns") for _ in rows]
+    for x, k in zip(rows, turns):
+        values = list(x.values)
+        values[4] = values[4] + 2.0 * math.pi * k
+        x.values = tuple(values)
+    with tempfile.TemporaryDirectory() as d, tally("tracks", "headings normalised"):
+        path = Path(d) / NAME
+        path.write_bytes(_file([HEADER, *[x.text() for x in rows]]))
+        psi = load_tracks(path).psi_rad
+        drawn = np.array([x.values[4] for x in rows])
+        assert np.all((psi > -math.pi) & (psi <= math.pi)), psi
+        assert np.allclose(np.cos(psi), np.cos(drawn), atol=1e-9) and np.allclose(np.sin(psi), np.sin(drawn), atol=1e-9)
+        inside = (drawn > -math.pi) & (drawn <= math.pi)
+        assert psi[inside].tolist() == drawn[inside].tolist()
+
+
+def _any_cell(column: str) -> st.SearchStrategy[str]:
+    """Any text a cell of ``column`` may hold: physical or not, finite or not, a number or not."""
+    numbers = st.floats() if column not in ("track_id", "frame_id", "timestamp_ms") else st.integers(-(10**20), 10**20)
+    return st.one_of(numbers.map(repr), st.sampled_from(["", "nan", "inf", "-1e400", "x", "1e308", "-4.8", "0"]))
+
+
+@SETTINGS
+@given(rows=recordings(), data=st.data())
+def test_every_drawn_file_loads_physical_values_or_is_refused_in_one_line(rows: list[Row], data: st.DataObject) -> None:
+    """Cells replaced by anything at all: the file is refused with one line naming it, or what loads (what the
+    simulation gets) is finite and inside every physical range."""
+    lines = [x.cells() for x in rows]
+    for _ in range(data.draw(st.integers(1, 3), label="cells changed")):
+        r = data.draw(st.integers(0, len(rows) - 1), label="row")
+        c = data.draw(st.sampled_from(NUMERIC), label="column")
+        lines[r][VEHICLE_COLUMNS.index(c)] = data.draw(_any_cell(c), label="value")
+    with tempfile.TemporaryDirectory() as d, tally("tracks", "anything: loads physical or refused"):
+        path = Path(d) / NAME
+        path.write_bytes(_file([HEADER, *[",".join(cells) for cells in lines]]))
+        try:
+            with deadline(1.0):
+                t = load_tracks(path)
+        except HctrlError as exc:
+            assert_one_line(exc, path, kind=TrackFileError)
+            return
+        assert np.all(np.abs(np.r_[t.x, t.y]) <= MAX_ABS_POSITION_M)
+        assert np.all(np.hypot(t.vx, t.vy) <= MAX_SPEED_M_S)
+        assert np.all((t.psi_rad > -math.pi) & (t.psi_rad <= math.pi))
+        for i, agent in enumerate(t.agent_type.tolist()):
+            for name in ("length", "width"):
+                lo, hi = size_bounds(agent)[name]
+                assert lo <= getattr(t, name)[i] <= hi, (agent, name)
+        assert np.all(t.timestamp_ms == t.frame_id * 100) and np.all(t.frame_id >= 0)
+
+
+@SETTINGS
+@given(rows=recordings(), data=st.data())
+def test_pedestrian_files_load_and_refuse_unphysical_rows(rows: list[Row], data: st.DataObject) -> None:
+    """Pedestrian files (no heading or size) load with their positions and speeds; one out of range is refused."""
+    for x in rows:
+        x.agent_type = PEDESTRIAN_TYPE
+    header = ",".join(PEDESTRIAN_COLUMNS)
+    name = "pedestrian_tracks_000.csv"
+    if data.draw(st.booleans(), label="out of range"):
+        r = data.draw(st.integers(0, len(rows) - 1), label="row")
+        rows[r].values, columns, bounds = data.draw(out_of_range(rows[r], sized=False))
+        _expect("pedestrian out of range", _file([header, *[x.text(True) for x in rows]]), r + 2, columns, bounds,
+                name=name)
+        return
+    with tempfile.TemporaryDirectory() as d, tally("tracks", "pedestrian file loads"):
+        path = Path(d) / name
+        path.write_bytes(_file([header, *[x.text(True) for x in rows]]))
+        t = load_tracks(path)
+        assert t.kind == "pedestrian" and t.x.tolist() == [x.values[0] for x in rows]
+        assert t.vy.tolist() == [x.values[3] for x in rows]
+        assert t.length.tolist() == t.width.tolist() == [PEDESTRIAN_LENGTH_M] * len(rows)
 
 
 # --- broken structure ------------------------------------------------------------------------------------------
@@ -298,27 +406,41 @@ def _tracks(rows: list[Row], path: Path):
 @SETTINGS
 @given(rows=recordings(), decimals=st.sampled_from([None, 0, 3, 6]))
 def test_written_tracks_read_back(rows: list[Row], decimals: int | None) -> None:
+    """Written exactly, the file reads back bit for bit; rounded, within half a unit of the last decimal (headings
+    as directions), or, where rounding would carry a value out of its range, the write is refused."""
     with tempfile.TemporaryDirectory() as d, tally("tracks", "write, read back"):
         path = Path(d) / "out" / NAME
         t = _tracks(rows, path)
         with deadline(1.0):
-            write_tracks(path, t, decimals=decimals)
+            try:
+                write_tracks(path, t, decimals=decimals)
+            except TrackFileError as exc:
+                assert decimals is not None
+                assert_one_line(exc, path, f"once rounded to {decimals} decimals")
+                assert not path.parent.exists() or not list(path.parent.iterdir())
+                return
             back = load_tracks(path)
         assert back.track_id.tolist() == t.track_id.tolist() and back.frame_id.tolist() == t.frame_id.tolist()
         for name in FLOATS:
             a, b = getattr(t, name), getattr(back, name)
+            if name == "psi_rad":
+                b = a + np.angle(np.exp(1j * (b - a)))  # the read-back direction nearest the written one
             if decimals is None:
                 assert b.tolist() == a.tolist(), name
             else:
-                assert np.all(np.abs(b - a) <= np.maximum(0.5 * 10.0**-decimals, np.abs(a) * 1e-15)), name
+                assert np.all(np.abs(b - a) <= np.maximum(0.5 * 10.0**-decimals, np.abs(a) * 1e-15) + 1e-12), name
 
 
 @SETTINGS
 @given(rows=recordings(), data=st.data())
 def test_write_refuses_what_would_not_read_back(rows: list[Row], data: st.DataObject) -> None:
-    how = data.draw(st.sampled_from(["non-finite", "agent", "repeat", "empty"]), label="how")
+    how = data.draw(st.sampled_from(["non-finite", "out of range", "agent", "repeat", "empty"]), label="how")
     r = data.draw(st.integers(0, len(rows) - 1), label="row")
-    if how == "non-finite":
+    words: tuple[str, ...] = ()
+    if how == "out of range":
+        rows[r].values, _, bounds = data.draw(out_of_range(rows[r]))
+        words = (bounds,)
+    elif how == "non-finite":
         j = data.draw(st.integers(0, len(FLOATS) - 1), label="column")
         values = list(rows[r].values)
         values[j] = data.draw(st.sampled_from([math.nan, math.inf, -math.inf]), label="value")
@@ -344,7 +466,7 @@ def test_write_refuses_what_would_not_read_back(rows: list[Row], data: st.DataOb
         t = _tracks(rows, path) if how != "empty" else _tracks(rows, path).select_frames(-2, -1)
         with deadline(1.0), pytest.raises(HctrlError) as info:
             write_tracks(path, t)
-        assert_one_line(info.value, path, kind=TrackFileError)
+        assert_one_line(info.value, path, *words, kind=TrackFileError)
         assert tree_snapshot(folder) == before
 
 
@@ -360,9 +482,12 @@ def test_write_into_a_file_or_onto_a_folder_is_one_line(tmp_path: Path) -> None:
     assert tree_snapshot(tmp_path) == before
 
 
-def test_rounding_keeps_huge_values_finite(tmp_path: Path) -> None:
-    """decimals=3 used to round 1e308 through 1e311 = inf, writing a file that did not read back."""
-    t = tracks_from_rows("x.csv", [1], [1], ["car"], [1e308], [1e20], [-1e-4], [0.0], [0.0], [4.5], [1.8])
-    write_tracks(tmp_path / NAME, t, decimals=3)
-    back = load_tracks(tmp_path / NAME)
-    assert (back.x[0], back.y[0], back.vx[0]) == (1e308, 1e20, 0.0)
+def test_rounding_that_would_leave_a_range_is_refused(tmp_path: Path) -> None:
+    """A 0.4 m wide car is in range, but written with 0 decimals it would read back 0 m wide: refused."""
+    t = tracks_from_rows("x.csv", [1], [1], ["car"], [1.0], [2.0], [0.0], [0.0], [0.0], [4.5], [0.4])
+    with pytest.raises(TrackFileError) as info:
+        write_tracks(tmp_path / NAME, t, decimals=0)
+    assert_one_line(info.value, tmp_path / NAME, "width 0.0 m is outside 0.3 to 6 m", "once rounded to 0 decimals")
+    assert not list(tmp_path.iterdir())
+    write_tracks(tmp_path / NAME, t, decimals=1)
+    assert load_tracks(tmp_path / NAME).width.tolist() == [0.4]

@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import json
+import shutil
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from hctrl_sumo.cli import main
+from hctrl_sumo.dataset.scenario import bundled_names, dataset_scenarios, load_scenario
 from hctrl_sumo.dataset.tracks import PEDESTRIAN_COLUMNS, VEHICLE_COLUMNS, load_tracks
 from hctrl_sumo.dataset.writer import TrackRecorder, write_tracks
 from hctrl_sumo.errors import TrackFileError
+from hctrl_sumo.paths import MAPS_DIR, SCENARIOS_DIR
+from hctrl_sumo.sim.network import network_for
 
 HEADER = ",".join(VEHICLE_COLUMNS)
 ROWS = [
@@ -120,6 +126,93 @@ def test_errors_name_file_line_and_column(
     assert words in msg, msg
 
 
+@pytest.mark.parametrize(
+    ("column", "value", "words"),
+    [
+        ("length", "-4.8", "length -4.8 m is outside 0.3 to 25 m (the range for agent type 'car')"),
+        ("width", "0", "width 0.0 m is outside 0.3 to 6 m"),
+        ("vx", "-80", "above 70 m/s"),
+        ("psi_rad", "1e308", "psi_rad 1e+308 is outside -8 pi to 8 pi rad"),
+        ("y", "-150", "y -150.0 m is outside -80 to 280 m (the map's extent 20 to 180 m grown by 100 m)"),
+    ],
+)
+def test_physical_range_errors_name_file_line_column_and_range(tmp_path: Path, column: str, value: str,
+                                                                words: str) -> None:
+    rows = [r.split(",") for r in ROWS]
+    rows[3][VEHICLE_COLUMNS.index(column)] = value
+    p = _write(tmp_path, [",".join(r) for r in rows])
+    with pytest.raises(TrackFileError) as info:
+        load_tracks(p, extent=(20.0, 20.0, 180.0, 180.0) if column == "y" else None)
+    msg = str(info.value)
+    assert msg.startswith(f"{p}: line 5, column {column}: ") and words in msg and "\n" not in msg, msg
+
+
+def test_headings_are_normalised_and_negative_frames_refused(tmp_path: Path) -> None:
+    rows = [r.replace(",0.1,", ",3.142,") for r in ROWS]
+    t = load_tracks(_write(tmp_path, rows))
+    assert t.psi_rad[2] == pytest.approx(3.142 - 2 * np.pi) and -np.pi < t.psi_rad[2] <= np.pi
+    assert t.psi_rad[:2].tolist() == [0.0, 0.0]
+    with pytest.raises(TrackFileError, match=r"line 2, column frame_id: frame -1 is negative"):
+        load_tracks(_write(tmp_path, ["2,-1,-100,car,10.0,5.0,1.0,0.0,0.0,4.5,1.8", *ROWS[1:]]))
+
+
+def _strict(text: str) -> dict:
+    def refuse(token: str) -> None:
+        raise AssertionError(f"{token} in {text!r}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+@pytest.fixture()
+def dataset(tmp_path: Path) -> Path:
+    """An INTERACTION-layout folder: the bundled intersection map as scenario X, no recordings yet."""
+    root = tmp_path / "data"
+    (root / "maps").mkdir(parents=True)
+    shutil.copy(MAPS_DIR / "hctrl_intersection.osm", root / "maps" / "X.osm")
+    (root / "recorded_trackfiles" / "X").mkdir(parents=True)
+    return root
+
+
+_RECORDED = (SCENARIOS_DIR / "intersection" / "vehicle_tracks_000.csv").read_text().splitlines()[:40]
+
+
+@pytest.mark.parametrize(
+    ("column", "value", "words"),
+    [
+        ("length", "-4.8", "line 3, column length: length -4.8 m is outside 0.3 to 25 m"),
+        ("psi_rad", "1e308", "line 3, column psi_rad: psi_rad 1e+308 is outside -8 pi to 8 pi rad"),
+        ("x", "5000", "line 3, column x: x 5000.0 m is outside -80 to 280 m (the map's extent 20 to 180 m"),
+    ],
+)
+def test_replay_and_generate_refuse_unphysical_recordings(dataset: Path, tmp_path: Path, column: str, value: str,
+                                                          words: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """The values of issue 23 (exit 0 and NaN in --json before): one line, status 2, no output; a position off the
+    map is only known to be wrong once the map is, so this goes through the scenario's own readers."""
+    lines = [r.split(",") for r in _RECORDED]
+    lines[2][VEHICLE_COLUMNS.index(column)] = value
+    rec = dataset / "recorded_trackfiles" / "X" / "vehicle_tracks_000.csv"
+    rec.write_text("\n".join(",".join(r) for r in lines) + "\n")
+    assert main(["replay", "--scenario", "X", "--dataset-dir", str(dataset), "--track-file", "0", "--json"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and f"{rec}: {words}" in err, err
+    gen = tmp_path / "generated"
+    assert main(["scenarios", "generate", "--scenario", "X", "--dataset-dir", str(dataset), "--out", str(gen)]) == 2
+    assert f"{rec}: {words}" in capsys.readouterr().err and not gen.exists()
+
+
+def test_replay_json_is_strict_for_a_recording_with_wrapped_headings(dataset: Path,
+                                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """The bundled recordings hold headings of 3.142 rad (pi, rounded up): they load, normalised, and replay."""
+    rec = dataset / "recorded_trackfiles" / "X" / "vehicle_tracks_000.csv"
+    rec.write_text("\n".join(_RECORDED) + "\n")
+    assert ",-3.142," in rec.read_text()
+    assert main(["replay", "--scenario", "X", "--dataset-dir", str(dataset), "--track-file", "0", "--json"]) == 0
+    report = _strict(capsys.readouterr().out)
+    t = load_tracks(rec)
+    assert report["frames"] == t.last_frame - t.first_frame + 1 and report["missing_vehicle_frames"] == 0
+    assert report["position_error_m"]["max"] < 0.5
+
+
 def test_missing_file(tmp_path: Path) -> None:
     with pytest.raises(TrackFileError, match="track file not found"):
         load_tracks(tmp_path / "vehicle_tracks_404.csv")
@@ -135,3 +228,23 @@ def test_real_recording_loads_fast(interaction_dir: Path) -> None:
     assert (t.first_frame, t.last_frame) == (1, 3008)
     counts = np.array([len(t.frame(f)) for f in range(t.first_frame, t.last_frame + 1)])
     assert counts.sum() == len(t)
+
+
+def _load_every_recording(scenario: str, dataset_dir: Path | None = None) -> int:
+    sc = load_scenario(scenario, dataset_dir)
+    if not sc.available():
+        return 0
+    extent = network_for(sc.map_path).extent()
+    for number in sc.available():
+        t = load_tracks(sc.track_file(number), extent)
+        assert np.all((t.psi_rad > -np.pi) & (t.psi_rad <= np.pi))
+    return len(sc.available())
+
+
+def test_bundled_recordings_are_inside_every_physical_range() -> None:
+    assert sum(_load_every_recording(name) for name in bundled_names()) == 8
+
+
+def test_real_recordings_are_inside_every_physical_range(interaction_dir: Path) -> None:
+    """The bounds refuse no real data: every recording of the dataset folder, against its own map's extent."""
+    assert sum(_load_every_recording(name, interaction_dir) for name in dataset_scenarios(interaction_dir)) >= 1

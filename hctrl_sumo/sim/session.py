@@ -14,7 +14,9 @@ converts to and from INTERACTION's centre and heading.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 import threading
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -118,7 +120,8 @@ class SumoSession:
             raise SimulationError(f"{self.net_file}: SUMO network not found")
         cmd = self.command()
         if not self.gui:
-            import libsumo
+            with contextlib.redirect_stdout(sys.stderr):  # its import may print a warning, and stdout carries JSON
+                import libsumo
 
             with _lock:
                 free = _libsumo_owner is None
