@@ -15,8 +15,8 @@ converts to and from INTERACTION's centre and heading.
 from __future__ import annotations
 
 import contextlib
+import io
 import os
-import sys
 import threading
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -120,7 +120,9 @@ class SumoSession:
             raise SimulationError(f"{self.net_file}: SUMO network not found")
         cmd = self.command()
         if not self.gui:
-            with contextlib.redirect_stdout(sys.stderr):  # its import may print a warning, and stdout carries JSON
+            # Its import prints a pyarrow version warning on stdout, where --json output goes; only SUMO's parquet
+            # output uses pyarrow, and the project writes none.
+            with contextlib.redirect_stdout(io.StringIO()):
                 import libsumo
 
             with _lock:
