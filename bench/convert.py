@@ -12,7 +12,6 @@ Times are medians over ``--repeat`` runs. The last line printed is one JSON obje
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -20,6 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from hctrl_sumo.fileio import json_text
 from hctrl_sumo.maps.convert import convert_map
 from hctrl_sumo.maps.sumo_plain import run_netconvert
 from hctrl_sumo.paths import MAPS_DIR
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows:
             sys.stdout.write(f"{r['map']}: convert {r['convert_s']} s, netconvert {r['netconvert_s']} s "
                              f"(x{r['ratio_convert_vs_netconvert']})\n")
-    sys.stdout.write(json.dumps({"maps": rows, "repeat": args.repeat, "convert_s": round(total_c, 3),
+    sys.stdout.write(json_text({"maps": rows, "repeat": args.repeat, "convert_s": round(total_c, 3),
                                  "netconvert_s": round(total_n, 3),
                                  "ratio_convert_vs_netconvert": round(total_c / total_n, 3)}) + "\n")
     return 0
