@@ -26,6 +26,8 @@ NU = 2
 # exp(q2 g) below exp(-BARRIER_CUTOFF) is negligible: skip the term (far obstacles cost nothing to evaluate)
 BARRIER_CUTOFF = 30.0
 
+KIND_ACCEL, KIND_STEER, KIND_SPEED, KIND_OBSTACLE, KIND_ROAD = 0, 1, 2, 3, 4
+
 STATUS_CONVERGED = 0
 STATUS_ITERATION_LIMIT = 1
 STATUS_STALLED = 2
@@ -124,16 +126,51 @@ def _add_barrier(q1: float, q2: float, g: float, gz: np.ndarray, derive: bool, l
             if gz[i] != 0.0:
                 lx[i] += q2 * b * gz[i]
                 for j in range(NX):
-                    lxx[i, j] += q2 * q2 * b * gz[i] * gz[j]
+                    if gz[j] != 0.0:  # a zero term would add nothing
+                        lxx[i, j] += q2 * q2 * b * gz[i] * gz[j]
     return b
 
 
+# columns of a packed obstacle table (see pack_obstacles)
+O_X, O_Y, O_COS, O_SIN, O_IA2, O_IB2, O_A, O_B, O_REACH2 = 0, 1, 2, 3, 4, 5, 6, 7, 8
+N_OBS_COLUMNS = 9
+
+
 @numba.njit(cache=True)
-def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs_xy: np.ndarray, obs_cs: np.ndarray,
-               obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray, derive: bool, lx: np.ndarray,
-               lxx: np.ndarray, gz: np.ndarray, hints: np.ndarray) -> tuple[float, float]:
+def pack_obstacles(obs_xy: np.ndarray, obs_cs: np.ndarray, obs_ab: np.ndarray, q2: float) -> np.ndarray:
+    """The obstacles step by step, (H+1, M, 9): centre, heading's cos and sin, ``1/a^2``, ``1/b^2``, ``a``,
+    ``b``, and the squared distance beyond which the barrier of steepness ``q2`` is below its cutoff.
+
+    One step's obstacles lie next to each other in memory, and the per-solve constants are computed once.
+    Beyond that reach ``q2 g <= -BARRIER_CUTOFF`` holds with a margin (g <= 1 - d^2 / max(a, b)^2), so the
+    barrier would be skipped anyway; testing the distance first only saves work."""
+    m, steps = obs_xy.shape[0], obs_xy.shape[1]
+    out = np.empty((steps, m, N_OBS_COLUMNS))
+    for j in range(m):
+        a, b = obs_ab[j, 0], obs_ab[j, 1]
+        reach2 = max(a, b) ** 2 * (1.0 + BARRIER_CUTOFF / q2) * (1.0 + 1e-6) if q2 > 0.0 else np.inf
+        for k in range(steps):
+            out[k, j, O_X] = obs_xy[j, k, 0]
+            out[k, j, O_Y] = obs_xy[j, k, 1]
+            out[k, j, O_COS] = obs_cs[j, k, 0]
+            out[k, j, O_SIN] = obs_cs[j, k, 1]
+            out[k, j, O_IA2] = 1.0 / (a * a)
+            out[k, j, O_IB2] = 1.0 / (b * b)
+            out[k, j, O_A] = a
+            out[k, j, O_B] = b
+            out[k, j, O_REACH2] = reach2
+    return out
+
+
+@numba.njit(cache=True)
+def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs: np.ndarray, left: np.ndarray,
+               right: np.ndarray, derive: bool, lx: np.ndarray, lxx: np.ndarray, gz: np.ndarray, hints: np.ndarray,
+               track: bool, worst: np.ndarray) -> tuple[float, float]:
     """(objective, barrier) cost of state ``z`` at step ``k``; with ``derive`` adds gradient/Hessian to lx, lxx.
-    ``hints`` (5,) are the polyline search hints (see :func:`start_hints`), updated for the next step."""
+    ``obs`` is the :func:`pack_obstacles` table. ``hints`` (5,) are the polyline search hints (see
+    :func:`start_hints`), updated for the next step. With ``track``, ``worst`` (the ``KIND_*`` order) is raised
+    to this state's speed, obstacle and road constraint values as :func:`max_constraints` computes them, except
+    for obstacles beyond the barrier's reach (their values are below ``-BARRIER_CUTOFF / q2``, far from 0)."""
     px = z[0]
     py = z[1]
     v = z[2]
@@ -169,6 +206,8 @@ def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs_xy:
     barrier = 0.0
     q2 = prm[P_Q2_SPEED]
     g = v - prm[P_SPEED_MAX]
+    if track:
+        worst[KIND_SPEED] = max(worst[KIND_SPEED], g, -v)
     if q2 * g > -BARRIER_CUTOFF:
         gz[:] = 0.0
         gz[2] = 1.0
@@ -187,15 +226,21 @@ def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs_xy:
         cy = py + side * off * s
         dcx = -side * off * s  # d(circle centre)/d(heading)
         dcy = side * off * c
-        for j in range(obs_ab.shape[0]):
-            ch = obs_cs[j, k, 0]
-            sh = obs_cs[j, k, 1]
-            rx = cx - obs_xy[j, k, 0]
-            ry = cy - obs_xy[j, k, 1]
+        ok = obs[k]
+        for j in range(ok.shape[0]):
+            o = ok[j]
+            rx = cx - o[O_X]
+            ry = cy - o[O_Y]
+            if rx * rx + ry * ry > o[O_REACH2]:
+                continue
+            ch = o[O_COS]
+            sh = o[O_SIN]
             lon = rx * ch + ry * sh
             lat = -rx * sh + ry * ch
-            ia2 = 1.0 / (obs_ab[j, 0] * obs_ab[j, 0])
-            ib2 = 1.0 / (obs_ab[j, 1] * obs_ab[j, 1])
+            if track:
+                worst[KIND_OBSTACLE] = max(worst[KIND_OBSTACLE], 1.0 - (lon / o[O_A]) ** 2 - (lat / o[O_B]) ** 2)
+            ia2 = o[O_IA2]
+            ib2 = o[O_IB2]
             g = 1.0 - lon * lon * ia2 - lat * lat * ib2
             if q2o * g > -BARRIER_CUTOFF:
                 grx = -2.0 * lon * ia2 * ch + 2.0 * lat * ib2 * sh
@@ -218,6 +263,8 @@ def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs_xy:
             sgn = 1.0 if road_side * cross >= 0.0 else -1.0
             dist = math.sqrt(bd2)
             g = need - sgn * dist
+            if track:
+                worst[KIND_ROAD] = max(worst[KIND_ROAD], g)
             if q2r * g > -BARRIER_CUTOFF:
                 if dist > 1e-9:
                     ux = (cx - bqx) / dist
@@ -291,7 +338,23 @@ def _dyn(z: np.ndarray, u: np.ndarray, prm: np.ndarray, out: np.ndarray) -> None
 def total_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndarray, obs_xy: np.ndarray,
                obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray) -> tuple[float, float]:
     """(objective, barrier) cost of a trajectory Z (H+1, 6), U (H, 2)."""
+    return trajectory_cost(Z, U, prm, path, pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS]), left, right,
+                           False, np.empty(5))
+
+
+@numba.njit(cache=True)
+def trajectory_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndarray, obs: np.ndarray,
+                    left: np.ndarray, right: np.ndarray, track: bool, worst: np.ndarray) -> tuple[float, float]:
+    """:func:`total_cost` on the :func:`pack_obstacles` table ``obs``; with ``track`` it also fills ``worst``
+    (5,) with what :func:`max_constraints` returns, in the same pass (where that is above
+    ``-BARRIER_CUTOFF / q2``; a kind with every value below it may be left at -1e300), enough to tell whether
+    any constraint is broken."""
     H = U.shape[0]
+    if track:
+        worst[:] = -1e300
+        for k in range(H):
+            worst[KIND_ACCEL] = max(worst[KIND_ACCEL], U[k, 0] - prm[P_ACCEL_MAX], -prm[P_BRAKE_MAX] - U[k, 0])
+            worst[KIND_STEER] = max(worst[KIND_STEER], abs(U[k, 1]) - prm[P_STEER_MAX])
     hints = np.zeros(5, dtype=np.int64)
     start_hints(Z[0], prm, path, left, right, hints)
     dummy6 = np.zeros(NX)
@@ -303,8 +366,8 @@ def total_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndarray, 
     jb = 0.0
     for k in range(H + 1):
         if k > 0:
-            t, b = state_cost(Z[k], k, prm, path, obs_xy, obs_cs, obs_ab, left, right, False, dummy6, dummy66,
-                              dummy6, hints)
+            t, b = state_cost(Z[k], k, prm, path, obs, left, right, False, dummy6, dummy66, dummy6, hints, track,
+                              worst)
             jt += t
             jb += b
         if k < H:
@@ -321,9 +384,6 @@ def rollout(z0: np.ndarray, U: np.ndarray, prm: np.ndarray, Z: np.ndarray) -> No
     for k in range(U.shape[0]):
         _clip_control(U[k], prm)
         _dyn(Z[k], U[k], prm, Z[k + 1])
-
-
-KIND_ACCEL, KIND_STEER, KIND_SPEED, KIND_OBSTACLE, KIND_ROAD = 0, 1, 2, 3, 4
 
 
 @numba.njit(cache=True)
@@ -456,6 +516,8 @@ def best_guess(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray
     Returns the controls (clipped to the limits) and whether they break no constraint."""
     H = warm.shape[0]
     Z = np.empty((H + 1, NX))
+    obs = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS])
+    worst = np.empty(5)
     best = warm.copy()
     best_cost = 1e300
     best_feasible = False
@@ -471,8 +533,8 @@ def best_guess(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray
         else:
             U = pursuit_guess(z0, prm, path, H, lookahead_time, lookahead_min, 0.0, 1e3)
         rollout(z0, U, prm, Z)
-        jt, jb = total_cost(Z, U, prm, path, obs_xy, obs_cs, obs_ab, left, right)
-        feasible = np.max(max_constraints(Z, U, prm, obs_xy, obs_cs, obs_ab, left, right, path)) <= 0.0
+        jt, jb = trajectory_cost(Z, U, prm, path, obs, left, right, True, worst)
+        feasible = np.max(worst) <= 0.0
         if (feasible and not best_feasible) or (feasible == best_feasible and jt + jb < best_cost):
             best_cost = jt + jb
             best = U
@@ -490,7 +552,9 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
     U = U_init.copy()
     Z = np.empty((H + 1, NX))
     rollout(z0, U, prm, Z)
-    jt, jb = total_cost(Z, U, prm, path, obs_xy, obs_cs, obs_ab, left, right)
+    obs = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS])
+    unused = np.empty(5)
+    jt, jb = trajectory_cost(Z, U, prm, path, obs, left, right, False, unused)
     J = jt + jb
     if not math.isfinite(J):
         return Z, U, jt, jb, 0, STATUS_NONFINITE
@@ -534,8 +598,7 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
             start_hints(z0, prm, path, left, right, hints)
             for k in range(H + 1):
                 if k > 0:
-                    state_cost(Z[k], k, prm, path, obs_xy, obs_cs, obs_ab, left, right, True, lx[k], lxx[k], gz,
-                               hints)
+                    state_cost(Z[k], k, prm, path, obs, left, right, True, lx[k], lxx[k], gz, hints, False, unused)
                 if k < H:
                     control_cost(Z[k], U[k], prm, True, lx[k], lxx[k], lu[k], luu[k], lux[k])
                     advance_jac(Z[k, 0], Z[k, 1], Z[k, 2], Z[k, 3], U[k, 0], U[k, 1], prm[P_WHEELBASE],
@@ -554,12 +617,14 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
         dV2 = 0.0
         ok = True
         for k in range(H - 1, -1, -1):
+            # A = [[fx, 0], [0, 0]] (the next state's previous control is the control): the products below leave
+            # out its zero blocks, which would only add zeros; B = [[fu], [I]] is used whole.
             Ak = A[k]
             Bk = B[k]
             for i in range(NX):
-                for j in range(NX):
+                for j in range(4):
                     acc = 0.0
-                    for m in range(NX):
+                    for m in range(4):
                         acc += Vxx[i, m] * Ak[m, j]
                     VA[i, j] = acc
                 for j in range(NU):
@@ -569,13 +634,15 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
                     VB[i, j] = acc
             for i in range(NX):
                 acc = lx[k, i]
-                for m in range(NX):
-                    acc += Ak[m, i] * Vx[m]
+                if i < 4:
+                    for m in range(4):
+                        acc += Ak[m, i] * Vx[m]
                 Qx[i] = acc
                 for j in range(NX):
                     acc = lxx[k, i, j]
-                    for m in range(NX):
-                        acc += Ak[m, i] * VA[m, j]
+                    if i < 4 and j < 4:
+                        for m in range(4):
+                            acc += Ak[m, i] * VA[m, j]
                     Qxx[i, j] = acc
             for i in range(NU):
                 acc = lu[k, i]
@@ -589,8 +656,9 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
                     Quu[i, j] = acc
                 for j in range(NX):
                     acc = lux[k, i, j]
-                    for m in range(NX):
-                        acc += Bk[m, i] * VA[m, j]
+                    if j < 4:
+                        for m in range(NX):
+                            acc += Bk[m, i] * VA[m, j]
                     Qux[i, j] = acc
             r00 = Quu[0, 0] + mu
             r11 = Quu[1, 1] + mu
@@ -648,7 +716,7 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
                     Un[k, i] = acc
                 _clip_control(Un[k], prm)
                 _dyn(Zn[k], Un[k], prm, Zn[k + 1])
-            nt, nb = total_cost(Zn, Un, prm, path, obs_xy, obs_cs, obs_ab, left, right)
+            nt, nb = trajectory_cost(Zn, Un, prm, path, obs, left, right, False, unused)
             Jn = nt + nb
             expected = -(alpha * dV1 + alpha * alpha * dV2)
             if math.isfinite(Jn) and Jn < J and (J - Jn) > 1e-4 * expected:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from hctrl_sumo.planning.scene import ObservationError, Scene
@@ -27,12 +28,21 @@ MIN_TURN_SPEED = 1.0
 """Below this speed [m/s] ``constant_turn`` predicts at constant heading."""
 
 
+@numba.njit(cache=True)
 def constant_velocity(obstacles: np.ndarray, horizon: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Centres (M, H+1, 2) [m] and headings (M, H+1) [rad] of obstacles (M, 6) at steps 0..H of ``dt`` [s]."""
-    t = np.arange(horizon + 1) * dt
-    vel = obstacles[:, 2:3] * np.stack([np.cos(obstacles[:, 3]), np.sin(obstacles[:, 3])], axis=-1)
-    xy = obstacles[:, None, 0:2] + t[None, :, None] * vel[:, None, :]
-    return xy, np.repeat(obstacles[:, 3:4], horizon + 1, axis=1)
+    m = obstacles.shape[0]
+    xy = np.empty((m, horizon + 1, 2))
+    heading = np.empty((m, horizon + 1))
+    for j in range(m):
+        vx = obstacles[j, 2] * math.cos(obstacles[j, 3])
+        vy = obstacles[j, 2] * math.sin(obstacles[j, 3])
+        for k in range(horizon + 1):
+            t = k * dt
+            xy[j, k, 0] = obstacles[j, 0] + t * vx
+            xy[j, k, 1] = obstacles[j, 1] + t * vy
+            heading[j, k] = obstacles[j, 3]
+    return xy, heading
 
 
 def constant_turn(obstacles: np.ndarray, yaw_rates: np.ndarray | None, horizon: int,

@@ -169,14 +169,22 @@ def bound_window(bound: np.ndarray | None, centre: np.ndarray, radius: float, n:
     return _bound_window(bound, float(centre[0]), float(centre[1]), float(radius), int(n))
 
 
+@numba.njit(cache=True)
+def _axes(obstacles: np.ndarray, r: float, margin: float, time_gap: float) -> np.ndarray:
+    out = np.empty((obstacles.shape[0], 2))
+    for j in range(obstacles.shape[0]):
+        out[j, 0] = obstacles[j, 4] / 2 + r + margin + time_gap * abs(obstacles[j, 2])
+        out[j, 1] = obstacles[j, 5] / 2 + r + margin
+    return out
+
+
 def ellipse_axes(obstacles: np.ndarray, vehicle: VehicleParams, safety: SafetyParams) -> np.ndarray:
     """Keep-out semi-axes (M, 2) [m] for obstacles (M, 6): longitudinal grows with the obstacle's speed."""
-    r = vehicle.circle_radius
-    a = obstacles[:, 4] / 2 + r + safety.margin + safety.time_gap * np.abs(obstacles[:, 2])
-    b = obstacles[:, 5] / 2 + r + safety.margin
-    return np.column_stack([a, b])
+    return _axes(np.ascontiguousarray(obstacles, dtype=np.float64), vehicle.circle_radius, safety.margin,
+                 safety.time_gap)
 
 
+@numba.njit(cache=True)
 def obstacle_discs(obstacles: np.ndarray, xy: np.ndarray, heading: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each obstacle's box as a row of discs along its axis, every disc covering its slice of the box.
@@ -186,19 +194,52 @@ def obstacle_discs(obstacles: np.ndarray, xy: np.ndarray, heading: np.ndarray
         (D, K): an obstacle of length L and width W gives ``ceil(L / W) + 1`` discs of radius
         ``hypot(L / (2 n), W / 2)``, the half-diagonal of each slice, so the discs' union contains the box.
     """
-    length, width = obstacles[:, 4], obstacles[:, 5]
-    n = (np.ceil(length / width) + 1).astype(np.int64)
-    owner = np.repeat(np.arange(len(obstacles)), n)
-    first = np.concatenate([[0], np.cumsum(n)[:-1]])
-    k = np.arange(len(owner)) - first[owner]
-    piece = length[owner] / n[owner]
-    offset = -0.5 * length[owner] + (k + 0.5) * piece            # along the obstacle's axis [m]
-    radius = np.hypot(0.5 * piece, 0.5 * width[owner])
-    h = heading[owner]
-    centres = xy[owner] + offset[:, None, None] * np.stack([np.cos(h), np.sin(h)], axis=-1)
-    discs = obstacles[owner].copy()
-    discs[:, 4] = discs[:, 5] = 2.0 * radius
-    return discs, centres, h
+    m, steps = xy.shape[0], xy.shape[1]
+    counts = np.empty(m, dtype=np.int64)
+    for j in range(m):
+        counts[j] = np.int64(math.ceil(obstacles[j, 4] / obstacles[j, 5]) + 1)
+    total = counts.sum()
+    discs = np.empty((total, 6))
+    centres = np.empty((total, steps, 2))
+    headings = np.empty((total, steps))
+    d = 0
+    for j in range(m):
+        length, width, n = obstacles[j, 4], obstacles[j, 5], counts[j]
+        piece = length / n
+        radius = math.hypot(0.5 * piece, 0.5 * width)
+        for k in range(n):
+            offset = -0.5 * length + (k + 0.5) * piece  # along the obstacle's axis [m]
+            discs[d, :] = obstacles[j, :]
+            discs[d, 4] = discs[d, 5] = 2.0 * radius
+            for t in range(steps):
+                h = heading[j, t]
+                centres[d, t, 0] = xy[j, t, 0] + offset * math.cos(h)
+                centres[d, t, 1] = xy[j, t, 1] + offset * math.sin(h)
+                headings[d, t] = h
+            d += 1
+    return discs, centres, headings
+
+
+@numba.njit(cache=True)
+def _cos_sin(heading: np.ndarray) -> np.ndarray:
+    out = np.empty((heading.shape[0], heading.shape[1], 2))
+    for j in range(heading.shape[0]):
+        for t in range(heading.shape[1]):
+            out[j, t, 0] = math.cos(heading[j, t])
+            out[j, t, 1] = math.sin(heading[j, t])
+    return out
+
+
+@numba.njit(cache=True)
+def _boxes(obstacles: np.ndarray, xy: np.ndarray, heading: np.ndarray, step: int) -> np.ndarray:
+    out = np.empty((obstacles.shape[0], 5))
+    for j in range(obstacles.shape[0]):
+        out[j, 0] = xy[j, step, 0]
+        out[j, 1] = xy[j, step, 1]
+        out[j, 2] = heading[j, step]
+        out[j, 3] = obstacles[j, 4]
+        out[j, 4] = obstacles[j, 5]
+    return out
 
 
 def build_problem(scene: Scene, v_ref: float, u_prev: np.ndarray, vehicle: VehicleParams, weights: CostWeights,
@@ -214,9 +255,9 @@ def build_problem(scene: Scene, v_ref: float, u_prev: np.ndarray, vehicle: Vehic
     window = _points_at(scene.path.xy, scene.path.s,
                         np.linspace(s0 - solver.path_behind, s0 + solver.path_ahead, n_path))
     xy, heading = predict(scene, horizon, dt, solver.predictor)
+    xy, heading = np.ascontiguousarray(xy), np.ascontiguousarray(heading)
     obstacles = scene.obstacles
-    step1 = min(1, horizon)
-    boxes = np.column_stack([xy[:, step1], heading[:, step1], obstacles[:, 4:6]]) if len(obstacles) else np.zeros((0, 5))
+    boxes = _boxes(obstacles, xy, heading, min(1, horizon))
     if safety.obstacle_shape == "discs" and len(obstacles):
         obstacles, xy, heading = obstacle_discs(obstacles, xy, heading)
     reach = solver.path_ahead + vehicle.length
@@ -225,12 +266,12 @@ def build_problem(scene: Scene, v_ref: float, u_prev: np.ndarray, vehicle: Vehic
         u_prev=np.asarray(u_prev, dtype=np.float64).copy(),
         prm=make_params(vehicle, weights, barrier, safety, dt, v_ref) if prm is None else prm,
         path=window,
-        obs_xy=np.ascontiguousarray(xy),
-        obs_cs=np.ascontiguousarray(np.stack([np.cos(heading), np.sin(heading)], axis=-1)),
-        obs_ab=np.ascontiguousarray(ellipse_axes(obstacles, vehicle, safety)),
-        left=np.ascontiguousarray(bound_window(scene.left_bound, ego[:2], reach, solver.bound_points)),
-        right=np.ascontiguousarray(bound_window(scene.right_bound, ego[:2], reach, solver.bound_points)),
-        obs_boxes=np.ascontiguousarray(boxes),
+        obs_xy=xy,
+        obs_cs=_cos_sin(heading),
+        obs_ab=_axes(obstacles, vehicle.circle_radius, safety.margin, safety.time_gap),
+        left=bound_window(scene.left_bound, ego, reach, solver.bound_points),
+        right=bound_window(scene.right_bound, ego, reach, solver.bound_points),
+        obs_boxes=boxes,
         ego_size=np.array([vehicle.length, vehicle.width]),
     )
 
