@@ -7,16 +7,27 @@ point of a track has as candidates the lanes near it in its direction; a Viterbi
 is close to the points and whose along-route distances agree with the distances the track travelled; the
 chosen edges joined by shortest paths are the route, with the front bumper's position on its first edge
 (departure) and on its last (arrival).
+
+:func:`matched_routes` matches every track of a recording once: the result is kept on disk beside the network
+(``<network folder>/routes/``), keyed by digests of the recording's rows, the network file and this module, so
+that later episodes and other processes read it instead of matching again.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hctrl_sumo.dataset.tracks import Tracks
+from hctrl_sumo.errors import OutputError
+from hctrl_sumo.fileio import atomic_write_text
 from hctrl_sumo.sim.coords import centre_to_front
 
 
@@ -249,3 +260,70 @@ def match_route(
     if len(route) == 1:
         arrival_pos = max(arrival_pos, depart_pos)
     return MatchedRoute(tuple(e.getID() for e in route), seq_rows[0], seq[0][1], depart_pos, arrival_pos, seq_rows[-1])
+
+
+def match_recording(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | None]:
+    """The matched route of every track of a recording (``None`` for a track that never lies on a lane)."""
+    out: dict[int, MatchedRoute | None] = {}
+    for tid in tracks.track_ids.tolist():
+        s = tracks.track_rows(tid)
+        out[tid] = match_route(index, tracks.x[s], tracks.y[s], tracks.psi_rad[s], float(tracks.length[s.start]))
+    return out
+
+
+def recording_digest(tracks: Tracks) -> str:
+    """A digest of the rows that matching reads (ids, frames, poses, lengths): equal rows, equal digest, whatever
+    file (or none) they came from."""
+    h = hashlib.sha256()
+    for column in (tracks.track_id, tracks.frame_id, tracks.x, tracks.y, tracks.psi_rad, tracks.length):
+        h.update(np.ascontiguousarray(column).tobytes())
+    return h.hexdigest()[:20]
+
+
+@lru_cache(maxsize=16)
+def _file_digest(path: str, mtime_ns: int, size: int) -> str:
+    h = hashlib.sha256(Path(path).read_bytes())
+    h.update(Path(__file__).read_bytes())  # a change of the matching itself gives new entries
+    return h.hexdigest()[:20]
+
+
+def routes_cache_file(index: LaneIndex, tracks: Tracks) -> Path | None:
+    """Where :func:`matched_routes` keeps a recording's routes on ``index``'s network (None: an index built from
+    a network in memory, without a file)."""
+    if index.net_file is None:
+        return None
+    net = Path(index.net_file)
+    st = net.stat()
+    key = f"{_file_digest(str(net.resolve()), st.st_mtime_ns, st.st_size)}-{recording_digest(tracks)}"
+    return net.parent / "routes" / f"{key}.json"
+
+
+def _encode(routes: dict[int, MatchedRoute | None]) -> str:
+    rows = {str(tid): None if r is None else [list(r.edges), r.depart_row, r.depart_lane, r.depart_pos,
+                                              r.arrival_pos, r.arrival_row] for tid, r in routes.items()}
+    return json.dumps(rows)  # floats are written with repr: they read back bit for bit
+
+
+def _decode(text: str) -> dict[int, MatchedRoute | None]:
+    return {int(tid): None if r is None else MatchedRoute(tuple(r[0]), int(r[1]), int(r[2]), float(r[3]),
+                                                          float(r[4]), int(r[5]))
+            for tid, r in json.loads(text).items()}
+
+
+def matched_routes(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | None]:
+    """:func:`match_recording`, read from the on-disk cache beside the network when an earlier run (any process)
+    matched the same rows on the same network, else matched now and written there atomically. A cache folder
+    that cannot be written to is not an error: the routes are then matched every time."""
+    path = routes_cache_file(index, tracks)
+    if path is not None and path.is_file():
+        try:
+            return _decode(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError, TypeError, IndexError):
+            pass  # unreadable or from an interrupted older writer: match again and replace it
+    routes = match_recording(index, tracks)
+    if path is not None:
+        try:
+            atomic_write_text(path, _encode(routes))
+        except (OSError, OutputError):
+            pass
+    return routes

@@ -24,7 +24,7 @@ import numpy as np
 
 from hctrl_sumo.dataset.tracks import FRAME_S, Tracks
 from hctrl_sumo.sim.coords import centre_to_front
-from hctrl_sumo.sim.matching import LaneIndex, MatchedRoute, match_route
+from hctrl_sumo.sim.matching import LaneIndex, MatchedRoute, matched_routes
 from hctrl_sumo.sim.network import NetworkFiles
 from hctrl_sumo.sim.replay import VEHICLE_PREFIX, RunReport, bare_steps_per_s, check_frames, vehicle_id
 from hctrl_sumo.sim.session import SumoSession
@@ -56,12 +56,9 @@ class Departure:
 
 
 def match_tracks(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | None]:
-    """The matched route of every track of a recording (``None`` for a track that never lies on a lane)."""
-    out: dict[int, MatchedRoute | None] = {}
-    for tid in tracks.track_ids.tolist():
-        s = tracks.track_rows(tid)
-        out[tid] = match_route(index, tracks.x[s], tracks.y[s], tracks.psi_rad[s], float(tracks.length[s.start]))
-    return out
+    """The matched route of every track of a recording (``None`` for a track that never lies on a lane), from
+    the on-disk cache beside the network when it was matched before (:func:`~hctrl_sumo.sim.matching.matched_routes`)."""
+    return matched_routes(index, tracks)
 
 
 def plan_departure(tracks: Tracks, index: LaneIndex, tid: int, route: MatchedRoute, start_frame: int) -> Departure | None:
