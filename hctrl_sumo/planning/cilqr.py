@@ -10,6 +10,8 @@ obstacle's, or a road edge), is reported as a controller failure.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from hctrl_sumo.planning import ilqr_kernels as kern
@@ -69,7 +71,7 @@ def check_warm_start(warm_start: np.ndarray | None, horizon: int) -> np.ndarray 
     u = np.asarray(warm_start, dtype=np.float64)
     if u.ndim != 2 or u.shape[1] != 2 or len(u) == 0:
         raise ObservationError(f"warm_start: expected shape (H, 2), got {u.shape}")
-    if not np.all(np.isfinite(u)):
+    if not np.isfinite(u).all():
         raise ObservationError("warm_start: non-finite value")
     if len(u) >= horizon:
         return np.ascontiguousarray(u[:horizon])
@@ -165,14 +167,14 @@ class CilqrController:
                 break
             worst = kern.max_constraints(Z, U, prm, problem.obs_xy, problem.obs_cs, problem.obs_ab, problem.left,
                                          problem.right, problem.path)
-            if not np.any(worst > 0) or round_ == ESCALATIONS:
+            if not (worst > 0).any() or round_ == ESCALATIONS:
                 break
             escalated = True
             prm[_BARRIER_SCALE[worst > 0]] *= BARRIER_ESCALATION
             self._scale[worst > 0] = np.minimum(self._scale[worst > 0] * BARRIER_ESCALATION, MAX_SCALE)
         if not escalated:
             self._scale = np.maximum(self._scale * BARRIER_DECAY, 1.0)
-        if status != kern.STATUS_NONFINITE and np.any(worst > 0):
+        if status != kern.STATUS_NONFINITE and (worst > 0).any():
             Zs = np.empty_like(Z)
             kern.rollout(z0, start, prm, Zs)
             if not np.any(kern.max_constraints(Zs, start, prm, problem.obs_xy, problem.obs_cs, problem.obs_ab,
@@ -195,7 +197,7 @@ class CilqrController:
             raise ObservationError(f"scene: expected a Scene, got {type(scene).__name__}")
         if u_prev is not None:
             u_prev = np.asarray(u_prev, dtype=np.float64)
-            if u_prev.shape != (2,) or not np.all(np.isfinite(u_prev)):
+            if u_prev.shape != (2,) or not np.isfinite(u_prev).all():
                 raise ObservationError(f"u_prev: expected 2 finite values, got {u_prev!r}")
         problem = self.problem(scene, u_prev)
         init = check_warm_start(warm_start, self.horizon)
@@ -203,7 +205,7 @@ class CilqrController:
             init = shift_controls(self._controls, self.horizon)
         init = self.initial_guess(problem, init)
         states, controls, cost, iterations, status = self.solve(problem, init)
-        finite = np.all(np.isfinite(states)) and np.all(np.isfinite(controls)) and np.isfinite(cost)
+        finite = np.isfinite(states).all() and np.isfinite(controls).all() and math.isfinite(cost)
         if status == kern.STATUS_NONFINITE or not finite:
             self._controls = None
             hold = np.repeat(problem.x0[None], self.horizon + 1, axis=0)

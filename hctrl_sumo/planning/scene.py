@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
+import numba
 import numpy as np
 
 
@@ -18,11 +19,13 @@ class ObservationError(ValueError):
 
 
 def _finite_array(value: object, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim != len(shape) or any(want is not None and got != want for got, want in zip(arr.shape, shape)):
+    # built at every 0.1 s step: the checks are kept to the few numpy calls they need
+    arr = value if type(value) is np.ndarray and value.dtype == np.float64 else np.asarray(value, dtype=np.float64)
+    got = arr.shape
+    if len(got) != len(shape) or not all(w is None or g == w for g, w in zip(got, shape)):
         want = "(" + ", ".join("N" if w is None else str(w) for w in shape) + ")"
         raise ObservationError(f"{name}: expected shape {want}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise ObservationError(f"{name}: non-finite value {arr[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
     return arr
@@ -131,12 +134,17 @@ class Scene:
     yaw_rates: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        if not _well_formed(self):
+            self._check()
+
+    def _check(self) -> None:
+        """Convert and check every field, raising :class:`ObservationError` on the first bad one."""
         object.__setattr__(self, "ego", _finite_array(self.ego, "ego", (4,)))
         obs = np.asarray(self.obstacles, dtype=np.float64)
         if obs.size == 0:
             obs = np.zeros((0, 6))
         obs = _finite_array(obs, "obstacles", (None, 6))
-        if np.any(obs[:, 4:6] <= 0):
+        if (obs[:, 4:6] <= 0).any():
             raise ObservationError("obstacles: length and width (columns 4, 5) must be positive")
         object.__setattr__(self, "obstacles", obs)
         if not isinstance(self.path, ReferencePath):
@@ -154,6 +162,45 @@ class Scene:
         if self.yaw_rates is not None:
             rates = _finite_array(self.yaw_rates, "yaw_rates", (len(obs),))
             object.__setattr__(self, "yaw_rates", rates)
+
+
+@numba.njit(cache=True)
+def _finite_positive(ego: np.ndarray, obstacles: np.ndarray, left: np.ndarray, right: np.ndarray,
+                     rates: np.ndarray) -> bool:
+    for arr in (ego.ravel(), obstacles.ravel(), left.ravel(), right.ravel(), rates.ravel()):
+        for v in arr:
+            if not math.isfinite(v):
+                return False
+    for j in range(obstacles.shape[0]):
+        if obstacles[j, 4] <= 0.0 or obstacles[j, 5] <= 0.0:
+            return False
+    return True
+
+
+_NONE = np.zeros((0, 2))
+_NO_RATES = np.zeros(0)
+
+
+def _is_float_array(value: object, ndim: int) -> bool:
+    return type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == ndim
+
+
+def _well_formed(scene: Scene) -> bool:
+    """Whether every field already is a float64 array of the right shape with finite values (positive sizes):
+    the common case, a scene built by the environment at every 0.1 s step, checked in one compiled pass.
+    Anything else goes through :meth:`Scene._check`, which converts and names what is wrong."""
+    ego, obs, left, right, rates = scene.ego, scene.obstacles, scene.left_bound, scene.right_bound, scene.yaw_rates
+    if scene.predicted is not None or not isinstance(scene.path, ReferencePath):
+        return False
+    if not (_is_float_array(ego, 1) and ego.shape[0] == 4 and _is_float_array(obs, 2) and obs.shape[1] == 6):
+        return False
+    for bound in (left, right):
+        if bound is not None and not (_is_float_array(bound, 2) and bound.shape[1] == 2 and bound.shape[0] >= 2):
+            return False
+    if rates is not None and not (_is_float_array(rates, 1) and rates.shape[0] == obs.shape[0]):
+        return False
+    return _finite_positive(ego, obs, _NONE if left is None else left, _NONE if right is None else right,
+                            _NO_RATES if rates is None else rates)
 
 
 @dataclass(frozen=True)
