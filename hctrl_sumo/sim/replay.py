@@ -125,6 +125,8 @@ class ReplayTraffic:
         for tid in [t for t in self._present if t not in now]:
             sim.remove_vehicle(self._present.pop(tid), missing_ok=True)
         alive = None
+        placed: list[int] = []
+        ids: list[str] = []
         for r, tid in zip(rows.tolist(), tids.tolist()):
             if tid in self.excluded or tid in self.released:
                 continue
@@ -137,7 +139,9 @@ class ReplayTraffic:
                     sim.add_vehicle(vid, _PLACEHOLDER_ROUTE, type_id=self.type_id, depart_speed=float(self._speed[r]),
                                     length=float(self.tracks.length[r]), width=float(self.tracks.width[r]))
                 self._present[tid] = vid
-            sim.move_to_xy(vid, self._xf[r], self._yf[r], self._angle[r], speed=self._speed[r])
+            placed.append(r)
+            ids.append(vid)
+        sim.move_many(ids, self._xf[placed], self._yf[placed], self._angle[placed], self._speed[placed])
 
     def position_errors(self, frame: int) -> tuple[np.ndarray, int]:
         """Distances (m) between SUMO's centre and the recorded centre of each vehicle of ``frame``, and how many

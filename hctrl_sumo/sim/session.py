@@ -25,6 +25,7 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
+from traci import constants as tc  # variable ids shared by libsumo and traci
 
 from hctrl_sumo.errors import SimulationError
 
@@ -91,6 +92,7 @@ class SumoSession:
         self.extra_args = tuple(extra_args)
         self._api: Any = None
         self._label = f"hctrl-{id(self)}"
+        self._subscribed: set[str] = set()
 
     # -- life cycle -------------------------------------------------------------------------------------
     def command(self) -> list[str]:
@@ -152,6 +154,7 @@ class SumoSession:
         if self._api is None:
             return
         api, self._api = self._api, None
+        self._subscribed.clear()
         api.close()
         with _lock:
             if _libsumo_owner is self:
@@ -248,6 +251,10 @@ class SumoSession:
         :param missing_ok: do nothing if SUMO has no such vehicle (e.g. it already arrived); default raise.
         """
         try:
+            if veh_id in self._subscribed:
+                # a subscription to a vehicle removed from outside would fail SUMO's next step
+                self.api.vehicle.unsubscribe(veh_id)
+                self._subscribed.discard(veh_id)
             self.api.vehicle.remove(veh_id)
         except self._errors() as exc:
             if not missing_ok:
@@ -279,6 +286,20 @@ class SumoSession:
             v.setPreviousSpeed(veh_id, float(speed))
             v.setSpeed(veh_id, float(speed))
 
+    def move_many(self, veh_ids: Sequence[str], x: np.ndarray, y: np.ndarray, angle_deg: np.ndarray,
+                  speed: np.ndarray, *, keep_route: int = 2, match_threshold: float = 5.0) -> None:
+        """:meth:`move_to_xy` with a speed for each of ``veh_ids`` in turn (arrays of the same length): the same
+        calls, made from one loop with the bound libsumo functions."""
+        v = self.api.vehicle
+        move, previous, set_speed = v.moveToXY, v.setPreviousSpeed, v.setSpeed
+        for vid, xi, yi, ai, si in zip(veh_ids, np.asarray(x, dtype=np.float64).tolist(),
+                                       np.asarray(y, dtype=np.float64).tolist(),
+                                       np.asarray(angle_deg, dtype=np.float64).tolist(),
+                                       np.asarray(speed, dtype=np.float64).tolist()):
+            move(vid, "", -1, xi, yi, ai, keep_route, match_threshold)
+            previous(vid, si)
+            set_speed(vid, si)
+
     def release_speed(self, veh_id: str) -> None:
         """Hand the speed back to SUMO's car-following model (undo a :meth:`move_to_xy` speed)."""
         self.api.vehicle.setSpeed(veh_id, -1.0)
@@ -289,13 +310,24 @@ class SumoSession:
         return tuple(self.api.vehicle.getIDList())
 
     def poses(self, veh_ids: Iterable[str]) -> np.ndarray:
-        """Array (n, 4) of front-bumper x, y (m), SUMO angle (deg), speed (m/s) of the given vehicles."""
+        """Array (n, 4) of front-bumper x, y (m), SUMO angle (deg), speed (m/s) of the given vehicles.
+
+        A vehicle asked for once is subscribed to these values, so from the next step on all of them come from
+        one call per step instead of three per vehicle (the values are the same)."""
         v = self.api.vehicle
         ids = list(veh_ids)
         out = np.empty((len(ids), 4))
+        results = v.getAllSubscriptionResults()
         for i, vid in enumerate(ids):
-            x, y = v.getPosition(vid)
-            out[i] = (x, y, v.getAngle(vid), v.getSpeed(vid))
+            got = results.get(vid)
+            if got is None:
+                x, y = v.getPosition(vid)
+                out[i] = (x, y, v.getAngle(vid), v.getSpeed(vid))
+                v.subscribe(vid, _POSE_VARS)
+                self._subscribed.add(vid)
+            else:
+                x, y = got[_VAR_POSITION]
+                out[i] = (x, y, got[_VAR_ANGLE], got[_VAR_SPEED])
         return out
 
     def lane_of(self, veh_id: str) -> tuple[str, float]:
@@ -352,6 +384,9 @@ class SumoSession:
 
         return (traci.exceptions.TraCIException,)
 
+
+_VAR_POSITION, _VAR_ANGLE, _VAR_SPEED = tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED
+_POSE_VARS = (_VAR_POSITION, _VAR_ANGLE, _VAR_SPEED)
 
 _DRIVER_SETTERS = {
     "sigma": "setImperfection",
