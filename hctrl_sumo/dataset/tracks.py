@@ -102,6 +102,7 @@ class Tracks:
     stops: np.ndarray = field(init=False)
     _frame_rows: np.ndarray = field(init=False, repr=False)
     _frame_starts: np.ndarray = field(init=False, repr=False)
+    _frame_span: tuple[int, int] | None = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         ids, starts = np.unique(self.track_id, return_index=True)
@@ -117,6 +118,7 @@ class Tracks:
         bounds = np.searchsorted(self.frame_id[rows], np.arange(lo, hi + 2))
         set_(self, "_frame_rows", rows)
         set_(self, "_frame_starts", bounds)
+        set_(self, "_frame_span", (lo, hi) if self.frame_id.size else None)  # read at every 0.1 s step
 
     def __len__(self) -> int:
         return int(self.track_id.shape[0])
@@ -124,12 +126,12 @@ class Tracks:
     @property
     def first_frame(self) -> int:
         """The smallest frame id in the file."""
-        return int(self.frame_id.min())
+        return self._frame_span[0] if self._frame_span is not None else int(self.frame_id.min())
 
     @property
     def last_frame(self) -> int:
         """The largest frame id in the file."""
-        return int(self.frame_id.max())
+        return self._frame_span[1] if self._frame_span is not None else int(self.frame_id.max())
 
     def rows_at(self, frame_id: int) -> np.ndarray:
         """Row indices of the agents present at ``frame_id`` (empty outside the recording)."""
