@@ -30,3 +30,21 @@ def test_time_to_collision_constant_velocity():
     assert ttc == pytest.approx(3.2)
     assert time_to_collision(EGO, np.array([5.0, 0.0]), lead, np.array([[5.0, 0.0]])) == math.inf
     assert time_to_collision(EGO, np.zeros(2), np.empty((0, 5)), np.empty((0, 2))) == math.inf
+
+
+def test_ego_contact_is_overlap_and_time_to_collision_in_one_call():
+    from hctrl_sumo.sim.collision import ego_contact
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        m = int(rng.integers(0, 10))
+        vehicles = np.column_stack([rng.uniform(-15, 15, (m, 2)), rng.uniform(0, 10, m), rng.uniform(-4, 4, m),
+                                    rng.uniform(3, 6, m), rng.uniform(1.5, 2.2, m)])
+        box = np.array([0.0, 0.0, rng.uniform(-4, 4), 4.5, 1.8])
+        speed = rng.uniform(0, 10)
+        boxes = np.ascontiguousarray(vehicles[:, [0, 1, 3, 4, 5]])
+        vel = np.column_stack([vehicles[:, 2] * np.cos(vehicles[:, 3]), vehicles[:, 2] * np.sin(vehicles[:, 3])])
+        hit, ttc = ego_contact(box, speed, vehicles)
+        assert hit == bool(overlaps(box, boxes).any())
+        assert ttc == time_to_collision(box, np.array([speed * math.cos(box[2]), speed * math.sin(box[2])]), boxes,
+                                        vel)

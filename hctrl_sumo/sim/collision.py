@@ -90,3 +90,30 @@ def time_to_collision(
                 best = t
                 break
     return best
+
+
+@numba.njit(cache=True)
+def ego_contact(box: np.ndarray, speed: float, vehicles: np.ndarray, horizon: float = 5.0,
+                dt: float = 0.1) -> tuple[bool, float]:
+    """Whether ``box`` (5,), moving at ``speed`` (m/s) along its heading, overlaps any of ``vehicles`` now, and its
+    :func:`time_to_collision` with them, in one compiled call.
+
+    :param vehicles: (M, 6) x, y, v, heading, length, width of each other vehicle's centre, each moving at its
+        speed along its heading.
+    """
+    m = vehicles.shape[0]
+    boxes = np.empty((m, 5))
+    velocities = np.empty((m, 2))
+    hit = False
+    for j in range(m):
+        boxes[j, 0] = vehicles[j, 0]
+        boxes[j, 1] = vehicles[j, 1]
+        boxes[j, 2] = vehicles[j, 3]
+        boxes[j, 3] = vehicles[j, 4]
+        boxes[j, 4] = vehicles[j, 5]
+        velocities[j, 0] = vehicles[j, 2] * math.cos(vehicles[j, 3])
+        velocities[j, 1] = vehicles[j, 2] * math.sin(vehicles[j, 3])
+        if not hit and _overlap(box, boxes[j]):
+            hit = True
+    velocity = np.array([speed * math.cos(box[2]), speed * math.sin(box[2])])
+    return hit, time_to_collision(box, velocity, boxes, velocities, horizon, dt)
