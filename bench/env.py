@@ -4,22 +4,45 @@ Every coordinator step of ours counts its ten 0.1 s sub-steps: ten CILQR replans
 traffic and the collision checks. highway-env's envs run with their own defaults (15 Hz simulation, 1 Hz policy).
 Prints one JSON object on its last line; medians over ``--repeats`` timed runs of ``--steps`` steps each.
 
+``substep_ms`` breaks one sub-step down (from one more run of ``--steps`` steps, timed per part; the rates above
+are measured without that timing): ``planning`` (the controller's replan), ``sumo`` (showing SUMO the ego and
+SUMO's step), ``replay`` (the recorded traffic into SUMO, followers handed to SUMO's drivers), ``observation``
+(reading the other vehicles each sub-step, and the coordinator's observation each step), ``checks`` (collision,
+time to collision, progress) and ``other`` (the rest of the env's step: reward, info, the highway-env road).
+
     python bench/env.py --json [--scenario roundabout] [--dataset-dir D] [--steps 200] [--repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import time
 import warnings
+from collections.abc import Iterator
 
 import gymnasium as gym
 import highway_env  # noqa: F401  (registers highway-env's ids)
 import numpy as np
 
 import hctrl_sumo.envs  # noqa: F401
+from hctrl_sumo.envs.coordinator import CoordinatorEnv
+from hctrl_sumo.envs.observation import CoordinatorObservation
 from hctrl_sumo.fileio import json_text
+from hctrl_sumo.planning.bank import ControllerBank
+from hctrl_sumo.sim.reactive import ReactiveTraffic
+from hctrl_sumo.sim.replay import ReplayTraffic
+from hctrl_sumo.sim.session import SumoSession
+
+PARTS = {
+    "planning": [(ControllerBank, "act")],
+    "sumo": [(CoordinatorEnv, "_mirror_ego"), (SumoSession, "step")],
+    "replay": [(ReplayTraffic, "apply"), (ReactiveTraffic, "apply"), (CoordinatorEnv, "_exclude_entering"),
+               (CoordinatorEnv, "_release_followers")],
+    "observation": [(CoordinatorEnv, "_read_others"), (CoordinatorObservation, "observe")],
+    "checks": [(CoordinatorEnv, "_check_step")],
+}
 
 
 def steps_per_s(env: gym.Env, steps: int, seed: int) -> float:
@@ -42,6 +65,54 @@ def median_rate(env: gym.Env, steps: int, repeats: int) -> float:
     return statistics.median(steps_per_s(env, steps, seed=k) for k in range(repeats))
 
 
+@contextlib.contextmanager
+def timed_parts(totals: dict[str, float]) -> Iterator[None]:
+    """Add the wall time spent in each part's methods to ``totals`` while the block runs."""
+    originals = []
+
+    def wrap(part: str, method):
+        def timed(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return method(*args, **kwargs)
+            finally:
+                totals[part] += time.perf_counter() - t0
+        return timed
+
+    for part, targets in PARTS.items():
+        for owner, name in targets:
+            method = owner.__dict__[name]
+            originals.append((owner, name, method))
+            setattr(owner, name, wrap(part, method))
+    try:
+        yield
+    finally:
+        for owner, name, method in originals:
+            setattr(owner, name, method)
+
+
+def substep_breakdown(env: gym.Env, steps: int) -> dict[str, float]:
+    """Milliseconds per 0.1 s sub-step in each part, over ``steps`` coordinator steps of random actions."""
+    totals = dict.fromkeys(PARTS, 0.0)
+    substeps = 0
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    episode = 0
+    with timed_parts(totals):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            _, _, terminated, truncated, info = env.step(int(rng.integers(env.action_space.n)))
+            substeps += len(info["substeps"]["t"])
+            if terminated or truncated:
+                episode += 1
+                env.reset(seed=episode)
+        wall = time.perf_counter() - t0
+    # resets (a new SUMO each episode) are part of the rate too: they fall into "other"
+    out = {part: 1e3 * t / max(substeps, 1) for part, t in totals.items()}
+    out["other"] = 1e3 * wall / max(substeps, 1) - sum(out.values())
+    return {k: round(v, 4) for k, v in out.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="roundabout")
@@ -55,6 +126,7 @@ def main() -> None:
     config = {"scenario": args.scenario, "dataset_dir": args.dataset_dir} if args.dataset_dir else {}
     ours = gym.make(env_id, config=config).unwrapped
     rate = median_rate(ours, args.steps, args.repeats)
+    breakdown = substep_breakdown(ours, args.steps)
     ours.close()
     anchors = {}
     for name in ("intersection-v0", "roundabout-v0"):
@@ -65,6 +137,7 @@ def main() -> None:
         "env": env_id if not args.dataset_dir else f"{env_id}:{args.scenario}",
         "coordinator_steps_per_s": round(rate, 2),
         "substeps_per_coordinator_step": 10,
+        "substep_ms": breakdown,
         "highway_env_intersection_steps_per_s": round(anchors["intersection-v0"], 2),
         "highway_env_roundabout_steps_per_s": round(anchors["roundabout-v0"], 2),
         "ratio_vs_intersection": round(rate / anchors["intersection-v0"], 3),

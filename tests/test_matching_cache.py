@@ -64,3 +64,26 @@ def test_other_rows_or_another_network_get_another_entry(recording, tmp_path):
     other = tmp_path / net.name
     other.write_bytes(net.read_bytes().replace(b"<net ", b"<net  ", 1))
     assert routes_cache_file(LaneIndex.from_file(other), tracks).name != routes_cache_file(index, tracks).name
+
+
+@pytest.mark.slow
+def test_an_episode_matches_its_recording_at_reset_not_in_a_step(tmp_path, monkeypatch):
+    import warnings
+
+    import gymnasium as gym
+
+    import hctrl_sumo.envs  # noqa: F401  (registers the ids)
+
+    monkeypatch.setenv("HCTRL_CACHE_DIR", str(tmp_path))  # a fresh network folder, with no routes yet
+    warnings.simplefilter("ignore")
+    env = gym.make("hctrl/Roundabout-v0").unwrapped
+    try:
+        env.reset(seed=0)
+        tracks = env.traffic.tracks
+        nets = list(tmp_path.glob("networks/*/*.net.xml"))
+        assert len(nets) == 1
+        path = routes_cache_file(LaneIndex.from_file(nets[0]), tracks)
+        assert path.parent.parent == nets[0].parent
+        assert len(json.loads(path.read_text())) == len(tracks.track_ids)  # every track of this episode's recording
+    finally:
+        env.close()

@@ -53,7 +53,7 @@ from hctrl_sumo.maps.lanelet_map import load_map
 from hctrl_sumo.maps.routes import TaskRoute, start_pose, task_routes
 from hctrl_sumo.planning.bank import ControllerBank, load_bank
 from hctrl_sumo.planning.scene import ReferencePath, Scene
-from hctrl_sumo.sim.collision import overlaps, time_to_collision
+from hctrl_sumo.sim.collision import ego_contact, overlaps
 from hctrl_sumo.sim.coords import centre_to_front, front_to_centre, psi_to_sumo_angle, sumo_angle_to_psi
 from hctrl_sumo.sim.network import NetworkFiles, network_for
 from hctrl_sumo.sim.matching import LaneIndex
@@ -396,6 +396,8 @@ class CoordinatorEnv(AbstractEnv):
         session.start()
         if c["agents"] == "replay":
             self.traffic = ReplayTraffic(session, tracks, exclude=excluded)
+            if c["reactive_followers"]:  # matched now (or read from disk), so that no step waits for it
+                self._matched_routes(self.recording, tracks)
         else:
             self.traffic = ReactiveTraffic(session, tracks, self._lane_index(), start_frame=self.start_frame,
                                            routes=self._matched_routes(self.recording, tracks), exclude=excluded)
@@ -656,12 +658,9 @@ class CoordinatorEnv(AbstractEnv):
         others = self.others_state
         ttc = math.inf
         if len(others):
-            boxes = np.ascontiguousarray(others[:, [0, 1, 3, 4, 5]])
-            if overlaps(box, boxes).any():
-                self.crashed = True
-            vel = np.column_stack([others[:, 2] * np.cos(others[:, 3]), others[:, 2] * np.sin(others[:, 3])])
-            ttc = float(time_to_collision(box, np.array([v * math.cos(h), v * math.sin(h)]), boxes, vel,
-                                          TTC_HORIZON_S, TTC_RESOLUTION_S))
+            hit, ttc = ego_contact(box, float(v), others, TTC_HORIZON_S, TTC_RESOLUTION_S)
+            self.crashed = self.crashed or hit
+            ttc = float(ttc)
         s, lateral = self.route.project(self.ego_state[:2], s_hint=self.s_progress)
         self.s_progress = max(self.s_progress, s)
         self.lateral = lateral
