@@ -12,6 +12,7 @@ import numpy as np
 
 from hctrl_sumo.errors import MapError
 from hctrl_sumo.fileio import atomic_write_text
+from hctrl_sumo.maps.curve_speed import curve_speed
 from hctrl_sumo.maps.sumo_topology import Topology
 
 #: netconvert options: keep the map's x/y (no offset, no projection), build exactly the given connections
@@ -62,8 +63,10 @@ def write_plain(topo: Topology, folder: Path, stem: str) -> tuple[Path, Path, Pa
         )
         for p in e.lanes:
             allow = "" if topo.lanelets[p.lanelet].vehicles else ' allow="pedestrian bicycle"'
+            speed = curve_speed(np.round(p.centerline, 3), topo.lanelets[p.lanelet].speed)  # the shape as written
             lines.append(
-                f'        <lane index="{p.lane}" width="{p.width:.3f}"{allow} shape={_shape(p.centerline)}/>'
+                f'        <lane index="{p.lane}" width="{p.width:.3f}" speed="{speed:.3f}"{allow} '
+                f'shape={_shape(p.centerline)}/>'
             )
         lines.append("    </edge>")
     lines.append("</edges>")
@@ -73,9 +76,10 @@ def write_plain(topo: Topology, folder: Path, stem: str) -> tuple[Path, Path, Pa
     for c in topo.connections:
         # A way from one lane straight into the next (a plain node) has no shape of its own: netconvert's is a point.
         shape = f" shape={_shape(c.shape)}" if len(c.shape) >= 2 else ""
+        speed = curve_speed(np.round(c.shape, 3), min(topo.lanelets[lid].speed for lid in c.lanelets))
         lines.append(
             f"    <connection from={quoteattr(c.from_edge)} to={quoteattr(c.to_edge)} fromLane=\"{c.from_lane}\" "
-            f'toLane="{c.to_lane}"{shape}/>'
+            f'toLane="{c.to_lane}" speed="{speed:.3f}"{shape}/>'
         )
     written = set()
     for a, b in topo.prohibitions:
