@@ -197,9 +197,14 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                            frames=args.frames, seed=args.seed).as_dict()
     if args.json:
         _print_json(report)
-    else:
-        for key, value in report.items():
-            sys.stdout.write(f"{key}: {value}\n")
+        return 0
+    routes = report.pop("routes", {})
+    for key, value in report.items():
+        sys.stdout.write(f"{key}: {value}\n")
+    for name, r in routes.items():
+        q = r["travel_time_ratio"]
+        sys.stdout.write(f"route {name}: {r['vehicles']} vehicles, {r['arrived_on_time']} on time, travel-time "
+                         f"ratio median {q['median']} (p10 {q['p10']}, p90 {q['p90']})\n")
     return 0
 
 

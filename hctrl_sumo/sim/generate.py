@@ -2,7 +2,8 @@
 
 :func:`generate_scenario` writes ``NAME.net.xml`` (the converted map), ``NAME.rou.xml`` (one ``<vehicle>`` per
 recorded track, departing at its recorded time, lane, position and speed on its matched route and arriving
-where its recording ends, with its recorded length and width) and ``NAME.sumocfg``, which ``sumo`` and
+where its recording ends, with its recorded length and width and its driver calibrated on its track,
+:mod:`hctrl_sumo.sim.drivers`) and ``NAME.sumocfg``, which ``sumo`` and
 ``sumo-gui`` open and run as they are, with the project's settings (0.1 s steps, collision checks, no
 teleporting). The simulation ends when every vehicle has had twice its recorded travel time.
 """
@@ -18,7 +19,7 @@ from hctrl_sumo.dataset.scenario import load_scenario
 from hctrl_sumo.dataset.tracks import FRAME_S, load_tracks
 from hctrl_sumo.fileio import atomic_copy, atomic_write_text, staging_dir
 from hctrl_sumo.sim.network import network_for
-from hctrl_sumo.sim.reactive import Departure, lane_index_for, plan_departures, routes_for
+from hctrl_sumo.sim.reactive import Departure, drivers_for, lane_index_for, plan_departures, routes_for
 from hctrl_sumo.sim.replay import vehicle_id
 
 
@@ -40,11 +41,16 @@ class GeneratedScenario:
 
 
 def routes_xml(departures: list[Departure], prefix: str = "rec") -> str:
-    """A SUMO routes file of ``departures``, sorted by departure time (SUMO requires it)."""
+    """A SUMO routes file of ``departures``, sorted by departure time (SUMO requires it): one vType per vehicle
+    with its size and, where it has one, its calibrated driver (desired speed, speed factor with no random
+    deviation, acceleration and deceleration)."""
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
     for d in sorted(departures, key=lambda d: (d.frame, d.track_id)):
         vid = vehicle_id(d.track_id, prefix)
-        lines.append(f'    <vType id="{vid}_type" length="{d.length:.2f}" width="{d.width:.2f}"/>')
+        drv = "" if d.driver is None else (
+            f' maxSpeed="{d.driver.max_speed:.2f}" speedFactor="{d.driver.speed_factor:.3f}" speedDev="0"'
+            f' accel="{d.driver.accel:.2f}" decel="{d.driver.decel:.2f}"')
+        lines.append(f'    <vType id="{vid}_type" length="{d.length:.2f}" width="{d.width:.2f}"{drv}/>')
         lines.append(
             f'    <vehicle id="{vid}" type="{vid}_type" depart="{d.frame * FRAME_S:.1f}" departLane="{d.lane}" '
             f'departPos="{d.pos:.3f}" departSpeed="{d.speed:.3f}" arrivalPos="{d.arrival_pos:.3f}">')
@@ -106,7 +112,8 @@ def generate_scenario(
     tracks = load_tracks(sc.track_file(track_file), net.extent())
     index = lane_index_for(net.net)
     routes = routes_for(index, tracks)
-    departures = [d for ds in plan_departures(tracks, index, routes, tracks.first_frame).values() for d in ds]
+    departures = [d for ds in plan_departures(tracks, index, routes, tracks.first_frame,
+                                              drivers_for(index, tracks)).values() for d in ds]
     begin = (tracks.first_frame - 1) * FRAME_S
     end = max([d.frame * FRAME_S + 2.0 * d.travel_time_s for d in departures], default=tracks.last_frame * FRAME_S)
     end = max(end, tracks.last_frame * FRAME_S) + 1.0

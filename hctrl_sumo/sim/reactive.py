@@ -2,7 +2,8 @@
 
 Each recorded vehicle is inserted at its recorded first pose, time and speed (front bumper on the matched lane),
 on the route matched from its track (:func:`~hctrl_sumo.sim.matching.match_route`), arriving where its
-recording ends; from there SUMO drives it. Vehicles already under way at the start frame are inserted at
+recording ends; from there SUMO drives it, with the desired speed, acceleration and deceleration calibrated on
+its own track (:func:`~hctrl_sumo.sim.drivers.calibrate_drivers`). Vehicles already under way at the start frame are inserted at
 their pose of that frame on the rest of their route. The protocol is the replay's::
 
     traffic = ReactiveTraffic(sim, tracks, net_file, start_frame=a)
@@ -24,13 +25,18 @@ import numpy as np
 
 from hctrl_sumo.dataset.tracks import FRAME_S, Tracks
 from hctrl_sumo.sim.coords import centre_to_front
+from hctrl_sumo.sim.drivers import Driver, calibrate_drivers
 from hctrl_sumo.sim.matching import LaneIndex, MatchedRoute, matched_routes
 from hctrl_sumo.sim.network import NetworkFiles
 from hctrl_sumo.sim.replay import VEHICLE_PREFIX, RunReport, bare_steps_per_s, check_frames, vehicle_id
 from hctrl_sumo.sim.session import SumoSession
 
 _DEFAULT_DECEL = 4.5
-"""SUMO's default comfortable deceleration of a passenger car (m/s^2)."""
+"""SUMO's default comfortable deceleration of a passenger car (m/s^2), for a vehicle with no calibrated driver."""
+
+MIN_RATIO_TRIP_S = 2.0
+"""Recorded trips shorter than this (s; a vehicle that leaves soon after the start) are left out of the
+travel-time ratios, where one step of 0.1 s would move the ratio by 5 % or more."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +47,7 @@ class Departure:
     :param lane: departure lane index. :param pos: front-bumper position on the first edge (m).
     :param speed: departure speed (m/s). :param arrival_pos: front-bumper position on the last edge (m).
     :param travel_time_s: its recorded time from departure to the end of its recording (s).
+    :param driver: its calibrated driver (``None``: SUMO's default passenger car).
     """
 
     track_id: int
@@ -53,6 +60,7 @@ class Departure:
     travel_time_s: float
     length: float
     width: float
+    driver: Driver | None = None
 
 
 def match_tracks(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | None]:
@@ -61,9 +69,10 @@ def match_tracks(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | N
     return matched_routes(index, tracks)
 
 
-def plan_departure(tracks: Tracks, index: LaneIndex, tid: int, route: MatchedRoute, start_frame: int) -> Departure | None:
+def plan_departure(tracks: Tracks, index: LaneIndex, tid: int, route: MatchedRoute, start_frame: int,
+                   driver: Driver | None = None) -> Departure | None:
     """Where and when track ``tid`` enters SUMO when the simulation starts at ``start_frame`` (``None``: its
-    recording ends before the start, or it cannot be placed on its route)."""
+    recording ends before the start, or it cannot be placed on its route); ``driver`` is its calibrated driver."""
     t = tracks
     s = t.track_rows(tid)
     f0 = int(t.frame_id[s.start])
@@ -88,19 +97,24 @@ def plan_departure(tracks: Tracks, index: LaneIndex, tid: int, route: MatchedRou
     first_edge = index.net.getEdge(edges[0])
     pos = min(pos, first_edge.getLength())
     # SUMO refuses a departure speed it could not brake from before a junction it may have to yield at.
-    braking = np.sqrt(2.0 * _DEFAULT_DECEL * max(first_edge.getLength() - pos - 0.5, 0.0))
-    speed = min(float(np.hypot(t.vx[r0], t.vy[r0])), 0.95 * first_edge.getSpeed(), 0.95 * float(braking))
+    decel = _DEFAULT_DECEL if driver is None else driver.decel
+    braking = np.sqrt(2.0 * decel * max(first_edge.getLength() - pos - 0.5, 0.0))
+    top = first_edge.getLanes()[lane].getSpeed()
+    top = top if driver is None else min(top, driver.max_speed)
+    speed = min(float(np.hypot(t.vx[r0], t.vy[r0])), 0.95 * top, 0.95 * float(braking))
     arrival = route.arrival_pos if len(edges) > 1 else max(route.arrival_pos, pos)
     return Departure(int(tid), first, tuple(edges), lane, pos, speed, arrival, (last - first) * FRAME_S,
-                     float(t.length[r0]), float(t.width[r0]))
+                     float(t.length[r0]), float(t.width[r0]), driver)
 
 
 def plan_departures(tracks: Tracks, index: LaneIndex, routes: dict[int, MatchedRoute | None],
-                    start_frame: int) -> dict[int, list[Departure]]:
-    """Departures by frame of every matched track still recorded at ``start_frame`` or later."""
+                    start_frame: int, drivers: dict[int, Driver] | None = None) -> dict[int, list[Departure]]:
+    """Departures by frame of every matched track still recorded at ``start_frame`` or later, each with its
+    driver from ``drivers`` (default none: SUMO's default car)."""
     out: dict[int, list[Departure]] = {}
     for tid, route in routes.items():
-        dep = None if route is None else plan_departure(tracks, index, tid, route, start_frame)
+        driver = None if drivers is None else drivers.get(tid)
+        dep = None if route is None else plan_departure(tracks, index, tid, route, start_frame, driver)
         if dep is not None:
             out.setdefault(dep.frame, []).append(dep)
     return out
@@ -108,6 +122,7 @@ def plan_departures(tracks: Tracks, index: LaneIndex, routes: dict[int, MatchedR
 
 _INDEX_CACHE: dict[tuple[str, float], LaneIndex] = {}
 _ROUTE_CACHE: dict[tuple[str, str, int, int, int], dict[int, MatchedRoute | None]] = {}
+_DRIVER_CACHE: dict[tuple[str, str, int, int, int], dict[int, Driver]] = {}
 
 
 def lane_index_for(net: LaneIndex | NetworkFiles | str | os.PathLike[str]) -> LaneIndex:
@@ -129,6 +144,17 @@ def routes_for(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | Non
     return _ROUTE_CACHE[key]
 
 
+def drivers_for(index: LaneIndex, tracks: Tracks) -> dict[int, Driver]:
+    """:func:`~hctrl_sumo.sim.drivers.calibrate_drivers` on the network of ``index``, remembered per network and
+    recording for the rest of the process."""
+    import sumolib
+
+    key = (str(index.net_file), str(tracks.path), len(tracks), tracks.first_frame, tracks.last_frame)
+    if key not in _DRIVER_CACHE:
+        _DRIVER_CACHE[key] = calibrate_drivers(tracks, sumolib.net.readNet(str(index.net_file), withInternal=True))
+    return _DRIVER_CACHE[key]
+
+
 class ReactiveTraffic:
     """Inserts the recorded demand into SUMO and leaves the driving to SUMO.
 
@@ -138,12 +164,14 @@ class ReactiveTraffic:
     :param start_frame: the first frame to be simulated (vehicles under way then are inserted at their pose
         of that frame); default the recording's first frame.
     :param routes: matched routes per track (default :func:`routes_for`, matched once per process).
+    :param drivers: calibrated drivers per track (default :func:`drivers_for`, calibrated once per process).
     :param prefix: prefix of the SUMO vehicle ids. :param exclude: track ids never to insert.
     """
 
     def __init__(self, session: SumoSession, tracks: Tracks, network: LaneIndex | NetworkFiles | str | os.PathLike[str],
                  *, start_frame: int | None = None, routes: dict[int, MatchedRoute | None] | None = None,
-                 prefix: str = VEHICLE_PREFIX, exclude: Iterable[int] = ()) -> None:
+                 drivers: dict[int, Driver] | None = None, prefix: str = VEHICLE_PREFIX,
+                 exclude: Iterable[int] = ()) -> None:
         self.session = session
         self.tracks = tracks
         self.index = lane_index_for(network)
@@ -152,7 +180,8 @@ class ReactiveTraffic:
         self.start_frame = tracks.first_frame if start_frame is None else int(start_frame)
         self.routes = routes if routes is not None else routes_for(self.index, tracks)
         self.unmatched = sorted(t for t, r in self.routes.items() if r is None)
-        self.departures = plan_departures(tracks, self.index, self.routes, self.start_frame)
+        self.drivers = drivers if drivers is not None else drivers_for(self.index, tracks)
+        self.departures = plan_departures(tracks, self.index, self.routes, self.start_frame, self.drivers)
         self.inserted: dict[str, Departure] = {}
         self.departed_at: dict[str, float] = {}
         self.arrived_at: dict[str, float] = {}
@@ -167,7 +196,8 @@ class ReactiveTraffic:
             self.session.add_route(rid, dep.edges)
             self.session.add_vehicle(vid, rid, depart_lane=dep.lane, depart_pos=round(dep.pos, 3),
                                      depart_speed=round(dep.speed, 3), arrival_pos=round(dep.arrival_pos, 3),
-                                     length=dep.length, width=dep.width)
+                                     length=dep.length, width=dep.width,
+                                     driver=None if dep.driver is None else dep.driver.params())
             self.inserted[vid] = dep
 
     def observe(self) -> None:
@@ -189,11 +219,48 @@ class ReactiveTraffic:
         """Inserted vehicles that arrived by their deadline."""
         return [v for v, t in self.arrived_at.items() if t <= self.deadline(v) + 1e-6]
 
+    def route_name(self, vid: str) -> str:
+        """A vehicle's route as ``ENTRY->EXIT`` (the first and last edge of its whole matched route)."""
+        route = self.routes[self.inserted[vid].track_id]
+        assert route is not None  # only matched tracks are inserted
+        return f"{route.edges[0]}->{route.edges[-1]}"
+
+    def travel_time_ratio(self, vid: str) -> float | None:
+        """SUMO's travel time over the recorded one for an arrived vehicle (``None``: not arrived, or its
+        recorded trip is shorter than :data:`MIN_RATIO_TRIP_S`). SUMO's time runs from the recorded departure,
+        so a vehicle that waits to be inserted is counted as slower."""
+        dep = self.inserted[vid]
+        if vid not in self.arrived_at or dep.travel_time_s < MIN_RATIO_TRIP_S:
+            return None
+        return (self.arrived_at[vid] - dep.frame * FRAME_S) / dep.travel_time_s
+
+    def trips(self) -> dict[str, object]:
+        """Arrivals and travel-time ratios, overall and per route (``ENTRY->EXIT``), as ``hctrl replay`` reports
+        them: ``vehicles``, ``arrived``, ``arrived_on_time``, ``arrived_on_time_share`` and ``travel_time_ratio``
+        (``median``, ``p10``, ``p90`` over the arrived vehicles and how many of them it counts)."""
+        groups: dict[str, list[str]] = {}
+        for vid in self.inserted:
+            groups.setdefault(self.route_name(vid), []).append(vid)
+        on_time = set(self.on_time())
+
+        def summary(vids: list[str]) -> dict[str, object]:
+            ratios = np.array([r for r in map(self.travel_time_ratio, vids) if r is not None])
+            n_on = sum(1 for v in vids if v in on_time)
+            q = np.percentile(ratios, [50, 10, 90]).round(3).tolist() if ratios.size else [None] * 3
+            return {"vehicles": len(vids), "arrived": sum(1 for v in vids if v in self.arrived_at),
+                    "arrived_on_time": n_on, "arrived_on_time_share": round(n_on / len(vids), 4) if vids else None,
+                    "travel_time_ratio": {"median": q[0], "p10": q[1], "p90": q[2], "vehicles": int(ratios.size)}}
+
+        out = summary(list(self.inserted))
+        out["routes"] = {name: summary(groups[name]) for name in sorted(groups)}
+        return out
+
 
 def run_reactive(net_file: str | os.PathLike[str], tracks: Tracks, frames: tuple[int, int] | None = None,
                  seed: int = 0) -> RunReport:
     """Run the recorded demand with SUMO's drivers over ``frames`` (then on until every inserted vehicle has
-    arrived or passed its deadline) and report collisions and how many arrived within twice their recorded time."""
+    arrived or passed its deadline) and report collisions, how many arrived within twice their recorded time and
+    how SUMO's travel times compare with the recorded ones, overall and per route (:meth:`ReactiveTraffic.trips`)."""
     a, b = check_frames(tracks, frames)
     index = lane_index_for(net_file)
     pairs: set[frozenset[str]] = set()
@@ -216,12 +283,11 @@ def run_reactive(net_file: str | os.PathLike[str], tracks: Tracks, frames: tuple
             frame += 1
         steps = frame - a + 1
         elapsed = time.perf_counter() - t0
-    n = len(traffic.inserted)
-    on_time = len(traffic.on_time())
+    trips = traffic.trips()
+    routes = trips.pop("routes")
+    trips.pop("vehicles")
     return RunReport(
-        "reactive", steps, n, {"median": None, "max": None}, 0, len(pairs), steps / max(elapsed, 1e-9),
-        bare_steps_per_s(str(net_file), steps, seed),
-        {"arrived": len(traffic.arrived_at), "arrived_on_time": on_time,
-         "arrived_on_time_share": round(on_time / n, 4) if n else None, "unmatched_tracks": len(traffic.unmatched),
-         "teleports": teleports},
+        "reactive", steps, len(traffic.inserted), {"median": None, "max": None}, 0, len(pairs),
+        steps / max(elapsed, 1e-9), bare_steps_per_s(str(net_file), steps, seed),
+        {**trips, "unmatched_tracks": len(traffic.unmatched), "teleports": teleports, "routes": routes},
     )

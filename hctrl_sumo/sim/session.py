@@ -226,7 +226,7 @@ class SumoSession:
         :param length: vehicle length (m); default the type's.
         :param width: vehicle width (m); default the type's.
         :param driver: per-vehicle model parameters among ``sigma``, ``tau`` (s), ``accel``, ``decel`` (m/s^2),
-            ``speedFactor``, ``minGap`` (m).
+            ``speedFactor``, ``maxSpeed`` (m/s), ``minGap`` (m).
         """
         api = self.api
         try:
@@ -394,5 +394,6 @@ _DRIVER_SETTERS = {
     "accel": "setAccel",
     "decel": "setDecel",
     "speedFactor": "setSpeedFactor",
+    "maxSpeed": "setMaxSpeed",
     "minGap": "setMinGap",
 }

@@ -1,0 +1,195 @@
+"""Drivers calibrated on a recording: each recorded vehicle's desired speed, acceleration and deceleration.
+
+SUMO's default driver wants to drive at the lane's speed and accelerates at 2.6 m/s^2; the people of a
+recording do neither. :func:`calibrate_drivers` gives each track of a recording the parameters of a SUMO
+vehicle type from what it did itself:
+
+- desired speed (``maxSpeed``): the :data:`FREE_SPEED_PERCENTILE` th percentile of its speed over the frames
+  in which it drove freely, with no vehicle within :data:`HEADWAY_S` (plus :data:`STANDSTILL_GAP_M`) ahead of
+  it in its direction of travel (:func:`free_flow`), or of all its speeds where that is higher; SUMO then drives it at the lower of that and the lane's
+  speed, which the converter bounds on curves (:mod:`hctrl_sumo.maps.curve_speed`);
+- ``accel`` and ``decel``: the :data:`ACCEL_PERCENTILE` th percentile of its recorded acceleration and of its
+  braking (speed smoothed over :data:`SMOOTHING_S`).
+
+Each is clipped to :data:`LIMITS`. A track with less than :data:`MIN_FREE_S` of free driving, or shorter than
+:data:`MIN_TRACK_S`, says too little about its driver: it gets the parameters of a vehicle drawn from the
+recording's estimated ones (seeded, so the same recording gives the same drivers), raised to what it was
+itself recorded doing (its top speed, its own percentiles).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hctrl_sumo.dataset.tracks import FRAME_S, Tracks
+
+HEADWAY_S = 3.0
+"""Time headway (s) within which a vehicle ahead counts as constraining: a driver with no vehicle closer than
+this (at its own speed) drives at the speed it wants."""
+STANDSTILL_GAP_M = 10.0
+"""Bumper-to-bumper gap (m) added to the headway distance, so that a slow vehicle's free frames still have room."""
+AHEAD_HALF_ANGLE_RAD = np.radians(35.0)
+"""Half-angle of the cone ahead that holds a vehicle's leader: wide enough for a leader 20 m ahead on a ring of
+radius 15 m, narrow enough to leave out the next lane on a straight."""
+MAX_HEADING_DIFF_RAD = np.radians(100.0)
+"""A vehicle ahead that heads more than this away (oncoming traffic) does not constrain the follower."""
+FREE_SPEED_PERCENTILE = 90.0
+ACCEL_PERCENTILE = 95.0
+SMOOTHING_S = 0.9
+"""Window (s) of the moving average applied to speeds before they are differentiated into accelerations."""
+MIN_FREE_S = 3.0
+MIN_TRACK_S = 3.0
+
+LIMITS: dict[str, tuple[float, float]] = {
+    "maxSpeed": (2.0, 25.0),
+    "speedFactor": (0.2, 2.0),
+    "accel": (1.0, 3.5),
+    "decel": (2.0, 4.5),
+}
+"""Range (SI units) each calibrated parameter is clipped to. The lower bounds keep a driver able to get going
+after a stop and to brake for a junction within SUMO's insertion and junction checks (a track recorded
+cruising shows little of either); the upper ones are SUMO's default passenger-car deceleration (4.5 m/s^2)
+and a brisk car's acceleration (3.5 m/s^2). The speed factor keeps the bounds of SUMO's default speed-factor
+distribution (0.2-2.0)."""
+LANE_MATCH_M = 2.5
+"""A recorded point farther than this (m) from every lane in its direction has no lane speed to compare with."""
+
+
+@dataclass(frozen=True)
+class Driver:
+    """One vehicle's calibrated SUMO type parameters.
+
+    :param max_speed: desired speed (m/s). :param speed_factor: its speed over the lane's speed.
+    :param accel: maximum acceleration (m/s^2). :param decel: comfortable deceleration (m/s^2).
+    :param estimated: ``True`` when measured on the vehicle's own track, ``False`` when drawn from the recording.
+    """
+
+    max_speed: float
+    speed_factor: float
+    accel: float
+    decel: float
+    estimated: bool
+
+    def params(self) -> dict[str, float]:
+        """SUMO's names for the parameters (``maxSpeed``, ``speedFactor``, ``accel``, ``decel``)."""
+        return {"maxSpeed": self.max_speed, "speedFactor": self.speed_factor, "accel": self.accel, "decel": self.decel}
+
+
+def free_flow(tracks: Tracks) -> np.ndarray:
+    """Whether each row of ``tracks`` is free driving: no other vehicle ahead within the headway distance.
+
+    A vehicle ``j`` is ahead of ``i`` when it lies within :data:`AHEAD_HALF_ANGLE_RAD` of ``i``'s heading, heads
+    within :data:`MAX_HEADING_DIFF_RAD` of it, and their bumper gap is under ``STANDSTILL_GAP_M + HEADWAY_S * v_i``.
+    """
+    t = tracks
+    n = len(t)
+    # Every ordered pair of rows of the same frame, at once: row i of a frame of c rows pairs with its c rows.
+    order = np.argsort(t.frame_id, kind="stable")
+    _, first, count = np.unique(t.frame_id[order], return_index=True, return_counts=True)
+    group = np.repeat(np.arange(first.shape[0]), count)
+    reps = count[group]
+    i = np.repeat(order, reps)
+    within = np.arange(int(reps.sum())) - np.repeat(np.cumsum(reps) - reps, reps)
+    j = order[np.repeat(first[group], reps) + within]
+    dx, dy = t.x[j] - t.x[i], t.y[j] - t.y[i]
+    c, s = np.cos(t.psi_rad[i]), np.sin(t.psi_rad[i])
+    along, across = dx * c + dy * s, dy * c - dx * s
+    gap = along - 0.5 * (t.length[i] + t.length[j])
+    reach = STANDSTILL_GAP_M + HEADWAY_S * np.hypot(t.vx[i], t.vy[i])
+    dpsi = np.abs((t.psi_rad[j] - t.psi_rad[i] + np.pi) % (2.0 * np.pi) - np.pi)
+    ahead = ((along > 0) & (np.abs(across) < np.tan(AHEAD_HALF_ANGLE_RAD) * along) & (gap < reach)
+             & (dpsi < MAX_HEADING_DIFF_RAD) & (i != j))
+    free = np.ones(n, dtype=bool)
+    free[i[ahead]] = False
+    return free
+
+
+def lane_speeds(net: Any, x: np.ndarray, y: np.ndarray, psi: np.ndarray, vclass: str = "passenger",
+                chunk: int = 2048) -> np.ndarray:
+    """The speed (m/s) of the nearest lane, junction-internal lanes included, whose direction is within 45 degrees
+    of ``psi`` at each point (x, y); NaN where no lane is within :data:`LANE_MATCH_M`.
+
+    :param net: a ``sumolib.net.Net`` read with its internal lanes.
+    """
+    a, d, speed = [], [], []
+    for edge in net.getEdges(withInternal=True):
+        for lane in edge.getLanes():
+            if lane.allows(vclass):
+                shape = np.asarray(lane.getShape(), dtype=np.float64)[:, :2]
+                a.append(shape[:-1])
+                d.append(np.diff(shape, axis=0))
+                speed.append(np.full(len(shape) - 1, lane.getSpeed()))
+    if not a:
+        return np.full(np.shape(x), np.nan)
+    a0, dd, sp = np.concatenate(a), np.concatenate(d), np.concatenate(speed)
+    len2 = np.maximum(np.einsum("ij,ij->i", dd, dd), 1e-12)
+    heading = np.arctan2(dd[:, 1], dd[:, 0])
+    out = np.full(np.shape(x), np.nan)
+    for k in range(0, len(out), chunk):  # points x segments at once, a chunk of points at a time
+        px, py = x[k:k + chunk, None] - a0[None, :, 0], y[k:k + chunk, None] - a0[None, :, 1]
+        t = np.clip((px * dd[:, 0] + py * dd[:, 1]) / len2, 0.0, 1.0)
+        dist = np.hypot(px - t * dd[:, 0], py - t * dd[:, 1])
+        dh = np.abs((psi[k:k + chunk, None] - heading[None, :] + np.pi) % (2.0 * np.pi) - np.pi)
+        dist[dh > np.pi / 4] = np.inf
+        best = np.argmin(dist, axis=1)
+        near = dist[np.arange(best.shape[0]), best] <= LANE_MATCH_M
+        out[k:k + chunk] = np.where(near, sp[best], np.nan)
+    return out
+
+
+def _smooth(values: np.ndarray, frames: int) -> np.ndarray:
+    if values.shape[0] < frames or frames < 2:
+        return values
+    padded = np.pad(values, (frames // 2, frames - 1 - frames // 2), mode="edge")
+    return np.convolve(padded, np.ones(frames) / frames, mode="valid")
+
+
+def _clip(name: str, value: float) -> float:
+    lo, hi = LIMITS[name]
+    return float(np.clip(value, lo, hi))
+
+
+def calibrate_drivers(tracks: Tracks, net: Any, seed: int = 0) -> dict[int, Driver]:
+    """The calibrated driver of every track of a recording (rules in the module docstring).
+
+    :param tracks: the recording (vehicle tracks).
+    :param net: its network, a ``sumolib.net.Net`` read with its internal lanes (the lane speeds).
+    :param seed: seeds the draw for tracks too short to estimate.
+    :returns: track id -> :class:`Driver`.
+    """
+    speed = np.hypot(tracks.vx, tracks.vy)
+    free = free_flow(tracks)
+    moving = speed > 1.0
+    ratio = np.full(len(tracks), np.nan)
+    ratio[moving] = speed[moving] / lane_speeds(net, tracks.x[moving], tracks.y[moving], tracks.psi_rad[moving])
+    window = max(int(round(SMOOTHING_S / FRAME_S)), 1)
+    own: dict[int, tuple[float, float, float]] = {}
+    out: dict[int, Driver] = {}
+    for tid in tracks.track_ids.tolist():
+        s = tracks.track_rows(tid)
+        v = speed[s]
+        acc = np.gradient(_smooth(v, window), FRAME_S) if v.shape[0] > 1 else np.zeros(1)
+        up = float(np.percentile(np.maximum(acc, 0.0), ACCEL_PERCENTILE))
+        down = float(np.percentile(np.maximum(-acc, 0.0), ACCEL_PERCENTILE))
+        own[tid] = (float(v.max()), up, down)
+        r, f = ratio[s], free[s]
+        r_free = r[f & np.isfinite(r)]
+        if r_free.shape[0] * FRAME_S < MIN_FREE_S or v.shape[0] * FRAME_S < MIN_TRACK_S:
+            continue
+        # Nobody drives faster than they want: a high percentile over all its frames bounds its wish from below
+        # where its "free" frames were not free (a queue whose head's leader has left the recorded area).
+        vfree = max(np.percentile(v[f], FREE_SPEED_PERCENTILE), np.percentile(v, FREE_SPEED_PERCENTILE))
+        factor = max(np.percentile(r_free, FREE_SPEED_PERCENTILE), np.nanpercentile(r, FREE_SPEED_PERCENTILE))
+        out[tid] = Driver(_clip("maxSpeed", vfree), _clip("speedFactor", factor), _clip("accel", up),
+                          _clip("decel", down), True)
+    pool = [out[t] for t in sorted(out)]
+    rng = np.random.default_rng(seed)
+    for tid in sorted(set(own) - set(out)):
+        vmax, up, down = own[tid]
+        like = pool[int(rng.integers(len(pool)))] if pool else Driver(vmax, 1.0, up, down, False)
+        out[tid] = Driver(_clip("maxSpeed", max(like.max_speed, vmax)), like.speed_factor,
+                          _clip("accel", max(like.accel, up)), _clip("decel", max(like.decel, down)), False)
+    return out
