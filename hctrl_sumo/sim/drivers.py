@@ -47,13 +47,16 @@ LIMITS: dict[str, tuple[float, float]] = {
     "maxSpeed": (2.0, 25.0),
     "speedFactor": (0.2, 2.0),
     "accel": (1.0, 3.5),
-    "decel": (2.0, 4.5),
+    "decel": (4.5, 7.5),
 }
-"""Range (SI units) each calibrated parameter is clipped to. The lower bounds keep a driver able to get going
-after a stop and to brake for a junction within SUMO's insertion and junction checks (a track recorded
-cruising shows little of either); the upper ones are SUMO's default passenger-car deceleration (4.5 m/s^2)
-and a brisk car's acceleration (3.5 m/s^2). The speed factor keeps the bounds of SUMO's default speed-factor
-distribution (0.2-2.0)."""
+"""Range (SI units) each calibrated parameter is clipped to. Krauss accelerates at ``accel`` whenever it is
+below its desired speed, so the recorded acceleration is the parameter itself; 1.0 m/s^2 keeps a driver recorded
+only cruising able to get going after a stop, 3.5 m/s^2 is a brisk car. ``decel`` is the braking a driver plans
+with (following, yielding at a junction), and a recording shows only how hard it braked when it had to: a lower
+bound, so the calibrated value is raised to SUMO's default 4.5 m/s^2 (with the recorded braking of people, under
+1 m/s^2 for most SR drivers, SUMO's drivers wait at junctions for gaps far larger than the recorded ones) and
+kept under 7.5 m/s^2, below SUMO's emergency braking (9 m/s^2). The speed factor keeps the bounds of SUMO's
+default speed-factor distribution (0.2-2.0)."""
 LANE_MATCH_M = 2.5
 """A recorded point farther than this (m) from every lane in its direction has no lane speed to compare with."""
 
