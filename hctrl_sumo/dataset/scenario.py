@@ -48,6 +48,9 @@ class RecordingSpec:
     warmup_s: float = field(default=60.0, metadata={"non_negative": True, "doc": "seconds simulated before recording starts"})
     entry_flow_veh_h: tuple[float, float] = field(default=(250.0, 550.0), metadata={
         "positive": True, "doc": "range (veh/h) of the flow entering at each entry, drawn per entry and recording"})
+    lane_speeds: str = field(default="curve", metadata={
+        "choices": ("curve", "map"), "doc": "lane speeds the recorded drivers follow: the network's (bounded on "
+        "curves) or the map's limits everywhere (how recordings made before curve speeds were driven)"})
 
 
 @dataclass(frozen=True)

@@ -6,10 +6,14 @@ vehicle type from what it did itself:
 
 - desired speed (``maxSpeed``): the :data:`FREE_SPEED_PERCENTILE` th percentile of its speed over the frames
   in which it drove freely, with no vehicle within :data:`HEADWAY_S` (plus :data:`STANDSTILL_GAP_M`) ahead of
-  it in its direction of travel (:func:`free_flow`), or of all its speeds where that is higher; SUMO then drives it at the lower of that and the lane's
-  speed, which the converter bounds on curves (:mod:`hctrl_sumo.maps.curve_speed`);
-- ``accel`` and ``decel``: the :data:`ACCEL_PERCENTILE` th percentile of its recorded acceleration and of its
-  braking (speed smoothed over :data:`SMOOTHING_S`).
+  it in its direction of travel (:func:`free_flow`), or of all its speeds where that is higher;
+- ``speedFactor``: the same percentile of its speed over the speed of the lane it was on (:func:`lane_speeds`;
+  SUMO's own model of a driver's wish, a multiple of the lane's speed, which the converter bounds on curves,
+  :mod:`hctrl_sumo.maps.curve_speed`), so that SUMO drives it at ``min(maxSpeed, speedFactor * lane speed)``:
+  its own speed on the straight and its own speed on the ring or through a turn;
+- ``accel``: the :data:`ACCEL_PERCENTILE` th percentile of its recorded acceleration over the frames in which it
+  sped up (faster than :data:`SPEEDING_UP_M_S2`; the recording's median where a track never did for
+  :data:`MIN_SPEEDING_UP_S`), ``decel`` that of its braking (speeds smoothed over :data:`SMOOTHING_S`);
 
 Each is clipped to :data:`LIMITS`. A track with less than :data:`MIN_FREE_S` of free driving, or shorter than
 :data:`MIN_TRACK_S`, says too little about its driver: it gets the parameters of a vehicle drawn from the
@@ -38,6 +42,11 @@ MAX_HEADING_DIFF_RAD = np.radians(100.0)
 """A vehicle ahead that heads more than this away (oncoming traffic) does not constrain the follower."""
 FREE_SPEED_PERCENTILE = 90.0
 ACCEL_PERCENTILE = 95.0
+SPEEDING_UP_M_S2 = 0.3
+"""Frames accelerating faster than this (m/s^2) are the ones a driver's ``accel`` is measured on."""
+MIN_SPEEDING_UP_S = 1.0
+SUMO_ACCEL_M_S2 = 2.6
+"""SUMO's default passenger-car acceleration, for a recording in which no vehicle ever sped up."""
 SMOOTHING_S = 0.9
 """Window (s) of the moving average applied to speeds before they are differentiated into accelerations."""
 MIN_FREE_S = 3.0
@@ -150,6 +159,11 @@ def _smooth(values: np.ndarray, frames: int) -> np.ndarray:
     return np.convolve(padded, np.ones(frames) / frames, mode="valid")
 
 
+def _acceleration(speed: np.ndarray, window: int) -> np.ndarray:
+    """Acceleration (m/s^2) of a speed series, smoothed over ``window`` frames first."""
+    return np.gradient(_smooth(speed, window), FRAME_S) if speed.shape[0] > 1 else np.zeros(1)
+
+
 def _clip(name: str, value: float) -> float:
     lo, hi = LIMITS[name]
     return float(np.clip(value, lo, hi))
@@ -169,14 +183,19 @@ def calibrate_drivers(tracks: Tracks, net: Any, seed: int = 0) -> dict[int, Driv
     ratio = np.full(len(tracks), np.nan)
     ratio[moving] = speed[moving] / lane_speeds(net, tracks.x[moving], tracks.y[moving], tracks.psi_rad[moving])
     window = max(int(round(SMOOTHING_S / FRAME_S)), 1)
+    acc = {tid: _acceleration(speed[tracks.track_rows(tid)], window) for tid in tracks.track_ids.tolist()}
+    # Krauss accelerates at ``accel`` whenever it is slower than it wants: the recorded acceleration while the
+    # vehicle sped up, and for a track that never did (it cruised), the recording's typical one.
+    ups = {tid: float(np.percentile(a[a > SPEEDING_UP_M_S2], ACCEL_PERCENTILE))
+           for tid, a in acc.items() if (a > SPEEDING_UP_M_S2).sum() * FRAME_S >= MIN_SPEEDING_UP_S}
+    typical = float(np.median(list(ups.values()))) if ups else SUMO_ACCEL_M_S2
     own: dict[int, tuple[float, float, float]] = {}
     out: dict[int, Driver] = {}
     for tid in tracks.track_ids.tolist():
         s = tracks.track_rows(tid)
         v = speed[s]
-        acc = np.gradient(_smooth(v, window), FRAME_S) if v.shape[0] > 1 else np.zeros(1)
-        up = float(np.percentile(np.maximum(acc, 0.0), ACCEL_PERCENTILE))
-        down = float(np.percentile(np.maximum(-acc, 0.0), ACCEL_PERCENTILE))
+        up = ups.get(tid, typical)
+        down = float(np.percentile(np.maximum(-acc[tid], 0.0), ACCEL_PERCENTILE))
         own[tid] = (float(v.max()), up, down)
         r, f = ratio[s], free[s]
         r_free = r[f & np.isfinite(r)]

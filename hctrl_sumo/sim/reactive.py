@@ -20,6 +20,7 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -96,15 +97,39 @@ def plan_departure(tracks: Tracks, index: LaneIndex, tid: int, route: MatchedRou
     r0 = s.start + first - f0
     first_edge = index.net.getEdge(edges[0])
     pos = min(pos, first_edge.getLength())
-    # SUMO refuses a departure speed it could not brake from before a junction it may have to yield at.
-    decel = _DEFAULT_DECEL if driver is None else driver.decel
-    braking = np.sqrt(2.0 * decel * max(first_edge.getLength() - pos - 0.5, 0.0))
+    decel, factor = (_DEFAULT_DECEL, 0.8) if driver is None else (driver.decel, driver.speed_factor)
+    braking = _insertion_speed(_full_net(index), edges, lane, pos, decel, factor)
     top = first_edge.getLanes()[lane].getSpeed()
     top = top if driver is None else min(top, driver.max_speed)
     speed = min(float(np.hypot(t.vx[r0], t.vy[r0])), 0.95 * top, 0.95 * float(braking))
     arrival = route.arrival_pos if len(edges) > 1 else max(route.arrival_pos, pos)
     return Departure(int(tid), first, tuple(edges), lane, pos, speed, arrival, (last - first) * FRAME_S,
                      float(t.length[r0]), float(t.width[r0]), driver)
+
+
+def _insertion_speed(net: Any, edges: tuple[str, ...] | list[str], lane: int, pos: float, decel: float,
+                     factor: float, horizon_m: float = 150.0) -> float:
+    """The highest speed SUMO inserts a vehicle at, at ``pos`` on lane ``lane`` of ``edges[0]``: one from which it
+    can brake, within ``decel``, to each lane's speed ahead on its route (times its speed ``factor``) by that
+    lane's start, and to a stop before a link it has to yield at (one that is not major)."""
+    cur = net.getEdge(edges[0]).getLanes()[lane]
+    dist = cur.getLength() - pos - 0.5
+    cap = np.inf
+    for nxt in edges[1:]:
+        if dist > horizon_m:
+            break
+        links = [c for c in cur.getOutgoing() if c.getTo().getID() == nxt]
+        links = links or [c for ln in cur.getEdge().getLanes() for c in ln.getOutgoing() if c.getTo().getID() == nxt]
+        if not links:
+            break
+        link = links[0]
+        if link.getState() != "M":
+            return min(cap, float(np.sqrt(2.0 * decel * max(dist, 0.0))))
+        for ahead in ([net.getLane(link.getViaLaneID())] if link.getViaLaneID() else []) + [link.getToLane()]:
+            cap = min(cap, float(np.sqrt((factor * ahead.getSpeed()) ** 2 + 2.0 * decel * max(dist, 0.0))))
+            dist += ahead.getLength()
+        cur = link.getToLane()
+    return cap
 
 
 def plan_departures(tracks: Tracks, index: LaneIndex, routes: dict[int, MatchedRoute | None],
@@ -123,6 +148,7 @@ def plan_departures(tracks: Tracks, index: LaneIndex, routes: dict[int, MatchedR
 _INDEX_CACHE: dict[tuple[str, float], LaneIndex] = {}
 _ROUTE_CACHE: dict[tuple[str, str, int, int, int], dict[int, MatchedRoute | None]] = {}
 _DRIVER_CACHE: dict[tuple[str, str, int, int, int], dict[int, Driver]] = {}
+_FULL_NET_CACHE: dict[str, Any] = {}
 
 
 def lane_index_for(net: LaneIndex | NetworkFiles | str | os.PathLike[str]) -> LaneIndex:
@@ -144,14 +170,21 @@ def routes_for(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | Non
     return _ROUTE_CACHE[key]
 
 
+def _full_net(index: LaneIndex) -> Any:
+    """The network of ``index`` read with its junctions' internal lanes (once per process)."""
+    import sumolib
+
+    if index.net_file not in _FULL_NET_CACHE:
+        _FULL_NET_CACHE[str(index.net_file)] = sumolib.net.readNet(str(index.net_file), withInternal=True)
+    return _FULL_NET_CACHE[str(index.net_file)]
+
+
 def drivers_for(index: LaneIndex, tracks: Tracks) -> dict[int, Driver]:
     """:func:`~hctrl_sumo.sim.drivers.calibrate_drivers` on the network of ``index``, remembered per network and
     recording for the rest of the process."""
-    import sumolib
-
     key = (str(index.net_file), str(tracks.path), len(tracks), tracks.first_frame, tracks.last_frame)
     if key not in _DRIVER_CACHE:
-        _DRIVER_CACHE[key] = calibrate_drivers(tracks, sumolib.net.readNet(str(index.net_file), withInternal=True))
+        _DRIVER_CACHE[key] = calibrate_drivers(tracks, _full_net(index))
     return _DRIVER_CACHE[key]
 
 

@@ -114,6 +114,32 @@ def _draw_sizes(rng: np.random.Generator, spec: DemandSpec) -> tuple[float, floa
     return round(length, 2), round(width, 2)
 
 
+def map_speeds(net_file: str | os.PathLike[str]) -> dict[str, float]:
+    """The map's speed limit of every lane of a converted network, internal lanes included, ignoring the curve
+    speeds (:mod:`hctrl_sumo.maps.curve_speed`): each edge's speed in the plain ``<stem>.edg.xml`` beside the
+    network, and for an internal lane the mean of its two edges' (netconvert's own rule).
+
+    :raises FileNotFoundError: no plain edge file beside the network.
+    """
+    import xml.etree.ElementTree as ET
+
+    import sumolib
+
+    net_path = Path(net_file)
+    plain = net_path.with_name(net_path.name.removesuffix(".net.xml") + ".edg.xml")
+    # netconvert writes speeds to 0.01 m/s
+    limit = {e.get("id"): round(float(e.get("speed")), 2) for e in ET.parse(plain).getroot().iter("edge")}
+    net = sumolib.net.readNet(str(net_path), withInternal=True)
+    out: dict[str, float] = {}
+    for edge in net.getEdges(withInternal=False):
+        for lane in edge.getLanes():
+            out[lane.getID()] = limit[edge.getID()]
+            for con in lane.getOutgoing():
+                if con.getViaLaneID():
+                    out[con.getViaLaneID()] = round(0.5 * (limit[edge.getID()] + limit[con.getTo().getID()]), 2)
+    return out
+
+
 def record_traffic(
     net_file: str | os.PathLike[str],
     out_csv: str | os.PathLike[str],
@@ -123,6 +149,7 @@ def record_traffic(
     spec: DemandSpec = DemandSpec(),
     routes: list[Route] | None = None,
     junction_radius_m: float = 20.0,
+    lane_speeds: str = "curve",
 ) -> RecordingResult:
     """Drive SUMO's default drivers on ``net_file`` with random demand and write the recording to ``out_csv``.
 
@@ -130,6 +157,8 @@ def record_traffic(
     :param duration_s: recorded seconds (frames 1 .. duration_s * 10), after ``spec.warmup_s`` of warm-up.
     :param routes: the routes to load with traffic (default :func:`network_routes`).
     :param junction_radius_m: radius around each junction centre counted as the junction area (m).
+    :param lane_speeds: ``"curve"`` (the network's lane speeds, default) or ``"map"`` (the map's limits on every
+        lane, curves included: :func:`map_speeds`).
     """
     rng = np.random.default_rng(seed)
     routes = routes if routes is not None else network_routes(net_file)
@@ -159,6 +188,9 @@ def record_traffic(
     n_frames = int(round(duration_s / FRAME_S))
     warm_steps = int(round(spec.warmup_s / FRAME_S))
     with SumoSession(net_file, seed=seed) as sim:
+        if lane_speeds == "map":
+            for lane, speed in map_speeds(net_file).items():
+                sim.api.lane.setMaxSpeed(lane, speed)
         for r in routes:
             sim.add_route(r.route_id, r.edges)
         for k, (t, r) in enumerate(departures):
@@ -235,7 +267,8 @@ def record_scenario(
     files = []
     for k in range(count):
         path = out / track_file_name(k)
-        res = record_traffic(net.net, path, seed=seed + k, duration_s=duration_s, spec=demand)
+        res = record_traffic(net.net, path, seed=seed + k, duration_s=duration_s, spec=demand,
+                             lane_speeds=rec.lane_speeds)
         j = res.vehicles_in_junction
         files.append({
             "file": path.name, "seed": seed + k, "tracks": int(res.tracks.track_ids.shape[0]),
@@ -249,7 +282,7 @@ def record_scenario(
     command = f"hctrl scenarios record --scenario {sc.name} --seed {seed} --count {count} --duration {duration_s:g}"
     summary: dict[str, object] = {
         "scenario": sc.name, "command": command, "duration_s": duration_s, "warmup_s": rec.warmup_s,
-        "entry_flow_veh_h": list(rec.entry_flow_veh_h),
+        "entry_flow_veh_h": list(rec.entry_flow_veh_h), "lane_speeds": rec.lane_speeds,
         "junction_area": "within 20 m of a junction node where 3 or more edges meet", "recordings": files,
         "total_bytes": sum(int(f["bytes"]) for f in files),
     }
