@@ -42,8 +42,9 @@ def _platoon(start: np.ndarray, u: np.ndarray, speeds: list[np.ndarray], at: lis
 def test_a_free_driver_gets_its_own_speed_and_accelerations(net: sumolib.net.Net) -> None:
     start, u, lane_speed = _approach(net)
     n = 60
-    # Car 1 drives alone, accelerating from 4 to 7 m/s at 1.5 m/s^2 and braking back to 5.5 at 2.5 m/s^2.
-    v1 = np.concatenate((4 + 1.5 * FRAME_S * np.arange(20), np.full(20, 7.0), 7 - 2.5 * FRAME_S * np.arange(n - 40)))
+    # Car 1 drives alone, accelerating from 4 to 7 m/s at 1.5 m/s^2, then braking hard, at 5.5 m/s^2, to 0.4 m/s.
+    v1 = np.concatenate((4 + 1.5 * FRAME_S * np.arange(20), np.full(20, 7.0), 7 - 5.5 * FRAME_S * np.arange(12),
+                         np.full(n - 52, 7 - 5.5 * FRAME_S * 12)))
     # Car 2 drives 3 m/s, 19.5 m behind car 1 and falling back: free. Car 3 follows it 8 m behind: never free.
     v3 = np.full(n, 3.0)
     tracks = _platoon(start, u, [v1, v3, v3], [30.0, 6.0, -6.5])
@@ -53,7 +54,9 @@ def test_a_free_driver_gets_its_own_speed_and_accelerations(net: sumolib.net.Net
     d = calibrate_drivers(tracks, net)
     assert d[1].estimated and d[1].max_speed == pytest.approx(7.0, abs=0.05)
     assert d[1].speed_factor == pytest.approx(7.0 / lane_speed, rel=0.02)
-    assert d[1].accel == pytest.approx(1.5, abs=0.2) and d[1].decel == pytest.approx(2.5, abs=0.2)
+    assert d[1].accel == pytest.approx(1.5, abs=0.2) and d[1].decel == pytest.approx(5.5, abs=0.3)
+    # Car 2 never braked: its deceleration is SUMO's default, the least a calibrated driver plans with.
+    assert d[2].decel == LIMITS["decel"][0]
     # Too little free driving: drawn from the recording's estimated drivers, never slower than it drove.
     assert not d[3].estimated and d[3].max_speed >= 3.0
     assert (d[3].max_speed, d[3].speed_factor) in {(d[k].max_speed, d[k].speed_factor) for k in (1, 2)}

@@ -17,6 +17,7 @@ from hctrl_sumo.dataset.scenario import bundled_names, load_scenario, track_file
 from hctrl_sumo.dataset.tracks import load_tracks
 from hctrl_sumo.errors import ScenarioError, TrackFileError
 from hctrl_sumo.paths import MAPS_DIR, SCENARIOS_DIR
+from hctrl_sumo.sim.drivers import LIMITS
 from hctrl_sumo.sim.network import network_for
 from hctrl_sumo.sim.record import record_scenario
 from hctrl_sumo.sim.replay import run_replay
@@ -180,6 +181,15 @@ def test_generated_scenario_runs_in_sumo(tmp_path: Path, capsys: pytest.CaptureF
     assert len(vehicles) == tracks.track_ids.shape[0]
     departs = [float(v.get("depart")) for v in vehicles]
     assert departs == sorted(departs) and departs[0] == pytest.approx(0.1)
+    # Each vehicle's type carries its driver calibrated on its own track, within the documented limits.
+    types = {t.get("id"): t for t in ET.parse(out / "roundabout.rou.xml").getroot().findall("vType")}
+    assert len(types) == len(vehicles)
+    for v in vehicles:
+        vtype = types[v.get("type")]
+        assert vtype.get("speedDev") == "0"
+        for key, (lo, hi) in LIMITS.items():
+            assert lo <= float(vtype.get(key)) <= hi, (v.get("id"), key)
+    assert len({types[v.get("type")].get("maxSpeed") for v in vehicles}) > len(vehicles) / 4
     tripinfo = tmp_path / "trips.xml"
     run = subprocess.run(
         [sumolib.checkBinary("sumo"), "-c", str(out / "roundabout.sumocfg"), "--end", "40",
@@ -204,6 +214,18 @@ def test_cli_replay_json(capsys: pytest.CaptureFixture[str]) -> None:
                  "--agents", "reactive", "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["agents"] == "reactive" and out["collisions"] == 0
+    # Arrivals and travel-time ratios per route (ENTRY->EXIT), adding up to the totals.
+    routes = out["routes"]
+    assert len(routes) >= 2 and all("->" in name for name in routes)
+    for key in ("vehicles", "arrived", "arrived_on_time"):
+        assert sum(r[key] for r in routes.values()) == out[key]
+    ratio = out["travel_time_ratio"]
+    assert ratio["vehicles"] == sum(r["travel_time_ratio"]["vehicles"] for r in routes.values()) > 0
+    assert 0 < ratio["p10"] <= ratio["median"] <= ratio["p90"]
+    assert main(["replay", "--scenario", "intersection", "--track-file", "1", "--frames", "100:200",
+                 "--agents", "reactive"]) == 0
+    text = capsys.readouterr().out
+    assert f"route {next(iter(routes))}: " in text and "travel-time ratio median" in text
 
 
 @pytest.fixture()

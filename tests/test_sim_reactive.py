@@ -21,11 +21,13 @@ def _connected(index: LaneIndex, edges: tuple[str, ...]) -> bool:
     return all(net.getEdge(b) in net.getEdge(a).getOutgoing() for a, b in zip(edges[:-1], edges[1:]))
 
 
-def _check(report: dict) -> None:
+def _check(report: dict, on_time: float = 0.95) -> None:
     assert report["collisions"] == 0
     assert report["teleports"] == 0
     assert report["unmatched_tracks"] == 0
-    assert report["arrived_on_time_share"] >= 0.95, report
+    assert report["arrived_on_time_share"] >= on_time, report
+    # SUMO's drivers take as long as the recorded ones did.
+    assert 0.9 <= report["travel_time_ratio"]["median"] <= 1.1, report["travel_time_ratio"]
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +87,13 @@ def test_vehicles_depart_at_their_recorded_pose_and_time(roundabout: tuple[Path,
         xc, yc = front_to_centre(pose[:, 0], pose[:, 1], pose[:, 2], fr.length[k])
         # On the lane centre line, where the recording put them (SUMO drives lane centres).
         assert np.median(np.hypot(xc - fr.x[k], yc - fr.y[k])) < 1.0
+        # Each with the driver calibrated on its own track.
+        v = sim.api.vehicle
+        for t in inserted:
+            drv = traffic.drivers[t]
+            got = (v.getMaxSpeed(vehicle_id(t)), v.getSpeedFactor(vehicle_id(t)), v.getAccel(vehicle_id(t)),
+                   v.getDecel(vehicle_id(t)))
+            assert got == pytest.approx((drv.max_speed, drv.speed_factor, drv.accel, drv.decel))
 
 
 def test_departures_of_a_later_start_leave_out_finished_tracks(roundabout: tuple[Path, Path]) -> None:
@@ -102,7 +111,9 @@ def test_departures_of_a_later_start_leave_out_finished_tracks(roundabout: tuple
 def test_bundled_recordings_drive_without_collision_or_gridlock(scenario: str, number: int) -> None:
     sc = load_scenario(scenario)
     report = run_reactive(network_for(sc.map_path).net, load_tracks(sc.track_file(number))).as_dict()
-    _check(report)
+    # Their recorded drivers took curves at the map's limit (lane_speeds = "map"), which the calibrated drivers
+    # follow only up to SUMO's largest speed factor: a few turning at the intersection arrive late.
+    _check(report, on_time=0.9)
 
 
 def test_real_sr_recording_drives_without_collision_or_gridlock(interaction_dir: Path) -> None:

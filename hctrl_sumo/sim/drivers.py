@@ -7,9 +7,9 @@ vehicle type from what it did itself:
 - desired speed (``maxSpeed``): the :data:`FREE_SPEED_PERCENTILE` th percentile of its speed over the frames
   in which it drove freely, with no vehicle within :data:`HEADWAY_S` (plus :data:`STANDSTILL_GAP_M`) ahead of
   it in its direction of travel (:func:`free_flow`), or of all its speeds where that is higher;
-- ``speedFactor``: the same percentile of its speed over the speed of the lane it was on (:func:`lane_speeds`;
-  SUMO's own model of a driver's wish, a multiple of the lane's speed, which the converter bounds on curves,
-  :mod:`hctrl_sumo.maps.curve_speed`), so that SUMO drives it at ``min(maxSpeed, speedFactor * lane speed)``:
+- ``speedFactor``: the :data:`SPEED_FACTOR_PERCENTILE` th percentile of its speed over the speed of the lane it
+  was on (:func:`lane_speeds`; SUMO's own model of a driver's wish, a multiple of the lane's speed, which the
+  converter bounds on curves, :mod:`hctrl_sumo.maps.curve_speed`), so that SUMO drives it at ``min(maxSpeed, speedFactor * lane speed)``:
   its own speed on the straight and its own speed on the ring or through a turn;
 - ``accel``: the :data:`ACCEL_PERCENTILE` th percentile of its recorded acceleration over the frames in which it
   sped up (faster than :data:`SPEEDING_UP_M_S2`; the recording's median where a track never did for
@@ -17,8 +17,8 @@ vehicle type from what it did itself:
 
 Each is clipped to :data:`LIMITS`. A track with less than :data:`MIN_FREE_S` of free driving, or shorter than
 :data:`MIN_TRACK_S`, says too little about its driver: it gets the parameters of a vehicle drawn from the
-recording's estimated ones (seeded, so the same recording gives the same drivers), raised to what it was
-itself recorded doing (its top speed, its own percentiles).
+recording's estimated ones (seeded, so the same recording gives the same drivers), its desired speed,
+acceleration and deceleration raised to what it was itself recorded doing (its top speed, its own percentiles).
 """
 
 from __future__ import annotations
@@ -41,6 +41,9 @@ radius 15 m, narrow enough to leave out the next lane on a straight."""
 MAX_HEADING_DIFF_RAD = np.radians(100.0)
 """A vehicle ahead that heads more than this away (oncoming traffic) does not constrain the follower."""
 FREE_SPEED_PERCENTILE = 90.0
+SPEED_FACTOR_PERCENTILE = 98.0
+"""The speed factor is taken nearer the top than the desired speed: ``maxSpeed`` caps the straights anyway, and
+a turn or a ring is often a small part of a track."""
 ACCEL_PERCENTILE = 95.0
 SPEEDING_UP_M_S2 = 0.3
 """Frames accelerating faster than this (m/s^2) are the ones a driver's ``accel`` is measured on."""
@@ -204,7 +207,7 @@ def calibrate_drivers(tracks: Tracks, net: Any, seed: int = 0) -> dict[int, Driv
         # Nobody drives faster than they want: a high percentile over all its frames bounds its wish from below
         # where its "free" frames were not free (a queue whose head's leader has left the recorded area).
         vfree = max(np.percentile(v[f], FREE_SPEED_PERCENTILE), np.percentile(v, FREE_SPEED_PERCENTILE))
-        factor = max(np.percentile(r_free, FREE_SPEED_PERCENTILE), np.nanpercentile(r, FREE_SPEED_PERCENTILE))
+        factor = max(np.percentile(r_free, SPEED_FACTOR_PERCENTILE), np.nanpercentile(r, SPEED_FACTOR_PERCENTILE))
         out[tid] = Driver(_clip("maxSpeed", vfree), _clip("speedFactor", factor), _clip("accel", up),
                           _clip("decel", down), True)
     pool = [out[t] for t in sorted(out)]

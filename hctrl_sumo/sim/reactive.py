@@ -2,9 +2,9 @@
 
 Each recorded vehicle is inserted at its recorded first pose, time and speed (front bumper on the matched lane),
 on the route matched from its track (:func:`~hctrl_sumo.sim.matching.match_route`), arriving where its
-recording ends; from there SUMO drives it, with the desired speed, acceleration and deceleration calibrated on
-its own track (:func:`~hctrl_sumo.sim.drivers.calibrate_drivers`). Vehicles already under way at the start frame are inserted at
-their pose of that frame on the rest of their route. The protocol is the replay's::
+recording ends; from there SUMO drives it, with the desired speed, speed factor, acceleration and deceleration
+calibrated on its own track (:func:`~hctrl_sumo.sim.drivers.calibrate_drivers`). Vehicles already under way at
+the start frame are inserted at their pose of that frame on the rest of their route. The protocol is the replay's::
 
     traffic = ReactiveTraffic(sim, tracks, net_file, start_frame=a)
     for frame in range(a, b + 1):
