@@ -123,3 +123,24 @@ def test_real_sr_recording_drives_without_collision_or_gridlock(interaction_dir:
     print("\nSR reactive:", report)
     assert report["vehicles"] == 128
     _check(report)
+
+
+@pytest.mark.slow
+def test_a_two_lane_roundabout_recording_drives_to_its_exits(tmp_path: Path) -> None:
+    """Tracks that change between the ring's two lanes are matched without a detour round the ring, so the
+    recorded demand reaches its exits in SUMO as it did in the recording."""
+    from map_strategies import MapSpec
+
+    from hctrl_sumo.sim.record import DemandSpec, record_traffic
+
+    spec = MapSpec("roundabout", {"front": [10.0, 12.0, 10.0, 12.0], "between": [20.0, 18.0, 20.0, 18.0],
+                                  "ring_lanes": 2, "width": 3.5, "yield_entries": True, "bypass": [False] * 4,
+                                  "approach": 8.0})
+    net = network_for(spec.write(tmp_path / "two_lane.osm")).net
+    tracks = record_traffic(net, tmp_path / "vehicle_tracks_000.csv", seed=3, duration_s=180.0,
+                            spec=DemandSpec(entry_flow_veh_h=(250.0, 500.0))).tracks
+    index = lane_index_for(net)
+    routes = routes_for(index, tracks)
+    # No matched route passes an edge twice (a lap round the ring that the recorded car never drove).
+    assert all(len(set(r.edges)) == len(r.edges) for r in routes.values() if r is not None)
+    _check(run_reactive(net, tracks).as_dict())

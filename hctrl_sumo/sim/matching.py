@@ -227,6 +227,8 @@ def match_route(
                     if link is None:
                         continue
                     along = ea.getLength() - pa + link[1] + pb
+                    if along > 2.0 * moved + 20.0:
+                        continue  # a detour the track did not drive (a lap round a ring for a lane beside it)
                 trans[a, b] = abs(along - moved) / beta_m
         total = cost[:, None] + trans
         arg = np.argmin(total, axis=0)
