@@ -171,9 +171,12 @@ def routes_for(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | Non
 
 
 def _full_net(index: LaneIndex) -> Any:
-    """The network of ``index`` read with its junctions' internal lanes (once per process)."""
+    """The network of ``index`` read with its junctions' internal lanes (once per process); an index built from a
+    network in memory has only its own."""
     import sumolib
 
+    if index.net_file is None:
+        return index.net
     if index.net_file not in _FULL_NET_CACHE:
         _FULL_NET_CACHE[str(index.net_file)] = sumolib.net.readNet(str(index.net_file), withInternal=True)
     return _FULL_NET_CACHE[str(index.net_file)]
