@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import sumolib
 
-from hctrl_sumo.dataset.tracks import FRAME_S, tracks_from_rows
+from hctrl_sumo.dataset.tracks import FRAME_S
+from hctrl_sumo.dataset.writer import tracks_from_rows
 from hctrl_sumo.paths import MAPS_DIR
 from hctrl_sumo.sim.drivers import LIMITS, calibrate_drivers, free_flow
 from hctrl_sumo.sim.network import network_for
