@@ -128,6 +128,24 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from hctrl_sumo.agents.envs import env_config_for, env_id_for, load_env_config
+    from hctrl_sumo.agents.runspec import load_run_spec
+    from hctrl_sumo.eval.sweep import run_sweep
+
+    overrides = load_env_config(args.env_config) if args.env_config else None
+    summary = run_sweep(env_id_for(args.scenario, args.dataset_dir),
+                        env_config_for(args.scenario, args.dataset_dir, args.agents, overrides),
+                        load_run_spec(args.spec), args.grid, args.seeds, args.timesteps, args.out,
+                        engine=args.engine, address=args.address, cpus_per_trial=args.cpus_per_trial,
+                        n_envs=args.n_envs, episodes=args.episodes, seed=args.seed, progress=not args.no_progress,
+                        title=f"{args.scenario}: sweep")
+    sys.stderr.write(f"{args.out}/sweep.md; chosen on the train split: {summary['best']} (in {args.out}/best)\n")
+    if args.json:
+        _print_json(summary)
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from hctrl_sumo.eval.demo import run_demo
 
@@ -176,6 +194,24 @@ _FOLD_HELP = "leave-one-recording-out: track file K is the test split, the scena
 
 def _jobs_arg(text: str) -> int:
     return _int_at_least(text, 1, "jobs", "number of jobs", "a positive integer")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid number {text!r} (expected a positive integer)") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _engine_args(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--engine", choices=("local", "ray"), default="local",
+                   help=f"where {what} run: this machine's processes (default) or Ray (pip install "
+                        f"\"hctrl-sumo[ray]\")")
+    p.add_argument("--address", help="with --engine ray: the cluster to join (auto, HOST:PORT or ray://HOST:PORT; "
+                                     "default: start a local Ray)")
 
 
 _JOBS_HELP = "episodes run at once, one simulator process each (default: the CPUs); results do not change"
@@ -318,9 +354,31 @@ def build_parser() -> argparse.ArgumentParser:
                         "models or planner settings, so that test only reports the choice")
     p.add_argument("--fold", metavar="K", type=_fold_arg, help=_FOLD_HELP)
     p.add_argument("--jobs", type=_jobs_arg, help=_JOBS_HELP)
+    _engine_args(p, "the episodes")
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate)
+    p = sub.add_parser("sweep", help="train every grid point of run spec values with every seed, choose on the "
+                                     "train split")
+    p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
+    p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
+    p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
+    p.add_argument("--spec", help="the run spec the grid's values are set on (default: the documented defaults)")
+    p.add_argument("--env-config", metavar="FILE", help=_ENV_CONFIG_HELP)
+    p.add_argument("--grid", action="append", required=True, metavar="KEY=V1,V2",
+                   help="run spec key and its values (repeat for a product grid), e.g. learning_rate=1e-4,5e-4")
+    p.add_argument("--seeds", required=True, help="training seeds of every grid point: A-B, A or A,B,C")
+    p.add_argument("--timesteps", type=_positive_int, required=True, help="training steps of each trial")
+    p.add_argument("--n-envs", type=_positive_int, default=1, help="parallel envs of each trial (default 1)")
+    p.add_argument("--out", required=True, help="sweep folder: trials/, selection/, best/, sweep.{md,csv,json}")
+    _engine_args(p, "the trials")
+    p.add_argument("--cpus-per-trial", type=float, help="with --engine ray: CPUs per trial (default --n-envs)")
+    p.add_argument("--episodes", type=_positive_int, default=20,
+                   help="train-split episodes per trial for the choice (default 20)")
+    p.add_argument("--seed", type=_seed_arg, default=0, help="train-split episode i is reset with seed + i")
+    p.add_argument("--json", action="store_true", help="print the sweep's table as one JSON object")
+    p.add_argument("--no-progress", action="store_true", help="no progress display")
+    p.set_defaults(func=_cmd_sweep)
     p = sub.add_parser("demo", help="the shipped models against every baseline on the bundled scenarios")
     p.add_argument("--out", default="demo", help="folder for <scenario>/results.* and figures (default demo/)")
     p.add_argument("--episodes", type=int, default=20, help="episodes per policy and scenario (default 20)")

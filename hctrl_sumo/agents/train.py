@@ -188,9 +188,9 @@ class _Evaluation(BaseCallback):
     """
 
     def __init__(self, env_fn: Callable[[], gym.Env], spec: RunSpec, csv_path: Path,
-                 rows: list[dict[str, Any]]) -> None:
+                 rows: list[dict[str, Any]], after: Callable[[Mapping[str, Any]], None] | None = None) -> None:
         super().__init__()
-        self.env_fn, self.spec, self.csv_path, self.rows = env_fn, spec, csv_path, rows
+        self.env_fn, self.spec, self.csv_path, self.rows, self.after = env_fn, spec, csv_path, rows, after
         self.env: gym.Env | None = env_fn()
         self._next = spec.eval_every
 
@@ -219,6 +219,8 @@ class _Evaluation(BaseCallback):
             self.logger.record(f"eval/{key}", stats[key])
         self.rows.append({"timesteps": self.num_timesteps, **stats})
         _write_evaluations(self.csv_path, self.rows)
+        if self.after is not None:
+            self.after(self.rows[-1])
 
     def close(self) -> None:
         if self.env is not None:
@@ -308,6 +310,7 @@ def train(
     command: str | None = None,
     device: str = "cpu",
     more_envs: Sequence[EnvChoice] = (),
+    after_evaluation: Callable[[Mapping[str, Any]], None] | None = None,
 ) -> Path:
     """Train a coordinator on ``env_id`` until ``timesteps`` environment steps in total; return ``model.zip``.
 
@@ -327,6 +330,8 @@ def train(
     :param more_envs: further (env id, config) pairs, e.g. other scenarios: one coordinator learns in all of
         them, env ``i`` of the vector env being of the ``i % (1 + len(more_envs))``-th; ``n_envs`` must be a
         multiple of their number. Evaluations during training run on ``env_id``.
+    :param after_evaluation: called with each evaluation's row (the columns of ``evaluations.csv``) once it is
+        written, e.g. to report it to Ray Tune.
     :raises ConfigError: a fresh run into a folder that already holds one, a resume with other arguments than
         the run started with; scenarios whose spaces differ.
     """
@@ -359,7 +364,7 @@ def train(
                                                                                    "split": "test"}
                 eval_fn = functools.partial(SubprocessEnv, functools.partial(make_env, env_id, eval_config))
                 evaluation = _Evaluation(eval_fn, spec, out / "evaluations.csv",
-                                         _read_evaluations(out / "evaluations.csv", start))
+                                         _read_evaluations(out / "evaluations.csv", start), after_evaluation)
             if n_envs > 1 or more_envs:
                 _check_envs(envs, n_envs)
             venv = _vec_env(envs, n_envs, out / "monitor" / f"from{start}")

@@ -1,0 +1,108 @@
+"""Ray, the optional engine for work past one machine: importing it, starting or joining a cluster.
+
+Ray is an extra (``pip install "hctrl-sumo[ray]"``) and is imported only by the commands that ask for it
+(``--engine ray``). Without ``--address`` a local Ray instance is started for the command and stopped after it;
+``--address auto`` joins the cluster this machine is part of (``ray start``), ``HOST:PORT`` a cluster's head and
+``ray://HOST:PORT`` a head through the Ray client.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import socket
+from collections.abc import Iterator
+from types import ModuleType
+from typing import Any
+
+from hctrl_sumo.errors import ConfigError
+
+ENGINES = ("local", "ray")
+"""Where a command's work runs: in this machine's processes, or as Ray tasks and actors."""
+
+INSTALL_HINT = 'pip install "hctrl-sumo[ray]"'
+
+_HOST_PORT = re.compile(r"^(?:ray://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
+CONNECT_TIMEOUT_S = 5.0
+"""How long a head's port may take to accept a connection before the address is called unreachable (Ray itself
+would wait minutes for a GCS that is not there)."""
+
+
+class EngineError(ConfigError):
+    """The engine asked for cannot run: Ray is not installed, or its cluster cannot be reached."""
+
+
+def import_ray() -> ModuleType:
+    """The ``ray`` module.
+
+    :raises EngineError: Ray is not installed, naming the command that installs it.
+    """
+    try:
+        import ray
+    except ImportError:
+        raise EngineError(f"--engine ray needs Ray, which is not installed: {INSTALL_HINT}") from None
+    return ray
+
+
+def check_engine(engine: str, address: str | None) -> None:
+    """Check ``--engine`` and ``--address`` before any work or output: Ray importable, the head reachable.
+
+    :raises EngineError: an unknown engine, ``--address`` without ``--engine ray``, Ray missing, a malformed or
+        unreachable address.
+    """
+    if engine not in ENGINES:
+        raise EngineError(f"--engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
+    if engine != "ray":
+        if address is not None:
+            raise EngineError("--address is for --engine ray")
+        return
+    import_ray()
+    if address is None or address == "auto":
+        return
+    match = _HOST_PORT.match(address)
+    if match is None:
+        raise EngineError(f"--address {address!r}: expected auto, HOST:PORT or ray://HOST:PORT")
+    host, port = match.group(1).strip("[]"), int(match.group(2))
+    try:
+        socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        why = exc.strerror or str(exc) or type(exc).__name__
+        raise EngineError(f"--address {address}: no Ray cluster answers there ({why}); start one with "
+                          f"`ray start --head` or leave --address out for a local one") from None
+
+
+@contextlib.contextmanager
+def ray_session(address: str | None, num_cpus: int | None = None) -> Iterator[Any]:
+    """Ray connected for the block: the cluster at ``address``, or a local instance started for it.
+
+    A Ray already connected in this process (a caller's own ``ray.init``) is used as it is and left connected.
+
+    :param address: ``None`` (start a local instance), ``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``.
+    :param num_cpus: CPUs of a local instance (default: this machine's); ignored when joining a cluster.
+    :raises EngineError: Ray missing, or the cluster not reachable.
+    """
+    ray = import_ray()
+    if ray.is_initialized():
+        yield ray
+        return
+    check_engine("ray", address)
+    # Ray's usage reporting would try to reach the network from every node; nothing here needs it.
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": True, "logging_level": "ERROR"}
+    if address is None:
+        kwargs.update(num_cpus=num_cpus, include_dashboard=False)
+    try:
+        ray.init(address=address, **kwargs)
+    except ConnectionError as exc:
+        raise EngineError(f"--address {address}: {' '.join(str(exc).split())}") from None
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+def cluster_cpus() -> int:
+    """The CPUs of the connected Ray cluster (at least 1)."""
+    ray = import_ray()
+    return max(1, int(ray.cluster_resources().get("CPU", 1)))
