@@ -122,7 +122,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     overrides = load_env_config(args.env_config) if args.env_config else None
     result = evaluate_scenario(args.scenario, args.dataset_dir, args.policies, args.episodes, args.seed, args.out,
                                agents=args.agents, progress=not args.no_progress, split=args.split,
-                               env_config=overrides, jobs=args.jobs, reference=args.reference, fold=args.fold)
+                               env_config=overrides, jobs=args.jobs, reference=args.reference, fold=args.fold,
+                               engine=args.engine, address=args.address)
     if args.json:
         _print_json(result)
     return 0

@@ -33,6 +33,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from hctrl_sumo.agents.envs import SubprocessEnv, controller_v_refs, env_config_for, env_id_for
 from hctrl_sumo.agents.envs import make_env as make_gym_env
 from hctrl_sumo.agents.policies import ALL_FIXED, Policy, make_policies, split_policy_names
+from hctrl_sumo.cluster import check_engine
 from hctrl_sumo.errors import ConfigError, PolicyError, SimulationError
 from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, episode_metrics, failed_episode
 from hctrl_sumo.eval.paired import default_reference, paired_comparison
@@ -145,8 +146,10 @@ def evaluate(
     progress: bool = True,
     meta: Mapping[str, Any] | None = None,
     title: str | None = None,
-    jobs: int = 1,
+    jobs: int | None = 1,
     reference: str | None = None,
+    engine: str = "local",
+    address: str | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Run every policy on episodes ``reset(seed=seed + i)``, ``i < episodes``; write and return the table.
 
@@ -166,10 +169,13 @@ def evaluate(
         policies with the most episodes left. The envs ``make_env`` builds must then be able to run side by side
         (one process each, as :func:`evaluate_scenario`'s), and a policy's per-episode state must be set in its
         ``reset`` (helpers use shallow copies). The journals, the table and every episode are the same for any
-        ``jobs``.
+        ``jobs``. With the Ray engine: the actors (default: the cluster's CPUs).
     :param reference: the policy every other one is compared with on the same episodes
         (:mod:`~hctrl_sumo.eval.paired`; written into the three results files); default the best ``cilqr:K``
         policy by mean return, none when there is no such policy.
+    :param engine: ``local`` (threads here) or ``ray`` (:mod:`hctrl_sumo.eval.ray_engine`: actors that each hold
+        one env; ``make_env`` and the policies are sent to them). The journals and the table are the same.
+    :param address: with the Ray engine, the cluster to join (see :func:`~hctrl_sumo.cluster.ray_session`).
     :return: name -> aggregate row (see :func:`~hctrl_sumo.eval.metrics.aggregate`).
     :raises ConfigError: journals in ``out_dir`` from another seed, model or set of episodes (``meta``).
     :raises PolicyError: a ``reference`` that is not among ``policies``.
@@ -246,7 +252,7 @@ def evaluate(
                 if stop.is_set():  # stopping: the episode's end may be the stop's doing (a simulator gone)
                     return
                 if record.failed and env is not None:  # the simulator may be in any state: start afresh
-                    _close_quietly(env)
+                    close_quietly(env)
                     env = None
                 with lock:
                     _append(journal_path(out, name), record.to_json())
@@ -255,7 +261,7 @@ def evaluate(
         finally:
             if env is not None:
                 if stop.is_set():
-                    _close_quietly(env)
+                    close_quietly(env)
                 else:
                     env.close()
             with lock:
@@ -264,7 +270,19 @@ def evaluate(
 
     with bar:
         job = bar.add_task("evaluating", total=sum(len(q) for q in pending.values()))
-        if jobs <= 1:
+        if engine == "ray":
+            from hctrl_sumo.cluster import ray_session
+            from hctrl_sumo.eval.ray_engine import run_on_ray
+
+            def journal(name: str, record: EpisodeMetrics) -> None:
+                _append(journal_path(out, name), record.to_json())
+                done[name][record.episode] = record
+                bar.advance(job)
+
+            with ray_session(address):
+                run_on_ray(make_env, policies, [(n, i, seed + i) for n in policies for i in pending[n]], journal,
+                           jobs)
+        elif jobs is None or jobs <= 1:
             worker()
         else:
             _run_side_by_side(worker, jobs, stop)
@@ -320,7 +338,8 @@ def _sort_journal(path: Path) -> None:
         atomic_write_text(path, "".join(ln + "\n" for ln in [lines[0], *ordered]))
 
 
-def _close_quietly(env: gym.Env) -> None:
+def close_quietly(env: gym.Env) -> None:
+    """Close ``env``, ignoring an error of its failed simulator."""
     try:
         env.close()
     except Exception:  # a failed simulator may fail again on close; the episode is already recorded
@@ -342,6 +361,8 @@ def evaluate_scenario(
     jobs: int | None = None,
     reference: str | None = None,
     fold: int | None = None,
+    engine: str = "local",
+    address: str | None = None,
 ) -> dict[str, Any]:
     """Evaluate comma-separated ``policies`` on a scenario's test split; return the results JSON object.
 
@@ -363,12 +384,15 @@ def evaluate_scenario(
     :param reference: the policy the others are compared with, episode by episode (see :func:`evaluate`);
         ``cilqr:all`` in ``policies`` names every controller of the bank.
     :param fold: leave-one-recording-out: this track-file number is the test split, the others train.
+    :param engine: ``local`` or ``ray`` (see :func:`evaluate`).
+    :param address: with the Ray engine, the cluster to join; ``None`` starts a local Ray.
     :raises PolicyError, ScenarioError, ConfigError: bad input, before any output.
     """
     if split not in SPLITS:
         raise ConfigError(f"split: expected one of {', '.join(SPLITS)}, got {split!r}")
     if jobs is not None and jobs < 1:
         raise ConfigError(f"jobs: expected a positive number of episodes at once, got {jobs}")
+    check_engine(engine, address)
     env_id = env_id_for(scenario, dataset_dir)
     names = split_policy_names(policies)  # names and model files first: no simulator started for a typo
     if reference is not None and ALL_FIXED not in names:
@@ -393,7 +417,8 @@ def evaluate_scenario(
     what = ("" if split == "test" else f", {split} split") + ("" if fold is None else f", fold {fold:03d}")
     results = evaluate(remote_env, named, episodes, seed, out_dir, progress=progress, meta=meta,
                        title=f"{scenario}: {episodes} episodes, seed {seed}{what}",
-                       jobs=available_cpus() if jobs is None else jobs, reference=reference)
+                       jobs=available_cpus() if jobs is None and engine == "local" else jobs, reference=reference,
+                       engine=engine, address=address)
     written = json.loads((Path(out_dir) / "results.json").read_text(encoding="utf-8"))
     if show:
         print_results(results, title=f"{scenario} ({episodes} episodes, seed {seed}{what})",

@@ -12,6 +12,7 @@ over seeds); in the CSV, each trial's row carries its grid point's summary colum
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import functools
 import io
@@ -28,7 +29,8 @@ from hctrl_sumo.agents.policies import ModelPolicy
 from hctrl_sumo.agents.runspec import RunSpec
 from hctrl_sumo.agents.sweep import SweepJob, Trial, parse_grid, parse_seeds, run_local, run_tune, start_sweep
 from hctrl_sumo.cluster import check_engine, ray_session
-from hctrl_sumo.eval.evaluate import evaluate
+from hctrl_sumo.errors import ConfigError
+from hctrl_sumo.eval.evaluate import available_cpus, evaluate
 from hctrl_sumo.fileio import atomic_write_json, atomic_write_text, check_folder, staging_dir
 
 SELECTION_DIR = "selection"
@@ -180,17 +182,27 @@ def run_sweep(
     seed_list = parse_seeds(seeds)
     check_engine(engine, address)
     if cpus_per_trial is not None and not cpus_per_trial > 0:
-        from hctrl_sumo.errors import ConfigError
-
         raise ConfigError(f"--cpus-per-trial: expected a positive number, got {cpus_per_trial}")
     job = SweepJob(env_id, env_config, base, timesteps, n_envs, check_folder(out_dir).resolve())
     trials = start_sweep(job, grid, seed_list)
-    train_config = {**(env_config or {}), "split": "train"}
-    if engine == "ray":
-        with ray_session(address):
+    with ray_session(address) if engine == "ray" else contextlib.nullcontext():
+        if engine == "ray":
             run_tune(job, grid, seed_list, cpus_per_trial or n_envs, progress)
-    else:
-        run_local(job, trials, progress)
+        else:
+            run_local(job, trials, progress)
+        summary = _select(job, trials, [k for k, _ in grid], episodes, seed, engine, progress, title)
+    clean = _nan_to_none(summary)
+    atomic_write_text(job.out / "sweep.json", json.dumps(clean, indent=2, allow_nan=False) + "\n")
+    atomic_write_text(job.out / "sweep.csv", _csv(_with_points(summary)))
+    atomic_write_text(job.out / "sweep.md", _markdown(summary, title or f"Sweep on {job.env_id}"))
+    return clean
+
+
+def _select(job: SweepJob, trials: Sequence[Trial], keys: Sequence[str], episodes: int, seed: int, engine: str,
+            progress: bool, title: str | None) -> dict[str, Any]:
+    """Every trial's model on the train split (journaled in ``out/selection``); the summary, with ``best/``."""
+    env_id = job.env_id
+    train_config = {**(job.env_config or {}), "split": "train"}
     probe = SubprocessEnv(functools.partial(make_env, env_id, train_config))
     try:
         spaces = probe.observation_space, probe.action_space
@@ -203,15 +215,11 @@ def run_sweep(
 
     meta = {"env_id": env_id, "split": "train"}
     results = evaluate(remote_env, policies, episodes, seed, job.out / SELECTION_DIR, progress=progress, meta=meta,
-                       title=f"{title or env_id}: sweep trials, {episodes} train-split episodes, seed {seed}")
-    summary = summarise(job, trials, results, [k for k, _ in grid])
-    summary = {**summary, "episodes": episodes, "seed": seed, **meta}
+                       title=f"{title or env_id}: sweep trials, {episodes} train-split episodes, seed {seed}",
+                       jobs=None if engine == "ray" else available_cpus(), engine=engine)
+    summary = {**summarise(job, trials, results, keys), "episodes": episodes, "seed": seed, **meta}
     _write_best(job, next(t for t in trials if t.name == summary["best"]))
-    clean = _nan_to_none(summary)
-    atomic_write_text(job.out / "sweep.json", json.dumps(clean, indent=2, allow_nan=False) + "\n")
-    atomic_write_text(job.out / "sweep.csv", _csv(_with_points(summary)))
-    atomic_write_text(job.out / "sweep.md", _markdown(summary, title or f"Sweep on {env_id}"))
-    return clean
+    return summary
 
 
 def _nan_to_none(obj: Any) -> Any:

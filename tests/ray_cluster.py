@@ -1,0 +1,152 @@
+"""A real two-node Ray cluster on loopback for the tests: a head and a second node, each `ray start --block`
+with a loopback ``--node-ip-address``.
+
+Each node is started in a session of its own, with a temp dir of the test's own, and stopped by signalling the
+processes it started (by pid), so no other Ray on the machine is touched.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+TESTS = REPO / "tests"
+OBJECT_STORE_BYTES = 80 * 1024 * 1024
+
+# Ray replaces 127.0.0.1 (and localhost) by the machine's outward address, to be reachable from other machines;
+# the nodes take other loopback addresses, which it keeps, so that the whole cluster stays on loopback.
+HEAD_IP, NODE_IP = "127.0.0.2", "127.0.0.3"
+RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def child_env() -> dict[str, str]:
+    """The environment of the nodes and of the test's drivers: the project and tests/ importable (tiny_env)."""
+    path = os.pathsep.join([str(REPO), str(TESTS), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    return {**os.environ, **RAY_ENV, "PYTHONPATH": path}
+
+
+def _descendants(pids: list[int]) -> list[int]:
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(entry.name))
+    found, todo = [], list(pids)
+    while todo:
+        pid = todo.pop()
+        found.append(pid)
+        todo.extend(children.get(pid, []))
+    return found
+
+
+class LoopbackCluster:
+    """Head on 127.0.0.2:port with one CPU, a second node with one CPU; ``address`` is the head's."""
+
+    def __init__(self, cpus_per_node: int = 1) -> None:
+        self.temp = Path(tempfile.mkdtemp(prefix="hr", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
+        self.port = free_port()
+        self.address = f"{HEAD_IP}:{self.port}"
+        self.cpus = cpus_per_node
+        self.procs: list[subprocess.Popen] = []
+
+    def _start(self, ip: str, *args: str) -> None:
+        cmd = [sys.executable, "-m", "ray.scripts.scripts", "start", "--block", "--node-ip-address", ip,
+               "--num-cpus", str(self.cpus), "--object-store-memory", str(OBJECT_STORE_BYTES), "--temp-dir",
+               str(self.temp), "--disable-usage-stats", *args]
+        log = open(self.temp / f"node{len(self.procs)}.log", "wb")
+        self.procs.append(subprocess.Popen(cmd, env=child_env(), stdout=log, stderr=subprocess.STDOUT,
+                                           stdin=subprocess.DEVNULL, start_new_session=True))
+
+    def start(self, timeout: float = 180.0) -> LoopbackCluster:
+        """Start both nodes; a node that gives up starting (Ray waits 30 s for its raylet, which a loaded machine
+        can exceed) is started again."""
+        head = (HEAD_IP, "--head", "--port", str(self.port), "--include-dashboard", "false",
+                "--ray-client-server-port", str(free_port()))
+        for args, ready, what in ((head, lambda: _accepts(HEAD_IP, self.port), "the head"),
+                                  ((NODE_IP, "--address", self.address), self._two_nodes, "the second node")):
+            for attempt in range(3):
+                self._start(*args)
+                if self._wait(ready, timeout):
+                    break
+            else:
+                raise RuntimeError(f"{what} of the test Ray cluster did not start: {self.logs()}")
+        return self
+
+    def _two_nodes(self) -> bool:
+        code = ("import ray; ray.init(address=%r, log_to_driver=False, logging_level='ERROR');"
+                "import sys; sys.exit(0 if sum(n['Alive'] for n in ray.nodes()) >= 2 else 1)" % self.address)
+        return subprocess.run([sys.executable, "-c", code], env=child_env(), capture_output=True).returncode == 0
+
+    def _wait(self, ready, timeout: float) -> bool:
+        """Whether ``ready()`` came true before the last node started exited or ``timeout`` s passed."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and self.procs[-1].poll() is None:
+            if ready():
+                return True
+            time.sleep(1.0)
+        return False
+
+    def logs(self) -> str:
+        return " | ".join(p.read_text(errors="replace")[-500:] for p in sorted(self.temp.glob("node*.log")))
+
+    def stop(self) -> None:
+        pids = _descendants([p.pid for p in self.procs])
+        for sig, wait in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
+            for pid in pids:
+                try:
+                    os.kill(pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(Path(f"/proc/{pid}").exists() and not _zombie(pid)
+                                                      for pid in pids):
+                time.sleep(0.2)
+        for p in self.procs:
+            p.wait(timeout=5)
+        shutil.rmtree(self.temp, ignore_errors=True)
+
+
+def _zombie(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True
+
+
+def _accepts(host: str, port: int) -> bool:
+    try:
+        socket.create_connection((host, port), timeout=1).close()
+        return True
+    except OSError:
+        return False
+
+
+def actor_pids(title: str) -> list[int]:
+    """Pids of this machine's processes whose title (Ray sets ``ray::Class.method``) starts with ``title``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmdline = (entry / "cmdline").read_bytes().split(b"\0")[0].decode(errors="replace")
+            except OSError:
+                continue
+            if cmdline.startswith(title):
+                found.append(int(entry.name))
+    return found
