@@ -122,10 +122,10 @@ import sys
 from hctrl_sumo.agents.runspec import RunSpec
 from hctrl_sumo.eval.sweep import run_sweep
 
-SPEC = RunSpec(hidden_layers=(16, 16), learning_starts=50, buffer_size=500, batch_size=16, checkpoint_every=50,
-               eval_every=100, eval_episodes=2, target_update_interval=50)
+SPEC = RunSpec(hidden_layers=(16, 16), learning_starts=30, buffer_size=500, batch_size=16, checkpoint_every=30,
+               eval_every=60, eval_episodes=2, target_update_interval=30)
 if __name__ == "__main__":
-    run_sweep({tiny!r}, {{"duration": 10.0, "step_seconds": 0.02}}, SPEC, ["learning_rate=1e-3,5e-4"], "0-1", 200,
+    run_sweep({tiny!r}, {{"duration": 10.0, "step_seconds": 0.02}}, SPEC, ["learning_rate=1e-3,5e-4"], "0-1", 120,
               sys.argv[1], engine="ray", address=sys.argv[2], episodes=2, progress=False)
 """
 
@@ -142,7 +142,7 @@ def test_a_killed_sweep_resumes_without_running_a_trial_again(cluster, tmp_path)
             models = {p.parent: p.stat().st_mtime_ns for p in trials.glob("*/seed*/model.zip")}
             ckpts = {p.parent.parent: json.loads(p.read_text())["num_timesteps"]
                      for p in trials.glob("*/seed*/checkpoints/latest.json")}
-            started = {k: v for k, v in ckpts.items() if k not in models and 0 < v < 200}
+            started = {k: v for k, v in ckpts.items() if k not in models and 0 < v < 120}
             if models and started:
                 finished, partial = models, started
                 os.killpg(proc.pid, signal.SIGKILL)
@@ -166,7 +166,7 @@ def test_a_killed_sweep_resumes_without_running_a_trial_again(cluster, tmp_path)
         assert starts[0] == 0 and len(starts) == 2 and starts[1] >= steps
         assert len((folder / "command.txt").read_text().splitlines()) == 2
     for folder in trials.glob("*/seed*"):
-        assert _eval_steps(folder) == [100, 200]
+        assert _eval_steps(folder) == [60, 120]
     best = json.loads((out / "best" / "best.json").read_text())
     assert best["trial"] == summary["best"] and (out / "best" / "model.zip").is_file()
     assert (out / "sweep.md").read_text().count("| yes |") == 1
