@@ -198,21 +198,15 @@ def _jobs_arg(text: str) -> int:
 
 
 def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid number {text!r} (expected a positive integer)") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+    return _int_at_least(text, 1, "the number", "number", "a positive integer")
 
 
 def _engine_args(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--engine", choices=("local", "ray"), default="local",
                    help=f"where {what} run: this machine's processes (default) or Ray (pip install "
                         f"\"hctrl-sumo[ray]\")")
-    p.add_argument("--address", help="with --engine ray: the cluster to join (auto, HOST:PORT or ray://HOST:PORT; "
-                                     "default: start a local Ray)")
+    p.add_argument("--address",
+                   help="with --engine ray: the cluster (auto, HOST:PORT, ray://HOST:PORT; default a new local one)")
 
 
 _JOBS_HELP = "episodes run at once, one simulator process each (default: the CPUs); results do not change"

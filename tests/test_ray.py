@@ -40,8 +40,9 @@ def _tree(folder: Path) -> dict[str, bytes]:
 def _journal_episodes(out: Path) -> dict[str, list[int]]:
     found = {}
     for path in sorted((out / "episodes").glob("*.jsonl")):
-        lines = path.read_text().splitlines()
-        found[json.loads(lines[0])["policy"]] = [json.loads(ln)["episode"] for ln in lines[1:]]
+        lines = path.read_text().split("\n")[:-1]  # whole lines only: the evaluation may be writing one
+        if lines:
+            found[json.loads(lines[0])["policy"]] = [json.loads(ln)["episode"] for ln in lines[1:]]
     return found
 
 
@@ -96,7 +97,7 @@ def test_a_worker_killed_mid_episode_runs_its_episode_again_once(cluster, local_
     deadline = time.monotonic() + 180
     try:
         while time.monotonic() < deadline and proc.poll() is None and killed is None:
-            journaled = sum(len(v) for v in _journal_episodes(killed_out).values()) if (killed_out / "episodes").is_dir() else 0
+            journaled = sum(map(len, _journal_episodes(killed_out).values())) if killed_out.is_dir() else 0
             running = actor_pids("ray::EpisodeRunner.run")
             if journaled >= 1 and running:
                 killed = running[0]

@@ -51,7 +51,8 @@ def _last_evaluation(folder: Path) -> dict[str, Any]:
         rows = list(csv.DictReader(fh))
     if not rows:
         return {}
-    return {"train_eval_timesteps": int(rows[-1]["timesteps"]), "train_eval_mean_return": float(rows[-1]["mean_return"])}
+    last = rows[-1]
+    return {"train_eval_timesteps": int(last["timesteps"]), "train_eval_mean_return": float(last["mean_return"])}
 
 
 def _spread(values: Sequence[float]) -> tuple[float, float]:
@@ -181,6 +182,8 @@ def run_sweep(
     grid = parse_grid(grid_options, base)
     seed_list = parse_seeds(seeds)
     check_engine(engine, address)
+    if cpus_per_trial is not None and engine != "ray":
+        raise ConfigError("--cpus-per-trial is for --engine ray")
     if cpus_per_trial is not None and not cpus_per_trial > 0:
         raise ConfigError(f"--cpus-per-trial: expected a positive number, got {cpus_per_trial}")
     job = SweepJob(env_id, env_config, base, timesteps, n_envs, check_folder(out_dir).resolve())
