@@ -203,8 +203,7 @@ def _positive_int(text: str) -> int:
 
 def _engine_args(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--engine", choices=("local", "ray"), default="local",
-                   help=f"where {what} run: this machine's processes (default) or Ray (pip install "
-                        f"\"hctrl-sumo[ray]\")")
+                   help=f"where {what} run: here (default) or on Ray (pip install \"hctrl-sumo[ray]\")")
     p.add_argument("--address",
                    help="with --engine ray: the cluster (auto, HOST:PORT, ray://HOST:PORT; default a new local one)")
 
@@ -353,8 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate)
-    p = sub.add_parser("sweep", help="train every grid point of run spec values with every seed, choose on the "
-                                     "train split")
+    p = sub.add_parser("sweep", help="train each grid point of run spec values with each seed, choose on train")
     p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
     p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
@@ -368,8 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="sweep folder: trials/, selection/, best/, sweep.{md,csv,json}")
     _engine_args(p, "the trials")
     p.add_argument("--cpus-per-trial", type=float, help="with --engine ray: CPUs per trial (default --n-envs)")
-    p.add_argument("--episodes", type=_positive_int, default=20,
-                   help="train-split episodes per trial for the choice (default 20)")
+    p.add_argument("--episodes", type=_positive_int, default=20, help="train-split episodes per trial (default 20)")
     p.add_argument("--seed", type=_seed_arg, default=0, help="train-split episode i is reset with seed + i")
     p.add_argument("--json", action="store_true", help="print the sweep's table as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
