@@ -3,6 +3,8 @@
 Every coordinator step of ours counts its ten 0.1 s sub-steps: ten CILQR replans, ten SUMO steps, the replayed
 traffic and the collision checks. highway-env's envs run with their own defaults (15 Hz simulation, 1 Hz policy).
 Prints one JSON object on its last line; medians over ``--repeats`` timed runs of ``--steps`` steps each.
+``--plans`` also times ours with ``[observation] plans = true`` (every controller plans at every coordinator
+step) and reports what that costs per coordinator step.
 
 ``substep_ms`` breaks one sub-step down (from one more run of ``--steps`` steps, timed per part; the rates above
 are measured without that timing): ``planning`` (the controller's replan), ``sumo`` (showing SUMO the ego and
@@ -10,7 +12,7 @@ SUMO's step), ``replay`` (the recorded traffic into SUMO, followers handed to SU
 (reading the other vehicles each sub-step, and the coordinator's observation each step), ``checks`` (collision,
 time to collision, progress) and ``other`` (the rest of the env's step: reward, info, the highway-env road).
 
-    python bench/env.py --json [--scenario roundabout] [--dataset-dir D] [--steps 200] [--repeats 3]
+    python bench/env.py --json [--scenario roundabout] [--dataset-dir D] [--steps 200] [--repeats 3] [--plans]
 """
 
 from __future__ import annotations
@@ -120,6 +122,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--plans", action="store_true", help="also time the observation with every plan's features")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     env_id = "hctrl/INTERACTION-v0" if args.dataset_dir else f"hctrl/{args.scenario.capitalize()}-v0"
@@ -128,6 +131,11 @@ def main() -> None:
     rate = median_rate(ours, args.steps, args.repeats)
     breakdown = substep_breakdown(ours, args.steps)
     ours.close()
+    plans_rate = None
+    if args.plans:
+        ours = gym.make(env_id, config={**config, "observation": {"plans": True}}).unwrapped
+        plans_rate = median_rate(ours, args.steps, args.repeats)
+        ours.close()
     anchors = {}
     for name in ("intersection-v0", "roundabout-v0"):
         env = gym.make(name).unwrapped
@@ -142,6 +150,10 @@ def main() -> None:
         "highway_env_roundabout_steps_per_s": round(anchors["roundabout-v0"], 2),
         "ratio_vs_intersection": round(rate / anchors["intersection-v0"], 3),
         "ratio_vs_roundabout": round(rate / anchors["roundabout-v0"], 3),
+        **({} if plans_rate is None else {
+            "plans_coordinator_steps_per_s": round(plans_rate, 2),
+            "plans_ms_per_coordinator_step": round(1000.0 / plans_rate - 1000.0 / rate, 1),
+            "plans_time_ratio": round(rate / plans_rate, 3)}),
         "steps": args.steps,
         "repeats": args.repeats,
     }

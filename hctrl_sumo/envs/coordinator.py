@@ -47,6 +47,7 @@ from hctrl_sumo.dataset.scenario import Scenario, load_scenario
 from hctrl_sumo.dataset.tracks import Tracks, load_tracks
 from hctrl_sumo.envs.action import ControllerAction
 from hctrl_sumo.envs.observation import EGO_FEATURES, CoordinatorObservation
+from hctrl_sumo.envs.plans import BankPlans
 from hctrl_sumo.envs.road import road_network_from_net
 from hctrl_sumo.errors import ConfigError, SimulationError
 from hctrl_sumo.maps.lanelet_map import load_map
@@ -131,6 +132,7 @@ class CoordinatorEnv(AbstractEnv):
         self._yaw: dict[str, tuple[float, float]] = {}
         self._births: dict[Path, dict[int, np.ndarray]] = {}
         self.entry_excluded: list[int] = []
+        self.plans: BankPlans | None = None
         self.task = "straight"
         self.progress = 0.0
         super().__init__(config, render_mode)
@@ -183,7 +185,7 @@ class CoordinatorEnv(AbstractEnv):
             "duration": 50.0,
             "tasks": ["left", "right", "straight"],
             "observation": {"type": "Coordinator", "vehicles_count": 8, "perception_distance": 50.0,
-                            "controller": False, "route_frame": False, "time": False},
+                            "controller": False, "route_frame": False, "time": False, "plans": False},
             "action": {"type": "ControllerBank"},
             "reward": {"progress": 10.0, "completion": 5.0, "collision": -20.0, "failure": -20.0,
                        "offroad": -20.0, "switch": 0.0},
@@ -409,6 +411,9 @@ class CoordinatorEnv(AbstractEnv):
         self._yaw = {}
         self._read_others()
         world.bank.reset()
+        obs_config = c["observation"]
+        wants_plans = obs_config.get("type") == "Coordinator" and obs_config.get("plans", False)
+        self.plans = BankPlans(world.bank) if wants_plans and c["ego_driver"] == "cilqr" else None
 
         self.s_progress, self.lateral = route.project(self.ego_state[:2])
         self.s_start = self.s_progress
@@ -607,7 +612,7 @@ class CoordinatorEnv(AbstractEnv):
         rows = []
         for _ in range(self.frames_per_step):
             if c["ego_driver"] == "cilqr":  # with the SUMO driver, the control is read back after the step
-                out = world.bank.act(index, self._scene())
+                out = (self.plans or world.bank).act(index, self._scene())
                 if not out.ok:
                     self.failure = f"controller failure: {out.failure}"
                     break

@@ -11,7 +11,10 @@ A flat ``Box`` (float32) of ``k * 6 + 2 + len(goals)`` values, and the optional 
   first choice);
 - with ``route_frame``: the ego's lateral offset from the route centreline (m / the env's ``offroad_distance``,
   so +-1 is leaving the road; positive to the left) and cos, sin of its heading relative to the centreline's;
-- with ``time``: the episode's elapsed time as a fraction of its ``duration``.
+- with ``time``: the episode's elapsed time as a fraction of its ``duration``;
+- with ``plans``: for each controller of the bank, five numbers of the plan it makes from the current state
+  (:mod:`~hctrl_sumo.envs.plans`: clearance to the obstacles, predicted time to collision, road-edge margin,
+  first-step failure, progress over the horizon); zeros when SUMO's driver drives.
 
 The paper's observation is the first three (the defaults). The ego features tell the coordinator what its last
 choice is doing (a switch to a slower planner in the middle of a manoeuvre), where the ego is in its lane and
@@ -28,11 +31,13 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.observation import ObservationType
 
+from hctrl_sumo.envs.plans import PLAN_FEATURES
+
 if TYPE_CHECKING:
     from hctrl_sumo.envs.coordinator import CoordinatorEnv
 
 FEATURES = ("presence", "x", "y", "v", "cos_h", "sin_h")
-EGO_FEATURES = ("controller", "route_frame", "time")
+EGO_FEATURES = ("controller", "route_frame", "time", "plans")
 """The optional ego features, each a boolean key of the observation config."""
 
 
@@ -72,12 +77,13 @@ class CoordinatorObservation(ObservationType):
     :param controller: append the one-hot of the controller driving now (default False).
     :param route_frame: append the ego's lateral offset and heading relative to the route (default False).
     :param time: append the elapsed fraction of the episode's duration (default False).
+    :param plans: append the features of every controller's plan from the current state (default False).
     """
 
     def __init__(self, env: CoordinatorEnv, vehicles_count: int = 8, perception_distance: float = 50.0,
                  position_scale: float = 50.0, speed_scale: float = 10.0,
                  goals: tuple[str, ...] | list[str] = ("left", "right", "straight"), controller: bool = False,
-                 route_frame: bool = False, time: bool = False, **kwargs: Any) -> None:
+                 route_frame: bool = False, time: bool = False, plans: bool = False, **kwargs: Any) -> None:
         super().__init__(env)
         self.vehicles_count = int(vehicles_count)
         self.perception_distance = float(perception_distance)
@@ -87,10 +93,11 @@ class CoordinatorObservation(ObservationType):
         self.controller = controller
         self.route_frame = route_frame
         self.time = time
+        self.plans = plans
 
     def space(self) -> spaces.Box:
         n = self.vehicles_count * len(FEATURES) + 2 + len(self.goals)
-        n += len(self.env.bank) * self.controller + 3 * self.route_frame + self.time
+        n += len(self.env.bank) * (self.controller + len(PLAN_FEATURES) * self.plans) + 3 * self.route_frame + self.time
         return spaces.Box(low=-np.inf, high=np.inf, shape=(n,), dtype=np.float32)
 
     def observe(self) -> np.ndarray:
@@ -110,4 +117,8 @@ class CoordinatorObservation(ObservationType):
             parts.append(np.array([env.lateral / env.config["offroad_distance"], np.cos(dh), np.sin(dh)]))
         if self.time:
             parts.append(np.array([env.elapsed / env.config["duration"]]))
+        if self.plans:
+            driving = env.plans
+            parts.append(driving.plan(env._scene()).ravel() if driving is not None
+                         else np.zeros(len(env.bank) * len(PLAN_FEATURES)))
         return np.concatenate(parts).astype(np.float32)

@@ -105,19 +105,30 @@ class ControllerBank(Sequence[Controller]):
 
     def act(self, index: int, scene: Scene) -> ControlOutput:
         """Let member ``index`` plan from ``scene``, warm-started from the last plan of whichever member drove
-        last (shifted one step) and told the control applied last, and return its output."""
+        last (shifted one step) and told the control applied last, and return its output (:meth:`plan`, then
+        :meth:`commit`)."""
+        out = self.plan(index, scene)
+        self.commit(index, out)
+        return out
+
+    def plan(self, index: int, scene: Scene) -> ControlOutput:
+        """Member ``index``'s plan from ``scene``, warm-started as :meth:`act` would; the bank does not take it as
+        driven until :meth:`commit`, so every member can plan from the same state (the member itself keeps its
+        plan as its own warm start and barrier scales, as after :meth:`act`)."""
         if not 0 <= index < len(self._controllers):
             raise IndexError(f"controller index {index} out of range 0..{len(self._controllers) - 1}")
         warm = None if self._last_controls is None else shift_controls(self._last_controls, self.horizon)
-        ctrl = self._controllers[index]
-        out = ctrl.act(scene, warm_start=warm, u_prev=self._last_action)
+        return self._controllers[index].act(scene, warm_start=warm, u_prev=self._last_action)
+
+    def commit(self, index: int, out: ControlOutput) -> None:
+        """Take member ``index``'s plan ``out`` (from :meth:`plan`) as the one driven: the next plan of any member
+        starts from it."""
         if out.ok and out.controls is not None:
             self._last_controls = out.controls
         else:
             self._last_controls = None
         self._last_action = np.asarray(out.action, dtype=np.float64).copy()
         self.last_index = index
-        return out
 
 
 def resolve_bank_path(path: str | Path) -> Path:

@@ -1,0 +1,117 @@
+"""The coordinator sees its options: every controller's plan from the current state, in the observation."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import hctrl_sumo.envs  # noqa: F401  (registers the env ids)
+from hctrl_sumo.agents.envs import load_env_config
+from hctrl_sumo.envs.plans import CLEARANCE_SCALE, PLAN_FEATURES, ROAD_SCALE, BankPlans, plan_features
+from hctrl_sumo.errors import ConfigError
+from hctrl_sumo.planning.bank import load_bank
+from hctrl_sumo.planning.scene import ControlOutput, ReferencePath, Scene
+
+BANK = load_bank("cilqr9")
+ROAD = 3.5  # half the width between the road edges [m]
+
+
+def _scene(obstacles: list[list[float]]) -> Scene:
+    xs = np.linspace(-10.0, 120.0, 27)
+    return Scene(ego=np.array([0.0, 0.0, 5.0, 0.0]), path=ReferencePath.from_polyline(np.column_stack([xs, 0 * xs])),
+                 obstacles=np.array(obstacles, dtype=float).reshape(-1, 6),
+                 left_bound=np.column_stack([xs, xs * 0 + ROAD]), right_bound=np.column_stack([xs, xs * 0 - ROAD]))
+
+
+def _straight(v: float, ok: bool = True) -> ControlOutput:
+    """A plan along the x axis at constant speed ``v`` from the origin."""
+    t = BANK.dt * np.arange(BANK.horizon + 1)
+    plan = np.column_stack([v * t, 0 * t, v + 0 * t, 0 * t])
+    return ControlOutput(np.zeros(2), ok, None if ok else "infeasible: obstacle at first step", plan, 0.0,
+                         np.zeros((BANK.horizon, 2)))
+
+
+def test_features_of_hand_made_plans_by_hand():
+    # a car standing 20 m ahead in the lane, 4.5 m x 1.8 m: four discs of radius hypot(4.5 / 8, 0.9), the
+    # rearmost centred 1.6875 m behind its centre; the ego's circles 1.125 m ahead of and behind its centre,
+    # of radius hypot(1.125, 0.9)
+    scene = _scene([[20.0, 0.0, 0.0, 0.0, 4.5, 1.8]])
+    f = plan_features([_straight(0.0), _straight(9.0), _straight(9.0, ok=False)], scene, BANK)
+    assert f.shape == (3, len(PLAN_FEATURES))
+    gap0 = 20.0 - 1.6875 - 1.125 - math.hypot(1.125, 0.9) - math.hypot(4.5 / 8, 0.9)  # 14.69 m standing still
+    clearance, ttc, road, failed, progress = f.T
+    assert clearance[0] == 1.0 and gap0 > CLEARANCE_SCALE  # beyond the scale
+    assert ttc[0] == 1.0 and progress[0] == 0.0 and failed[0] == 0.0
+    # at 9 m/s the gap closes at the first step k with 0.9 k > gap0: k = 17 of 40
+    assert ttc[1] == pytest.approx(17 / 40)
+    # and runs through the car: deepest at step 19, its front circle (at 17.1 + 1.125 m) 0.0875 m from the
+    # rearmost disc's centre (at 18.3125 m)
+    radii = math.hypot(1.125, 0.9) + math.hypot(4.5 / 8, 0.9)
+    assert clearance[1] == pytest.approx((0.0875 - radii) / CLEARANCE_SCALE)
+    assert progress[1] == pytest.approx(1.0)  # 36 m in 4 s: the fastest controller's reference
+    assert road == pytest.approx([(ROAD - 0.9) / ROAD_SCALE] * 3)  # the ego's side 2.6 m from either edge
+    assert failed.tolist() == [0.0, 0.0, 1.0]
+    near = plan_features([_straight(0.0)], _scene([[10.0, 0.0, 0.0, 0.0, 4.5, 1.8]]), BANK)[0]
+    assert near[0] == pytest.approx((10.0 - 1.6875 - 1.125 - math.hypot(1.125, 0.9) - math.hypot(4.5 / 8, 0.9))
+                                    / CLEARANCE_SCALE)
+    empty = plan_features([_straight(4.0)], _scene([]), BANK)[0]
+    assert (empty[0], empty[1]) == (1.0, 1.0)  # nothing to hit
+
+
+def test_planning_every_member_leaves_the_driven_one_as_acting_would():
+    # a car 25 m ahead, slower than the ego: the members' plans differ
+    scenes = [_scene([[25.0 + 0.3 * k, 0.0, 3.0, 0.0, 4.5, 1.8]]) for k in range(4)]
+    alone, side_by_side = load_bank("cilqr9"), load_bank("cilqr9")
+    plans = BankPlans(side_by_side)
+    driven = 8
+    for k, scene in enumerate(scenes):
+        expected = alone.act(driven, scene)
+        if k % 2 == 0:  # every member plans first (a coordinator step), the chosen one's plan drives
+            features = plans.plan(scene)
+            assert features.shape == (9, 5) and len(set(features[:, 4].round(3))) > 3  # slower plans cover less
+        out = plans.act(driven, scene)
+        assert np.array_equal(out.action, expected.action) and np.array_equal(out.plan, expected.plan)
+
+
+def test_plans_key_is_checked_like_the_other_observation_features(tmp_path):
+    good = tmp_path / "plans.toml"
+    good.write_text("[observation]\nplans = true\n")
+    assert load_env_config(good) == {"observation": {"plans": True}}
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[observation]\nplans = 1\n")
+    with pytest.raises(ConfigError, match=r"bad.toml: config: 'observation.plans' must be true or false, got 1"):
+        load_env_config(bad)
+
+
+@pytest.mark.slow
+def test_fixed_controller_drives_the_same_with_plans_observed():
+    """A fixed controller's episode is the same bit for bit whether or not every member plans beside it; the
+    observation grows by five numbers per controller."""
+    runs = {}
+    for plans in (False, True):
+        env = gym.make("hctrl/Intersection-v0", config={"split": "train", "duration": 6.0,
+                                                          "observation": {"plans": plans}})
+        try:
+            obs, info = env.reset(seed=4)
+            observations, infos = [obs], []
+            done = False
+            while not done:
+                obs, reward, terminated, truncated, info = env.step(8)
+                observations.append(obs)
+                infos.append((reward, info["substeps"]))
+                done = terminated or truncated
+            runs[plans] = (observations, infos, env.observation_space.shape[0])
+        finally:
+            env.close()
+    (obs_off, infos_off, n_off), (obs_on, infos_on, n_on) = runs[False], runs[True]
+    assert n_on == n_off + 9 * len(PLAN_FEATURES)
+    assert len(infos_on) == len(infos_off) == 6
+    for (r_off, s_off), (r_on, s_on) in zip(infos_off, infos_on):
+        assert r_off == r_on and all(np.array_equal(s_off[k], s_on[k]) for k in s_off)
+    for a, b in zip(obs_off, obs_on):
+        assert np.array_equal(a, b[:n_off])  # the paper's observation, then the plans
+        features = b[n_off:].reshape(9, len(PLAN_FEATURES))
+        assert np.all(np.isfinite(features)) and np.all(np.abs(features) <= 1.5)
