@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import sys
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -219,8 +220,6 @@ def start_sweep(job: SweepJob, grid: Sequence[tuple[str, Sequence[Any]]], seeds:
 
 def run_local(job: SweepJob, trials: Sequence[Trial], progress: bool = True) -> None:
     """Train the trials one after another in this process."""
-    import sys
-
     for k, trial in enumerate(trials):
         if progress:
             sys.stderr.write(f"trial {k + 1}/{len(trials)}: {trial.name}\n")

@@ -19,6 +19,7 @@ import gymnasium as gym
 from hctrl_sumo.agents.policies import Policy
 from hctrl_sumo.cluster import cluster_cpus, import_ray
 from hctrl_sumo.errors import HctrlError, SimulationError
+from hctrl_sumo.eval.evaluate import close_quietly, run_episode
 from hctrl_sumo.eval.metrics import EpisodeMetrics, failed_episode
 
 RESTARTS = 3
@@ -41,8 +42,6 @@ class EpisodeRunner:
     def run(self, name: str, episode: int, seed: int) -> tuple[str, EpisodeMetrics]:
         """Episode ``episode`` of policy ``name``, reset with ``seed``, with the name; a simulator that fails makes
         it a failed episode."""
-        from hctrl_sumo.eval.evaluate import close_quietly, run_episode
-
         policy = self.policies[name]
         key = json.dumps(dict(policy.env_config), sort_keys=True)
         if key != self.env_key and self.env is not None:
