@@ -23,11 +23,36 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, status 2, as for every other user error
         self.exit(2, f"{self.prog}: error: {_one_line(message)}\n")
 
+    def format_help(self) -> str:
+        """argparse's help with the description (what the command does, an example) before the usage line."""
+        formatter = self._get_formatter()
+        formatter.add_text(self.description)
+        formatter.add_usage(self.usage, self._actions, self._mutually_exclusive_groups)
+        for group in self._action_groups:
+            formatter.start_section(group.title)
+            formatter.add_text(group.description)
+            formatter.add_arguments(group._group_actions)
+            formatter.end_section()
+        formatter.add_text(self.epilog)
+        return formatter.format_help()
+
+
+def _add(sub: Any, name: str, what: str, example: str) -> argparse.ArgumentParser:
+    """A sub-command whose ``--help`` starts with ``what`` it does and an ``example`` command line."""
+    return sub.add_parser(name, help=what[0].lower() + what.split("\n")[0][1:].rstrip("."),
+                          description=f"{what}\n\nexample:\n  {example}",
+                          formatter_class=argparse.RawDescriptionHelpFormatter)
+
 
 def _print_json(obj: Any) -> None:
     from hctrl_sumo.fileio import json_text
 
     sys.stdout.write(json_text(obj) + "\n")
+
+
+def _print_path(path: object, as_json: bool) -> None:
+    """The file a command wrote, on stdout: the path alone, or ``{"path": ...}`` with ``--json``."""
+    sys.stdout.write(json.dumps({"path": str(path)}) + "\n" if as_json else f"{path}\n")
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
@@ -91,15 +116,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import shlex
 
     from hctrl_sumo.agents.envs import load_env_config, scenario_envs
-    from hctrl_sumo.agents.runspec import load_run_spec
-    from hctrl_sumo.agents.train import resume, train
+    from hctrl_sumo.agents.runspec import load_run_spec, with_overrides
+    from hctrl_sumo.agents.train import last_evaluation, resume, train
     from hctrl_sumo.errors import ConfigError
 
     command = shlex.join(["hctrl", *sys.argv[1:]])
+    progress = not (args.no_progress or args.json)
     if args.resume:
-        if args.env_config:
-            raise ConfigError("hctrl train --resume keeps the run's env config; drop --env-config")
-        path = resume(args.resume, progress=not args.no_progress, timesteps=args.timesteps, command=command)
+        for given, option in ((args.env_config, "--env-config"), (args.set, "--set"), (args.spec, "--spec")):
+            if given:
+                raise ConfigError(f"hctrl train --resume keeps the run's spec and env config; drop {option}")
+        path = resume(args.resume, progress=progress, timesteps=args.timesteps, command=command,
+                      device=args.device)
     else:
         missing = [f"--{k}" for k in ("scenario", "timesteps", "out") if getattr(args, k) is None]
         if missing:
@@ -107,11 +135,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
         spec = load_run_spec(args.spec)
         if args.algo:
             spec = dataclasses.replace(spec, algo=args.algo)
+        spec = with_overrides(spec, args.set or ())
         overrides = load_env_config(args.env_config) if args.env_config else None
         envs = scenario_envs(args.scenario, args.dataset_dir, args.agents, overrides, args.fold)
-        path = train(*envs[0], spec, args.timesteps, args.n_envs, args.seed, args.out,
-                     progress=not args.no_progress, command=command, more_envs=envs[1:])
-    sys.stderr.write(f"{path}\n")
+        path = train(*envs[0], spec, args.timesteps, args.n_envs, args.seed, args.out, progress=progress,
+                     command=command, more_envs=envs[1:], device=args.device)
+    evaluation = last_evaluation(path.parent)
+    if args.json:
+        _print_json({"model": str(path), "evaluation": evaluation})
+    elif evaluation is None:
+        sys.stdout.write(f"{path}\n")
+    else:
+        sys.stdout.write(f"{path}: last evaluation at {evaluation['timesteps']} steps, mean return "
+                         f"{evaluation['mean_return']:.3f}, completion {evaluation['completion_rate']:.2f}, "
+                         f"collision {evaluation['collision_rate']:.2f} ({evaluation['episodes']} episodes)\n")
     return 0
 
 
@@ -243,6 +280,10 @@ def _cmd_scenarios_generate(args: argparse.Namespace) -> int:
 
     g = generate_scenario(args.scenario, args.out, dataset_dir=args.dataset_dir, track_file=args.track_file,
                           seed=args.seed)
+    if args.json:
+        _print_json({"net": str(g.net), "routes": str(g.routes), "config": str(g.config), "vehicles": g.vehicles,
+                     "unmatched": g.unmatched, "begin_s": g.begin_s, "end_s": g.end_s})
+        return 0
     sys.stdout.write(f"{g.config}: {g.vehicles} vehicles ({g.unmatched} tracks unmatched), "
                      f"{g.begin_s:.1f}-{g.end_s:.1f} s; run: sumo -c {g.config}\n")
     return 0
@@ -263,7 +304,7 @@ def _cmd_plot_episode(args: argparse.Namespace) -> int:
 
     path = plot_episode(args.scenario, args.policy, args.seed, args.out, dataset_dir=args.dataset_dir,
                         agents=args.agents, duration=args.duration, progress=not args.no_progress)
-    sys.stdout.write(f"{path}\n")
+    _print_path(path, args.json)
     return 0
 
 
@@ -272,14 +313,14 @@ def _cmd_plot_speed(args: argparse.Namespace) -> int:
 
     path = plot_speed(args.scenario, args.policies, args.seed, args.out, dataset_dir=args.dataset_dir,
                       agents=args.agents, duration=args.duration, progress=not args.no_progress)
-    sys.stdout.write(f"{path}\n")
+    _print_path(path, args.json)
     return 0
 
 
 def _cmd_plot_training(args: argparse.Namespace) -> int:
     from hctrl_sumo.eval.figures import plot_training
 
-    sys.stdout.write(f"{plot_training(args.run_dir, args.out)}\n")
+    _print_path(plot_training(args.run_dir, args.out), args.json)
     return 0
 
 
@@ -289,7 +330,10 @@ def _cmd_render(args: argparse.Namespace) -> int:
     path, trace = render_episode(args.scenario, args.policy, args.seed, args.out, dataset_dir=args.dataset_dir,
                                  agents=args.agents, duration=args.duration, fps=args.fps,
                                  progress=not args.no_progress)
-    sys.stdout.write(f"{path}: {len(trace.frames)} frames, {trace.steps} steps, {trace.outcome}\n")
+    if args.json:
+        _print_json({"path": str(path), "frames": len(trace.frames), "steps": trace.steps, "outcome": trace.outcome})
+    else:
+        sys.stdout.write(f"{path}: {len(trace.frames)} frames, {trace.steps} steps, {trace.outcome}\n")
     return 0
 
 
@@ -300,36 +344,69 @@ def _episode_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=_seed_arg, default=0, help="the episode's reset seed, test split (default 0)")
     p.add_argument("--duration", type=float, help="episode time limit in s (default the environment's)")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
+    _json_arg(p, "the result (the file written) as one JSON object")
+
+
+def _json_arg(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--json", action="store_true", help=f"print {what} on stdout")
+
+
+def _device_arg(text: str) -> str:
+    import torch
+
+    if text == "auto":  # SB3's: cuda when there is one
+        return text
+    try:
+        torch.device(text)
+    except RuntimeError:
+        raise argparse.ArgumentTypeError(f"invalid torch device {text!r} (e.g. cpu, cuda, cuda:1, auto)") from None
+    return text
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="hctrl", description="Safe hierarchical behaviour planning in recorded traffic, on SUMO.")
+    from hctrl_sumo import __version__
+
+    parser = _Parser(prog="hctrl", description="Safe hierarchical behaviour planning in recorded traffic, on SUMO."
+                     "\n\nexample:\n  hctrl demo --episodes 20 --out demo",
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"hctrl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    # One block per sub-command: p = sub.add_parser(...); arguments; p.set_defaults(func=_cmd_name).
-    p = sub.add_parser("convert", help="convert a Lanelet2 map, or every map of a folder, into SUMO networks")
+    # One block per sub-command: p = _add(sub, name, what, example); arguments; p.set_defaults(func=_cmd_name).
+    p = _add(sub, "convert", "Convert a Lanelet2 map, or every map of a folder, into SUMO networks in the map's x/y.",
+             "hctrl convert maps/hctrl_roundabout.osm --out nets/")
     p.add_argument("map", help="Lanelet2 .osm map (INTERACTION conventions), or a folder: each of its .osm maps")
     p.add_argument("--out", required=True, help="output folder for <stem>.net.xml, plain XML and <stem>.lanes.json")
-    p.add_argument("--json", action="store_true",
-                   help="print the conversion report as one JSON object (a folder: one per map, one a line)")
+    _json_arg(p, "the conversion report as one JSON object (a folder: one per map, one a line)")
     p.set_defaults(func=_cmd_convert)
-    p = sub.add_parser("train", help="train the coordinator (Double DQN) on a scenario")
+    p = _add(sub, "train", "Train the coordinator (Double DQN on stable-baselines3) on a scenario's recordings.\n"
+                           "Checkpoints, evaluations on the test split and TensorBoard logs go to the run folder.",
+             "hctrl train --scenario roundabout --spec models/run.toml --set learning_rate=1e-3 --timesteps 70000 "
+             "--out runs/roundabout")
     p.add_argument("--scenario", help="bundled scenario (intersection, roundabout) or one of --dataset-dir; "
                                       "several, comma-separated, train one coordinator in all (one env each "
                                       "with --n-envs, a multiple of their number)")
     p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
     p.add_argument("--spec", help="run spec TOML ([run] table; default: hctrl_sumo/agents/default_run.toml)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="one run spec key for this run, checked like the spec file (repeatable), e.g. gamma=0.9")
     p.add_argument("--env-config", metavar="FILE", help=_ENV_CONFIG_HELP)
     p.add_argument("--algo", choices=("ddqn", "dqn"), help="override the spec's algorithm")
     p.add_argument("--fold", metavar="K", type=_fold_arg, help=_FOLD_HELP)
     p.add_argument("--timesteps", type=int, help="total coordinator steps (with --resume: a new total)")
     p.add_argument("--n-envs", type=int, default=1, help="parallel environments, one process each (default 1)")
     p.add_argument("--seed", type=_seed_arg, default=0, help="random seed (default 0)")
-    p.add_argument("--out", help="run folder: model.zip, run.toml, command.txt, checkpoints/, tb/")
+    p.add_argument("--device", type=_device_arg, default="cpu",
+                   help="torch device of the network: cpu (default; one env is then deterministic), cuda, auto")
+    p.add_argument("--out", help="run folder: model.zip, best_model.zip, evaluations.{csv,npz}, checkpoints/, tb/")
     p.add_argument("--resume", metavar="DIR", help="continue the interrupted run in DIR from its last checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _json_arg(p, "the model's path and the last evaluation as one JSON object")
     p.set_defaults(func=_cmd_train)
-    p = sub.add_parser("evaluate", help="evaluate policies on the same seeded test episodes (Table I)")
+    p = _add(sub, "evaluate", "Evaluate policies on the same seeded test episodes (Table I).\n"
+                              "The results table is written as Markdown, CSV and JSON and printed.",
+             "hctrl evaluate --scenario roundabout --policies hctrl:models/roundabout/model.zip,cilqr:3,random "
+             "--episodes 100 --out results/roundabout")
     p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
     p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
@@ -349,10 +426,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fold", metavar="K", type=_fold_arg, help=_FOLD_HELP)
     p.add_argument("--jobs", type=_jobs_arg, help=_JOBS_HELP)
     _engine_args(p, "the episodes")
-    p.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    _json_arg(p, "the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate)
-    p = sub.add_parser("sweep", help="train each grid point of run spec values with each seed, choose on train")
+    p = _add(sub, "sweep", "Train each grid point of run spec values with each seed, and choose on the train split.",
+             "hctrl sweep --scenario roundabout --grid gamma=0.9,0.95 --seeds 0-2 --timesteps 20000 --out sweeps/g")
     p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
     p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
@@ -368,18 +446,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cpus-per-trial", type=float, help="with --engine ray: CPUs per trial (default --n-envs)")
     p.add_argument("--episodes", type=_positive_int, default=20, help="train-split episodes per trial (default 20)")
     p.add_argument("--seed", type=_seed_arg, default=0, help="train-split episode i is reset with seed + i")
-    p.add_argument("--json", action="store_true", help="print the sweep's table as one JSON object")
+    _json_arg(p, "the sweep's table as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.set_defaults(func=_cmd_sweep)
-    p = sub.add_parser("demo", help="the shipped models against every baseline on the bundled scenarios")
+    p = _add(sub, "demo", "Run the main job: the shipped models against every baseline on the bundled scenarios.\n"
+                          "Writes the results tables and figures of each scenario.", "hctrl demo --episodes 20 --out demo")
     p.add_argument("--out", default="demo", help="folder for <scenario>/results.* and figures (default demo/)")
     p.add_argument("--episodes", type=int, default=20, help="episodes per policy and scenario (default 20)")
     p.add_argument("--seed", type=_seed_arg, default=0, help="episode i is reset with seed + i (default 0)")
     p.add_argument("--jobs", type=_jobs_arg, help=_JOBS_HELP)
-    p.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    _json_arg(p, "the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_demo)
-    p = sub.add_parser("replay", help="run a recording in SUMO (replayed or SUMO-driven) and measure it")
+    p = _add(sub, "replay", "Run a recording in SUMO and measure its fidelity and speed.\n"
+                            "Replayed with moveToXY, or driven by SUMO's own drivers (--agents reactive).",
+             "hctrl replay --scenario roundabout --track-file 0 --frames 1:300 --json")
     p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
     p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     p.add_argument("--track-file", required=True, help="track-file number K (vehicle_tracks_K.csv) or file name")
@@ -387,42 +468,58 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replay: moveToXY every step (default); reactive: SUMO's drivers drive the demand")
     p.add_argument("--frames", type=_frames_arg, help="inclusive frame window A:B (default the whole recording)")
     p.add_argument("--seed", type=_seed_arg, default=0, help="SUMO seed (default 0)")
-    p.add_argument("--json", action="store_true", help="print the measurements as one JSON object")
+    _json_arg(p, "the measurements as one JSON object")
     p.set_defaults(func=_cmd_replay)
-    p = sub.add_parser("scenarios", help="bundled recordings and stand-alone SUMO scenarios")
+    p = _add(sub, "scenarios", "Stand-alone SUMO scenarios of a recording, and the bundled recordings.",
+             "hctrl scenarios generate --scenario roundabout --out gen/")
     ssub = p.add_subparsers(dest="scenarios_command", required=True, parser_class=_Parser)
-    q = ssub.add_parser("generate", help="write NAME.net.xml, NAME.rou.xml and NAME.sumocfg of a recording")
+    q = _add(ssub, "generate", "Write a stand-alone SUMO scenario of a recording: network, routes and .sumocfg.\n"
+                               "sumo and sumo-gui open NAME.sumocfg as they are; it holds the options the "
+                               "project's simulations run with.",
+             "hctrl scenarios generate --scenario roundabout --out gen/ && sumo-gui -c gen/roundabout.sumocfg")
     q.add_argument("--scenario", required=True, help="bundled scenario or one of --dataset-dir")
     q.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     q.add_argument("--track-file", help="track-file number or name (default the scenario's first)")
     q.add_argument("--seed", type=_seed_arg, default=0, help="SUMO seed written into the configuration (default 0)")
     q.add_argument("--out", required=True, help="output folder")
+    _json_arg(q, "the written files and what they hold as one JSON object")
     q.set_defaults(func=_cmd_scenarios_generate)
-    q = ssub.add_parser("record", help="record SUMO's default drivers on a bundled map in the INTERACTION format")
+    q = _add(ssub, "record", "Record SUMO's default drivers on a bundled map in the INTERACTION track format.\n"
+                             "This remakes the bundled recordings.", "hctrl scenarios record --scenario roundabout")
     q.add_argument("--scenario", required=True, help="bundled scenario (its spec's [scenario.recording] gives defaults)")
     q.add_argument("--seed", type=_seed_arg, help="seed of vehicle_tracks_000 (file k gets seed + k)")
     q.add_argument("--count", type=int, help="number of recordings")
     q.add_argument("--duration", type=float, help="recorded seconds per file")
     q.add_argument("--out", help="output folder (default the scenario's recordings folder)")
-    q.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    _json_arg(q, "the summary as one JSON object")
     q.set_defaults(func=_cmd_scenarios_record)
-    p = sub.add_parser("plot", help="figures of an episode, of several policies' speeds, of a training run")
+    p = _add(sub, "plot", "Figures of an episode, of several policies' speeds, of a training run.",
+             "hctrl plot episode --scenario roundabout --policy cilqr:3 --seed 0 --out episode.png")
     psub = p.add_subparsers(dest="plot_command", required=True, parser_class=_Parser)
-    q = psub.add_parser("episode", help="map, traffic and the ego's path coloured by the chosen controller")
+    q = _add(psub, "episode", "Draw an episode: the map, the traffic and the ego's path coloured by the controller.\n"
+                              "Three snapshots show every vehicle as an oriented box.",
+             "hctrl plot episode --scenario roundabout --policy hctrl:models/roundabout/model.zip --seed 0 "
+             "--out episode.png")
     _episode_args(q)
     q.add_argument("--policy", required=True, help="hctrl:MODEL.zip, cilqr:K, random or sumo")
     q.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
     q.set_defaults(func=_cmd_plot_episode)
-    q = psub.add_parser("speed", help="speed along the route and progress over time, one curve per policy")
+    q = _add(psub, "speed", "Plot speed along the route and progress over time, one curve per policy.\n"
+                            "Every policy drives the same seeded test episode.",
+             "hctrl plot speed --scenario roundabout --policies cilqr:3,cilqr:9 --seed 0 --out speed.png")
     _episode_args(q)
     q.add_argument("--policies", required=True, help="comma-separated: hctrl:MODEL.zip, cilqr:K, random, sumo")
     q.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
     q.set_defaults(func=_cmd_plot_speed)
-    q = psub.add_parser("training", help="evaluation return, completion and collision rate against training steps")
+    q = _add(psub, "training", "Plot a training run's evaluations against training steps.\n"
+                               "Mean return, completion and collision rate, from DIR/evaluations.csv.", "hctrl plot training models/roundabout --out training.png")
     q.add_argument("run_dir", metavar="DIR", help="training run folder (with evaluations.csv)")
     q.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
+    _json_arg(q, "the written file as one JSON object")
     q.set_defaults(func=_cmd_plot_training)
-    p = sub.add_parser("render", help="a video of an episode with the chosen controller and speed on each frame")
+    p = _add(sub, "render", "Render a video of an episode, one frame per coordinator step.\n"
+                            "Each frame shows the time, speed, progress and the controller chosen.",
+             "hctrl render --scenario roundabout --policy cilqr:3 --seed 0 --out episode.gif")
     _episode_args(p)
     p.add_argument("--policy", required=True, help="hctrl:MODEL.zip, cilqr:K, random or sumo")
     p.add_argument("--fps", type=float, default=2.0, help="frames (coordinator steps) per second (default 2)")

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import json
 import os
 import subprocess
 import sys
@@ -324,3 +325,45 @@ def test_resume_keeps_the_runs_env_config(tmp_path: Path, capsys: pytest.Capture
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "keeps the run's env config" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["env.toml"]
+
+
+# --- help and version ------------------------------------------------------------------------------------------
+
+
+def _help_of(path: tuple[str, ...]) -> str:
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as info:
+        cli.build_parser().parse_args([*path, "--help"])
+    assert info.value.code == 0
+    return out.getvalue()
+
+
+@pytest.mark.parametrize("path", sorted({(), *(c.path for c in COMMANDS), *(g for g, _ in GROUPS)}),
+                         ids=lambda p: " ".join(p) or "hctrl")
+def test_help_starts_with_what_it_does_and_an_example_that_parses(path: tuple[str, ...]) -> None:
+    lines = _help_of(path).split("\n")
+    assert not lines[0].startswith("usage:") and lines[0].endswith(".") and lines[0][0].isupper(), lines[0]
+    example = lines[lines.index("example:") + 1]
+    assert example.startswith("  " + " ".join(("hctrl", *path))), example
+    argv = example.split("&&")[0].split()[1:]
+    assert isinstance(cli.build_parser().parse_args(argv), argparse.Namespace)  # the example is a valid command
+    assert lines.index("example:") < next(i for i, line in enumerate(lines) if line.startswith("usage:"))
+
+
+def test_version_is_printed_not_an_error() -> None:
+    proc = _hctrl(["--version"], ROOT)
+    assert proc.returncode == 0 and proc.stderr == b""
+    from hctrl_sumo import __version__
+
+    assert proc.stdout.decode() == f"hctrl {__version__}\n"
+
+
+@pytest.mark.parametrize("path", [c.path for c in COMMANDS], ids=lambda p: " ".join(p))
+def test_every_command_takes_json(path: tuple[str, ...]) -> None:
+    assert "--json" in next(c for c in COMMANDS if c.path == path).long_options
+
+
+def test_plot_training_json_names_the_figure_on_stdout(tmp_path: Path) -> None:
+    proc = _hctrl(["plot", "training", str(ROOT / "models" / "roundabout"), "--out", "t.png", "--json"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout) == {"path": "t.png"} and (tmp_path / "t.png").stat().st_size > 0

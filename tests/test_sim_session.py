@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -144,3 +146,22 @@ def test_blocked_vehicle_waits_instead_of_teleporting(grid_net: Path) -> None:
             teleports += len(sim.teleported_ids())
         assert teleports == 0
         assert "waiter" in sim.vehicle_ids() and sim.lane_of("waiter")[0] == "A0B0_0"
+
+
+def test_several_simulations_in_one_process_print_nothing(grid_net: Path) -> None:
+    """The second and third simulations run through traci: neither traci's " Retrying in 1 seconds" nor
+    libsumo's import-time notices reach the user's terminal, and a SUMO that refuses to start says why."""
+    code = (
+        "import sys\n"
+        "from hctrl_sumo.errors import SimulationError\n"
+        "from hctrl_sumo.sim.session import SumoSession\n"
+        f"sims = [SumoSession({str(grid_net)!r}).start() for _ in range(3)]\n"
+        "assert [s.step() for s in sims] == [0.1, 0.1, 0.1]\n"
+        f"try:\n    SumoSession({str(grid_net)!r}, extra_args=['--no-such-option']).start()\n"
+        "except SimulationError as exc:\n    sys.exit(str(exc))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert proc.stdout == ""
+    assert proc.returncode == 1 and proc.stderr.count("\n") == 1, proc.stderr
+    assert "SUMO failed to start (Error: On processing option '--no-such-option':" in proc.stderr

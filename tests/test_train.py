@@ -18,7 +18,7 @@ import pytest
 
 from hctrl_sumo.agents.ddqn import DoubleDQN, DuelingHead
 from hctrl_sumo.agents.policies import make_policies
-from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
+from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml, with_overrides
 from hctrl_sumo.agents.train import resume, train
 from hctrl_sumo.cli import main
 from hctrl_sumo.errors import ConfigError, PolicyError, SpecError
@@ -77,6 +77,14 @@ def _eval_steps(out: Path) -> list[int]:
         return [int(row["timesteps"]) for row in csv.DictReader(fh)]
 
 
+def _tensorboard_tags(folder: Path) -> set[str]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(folder))
+    events.Reload()
+    return set(events.Tags()["scalars"])
+
+
 def test_train_writes_model_spec_command_checkpoints_and_evaluations(tmp_path):
     out = tmp_path / "run"
     model_path = train(TINY, {"duration": 20.0}, SMALL, 300, 1, 0, out, progress=False, command="hctrl train x")
@@ -87,14 +95,26 @@ def test_train_writes_model_spec_command_checkpoints_and_evaluations(tmp_path):
     assert (out / "command.txt").read_text() == "hctrl train x\n"
     assert json.loads((out / "checkpoints" / "latest.json").read_text())["num_timesteps"] == 300
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
-        "latest.json", "model_300.zip", "replay_buffer_300.pkl"]
+        "latest.json", "rl_model_300_steps.zip", "rl_model_replay_buffer_300_steps.pkl"]
     assert _eval_steps(out) == [100, 200, 300]
     with (out / "evaluations.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     for row in rows:
         assert 0.0 <= float(row["completion_rate"]) <= 1.0 and 0.0 <= float(row["collision_rate"]) <= 1.0
         assert int(row["episodes"]) == 3
-    assert list((out / "tb").glob("run_1/events.out.tfevents.*"))
+    # SB3's EvalCallback files and logger keys, for SB3's and rl-zoo3's tools
+    with np.load(out / "evaluations.npz") as npz:
+        assert npz["timesteps"].tolist() == [100, 200, 300]
+        assert npz["results"].shape == npz["ep_lengths"].shape == npz["successes"].shape == (3, 3)
+        means = npz["results"].mean(axis=1)
+        assert np.allclose(means, [float(r["mean_return"]) for r in rows])
+        assert np.allclose(npz["ep_lengths"].mean(axis=1), [float(r["mean_length"]) for r in rows])
+        assert npz["successes"].mean(axis=1).tolist() == [float(r["completion_rate"]) for r in rows]
+    best = DoubleDQN.load(out / "best_model.zip", device="cpu")
+    assert best.num_timesteps == [100, 200, 300][int(np.argmax(means))]
+    tags = _tensorboard_tags(out / "tb" / "run_1")
+    assert {"eval/mean_reward", "eval/mean_ep_length", "eval/success_rate", "rollout/success_rate"} <= tags
+    assert "eval/mean_return" not in tags
     # a fresh run never overwrites an existing one
     with pytest.raises(ConfigError, match="already holds a training run"):
         train(TINY, {"duration": 20.0}, SMALL, 300, 1, 0, out, progress=False)
@@ -163,8 +183,8 @@ def test_sigkill_half_way_then_resume_reaches_the_same_total(tmp_path):
     assert {p.name for p in (out / "monitor").iterdir()} == {"from0.env0.monitor.csv",
                                                               f"from{stopped_at}.env0.monitor.csv"}
     # the replay buffer came back: it holds the steps before the checkpoint plus those after
-    buffer_model = DoubleDQN.load(out / "checkpoints" / "model_300.zip", device="cpu")
-    buffer_model.load_replay_buffer(out / "checkpoints" / "replay_buffer_300.pkl")
+    buffer_model = DoubleDQN.load(out / "checkpoints" / "rl_model_300_steps.zip", device="cpu")
+    buffer_model.load_replay_buffer(out / "checkpoints" / "rl_model_replay_buffer_300_steps.pkl")
     assert buffer_model.replay_buffer.size() == 300
 
 
@@ -297,3 +317,67 @@ def test_evaluation_during_training_survives_a_failing_simulator(tmp_path):
         rows = list(csv.DictReader(fh))
     assert [(r["timesteps"], r["episodes"], r["failed"]) for r in rows] == [("100", "3", "1"), ("200", "3", "1")]
     assert all(math.isfinite(float(r["mean_return"])) for r in rows)
+
+
+def test_train_json_prints_the_model_and_the_last_evaluation(tmp_path, capsys):
+    out = tmp_path / "run"
+    train(TINY, None, SMALL, 200, 1, 0, out, progress=False)
+    capsys.readouterr()
+    assert main(["train", "--resume", str(out), "--json"]) == 0  # the run is complete: nothing more to train
+    captured = capsys.readouterr()
+    printed = json.loads(captured.out)
+    with (out / "evaluations.csv").open() as fh:
+        last = list(csv.DictReader(fh))[-1]
+    assert printed["model"] == str(out / "model.zip")
+    assert printed["evaluation"]["timesteps"] == 200 and printed["evaluation"]["episodes"] == 3
+    assert printed["evaluation"]["mean_return"] == pytest.approx(float(last["mean_return"]))
+    assert main(["train", "--resume", str(out)]) == 0
+    assert capsys.readouterr().out.startswith(f"{out / 'model.zip'}: last evaluation at 200 steps, mean return ")
+
+
+def test_resume_finds_checkpoints_of_the_old_names(tmp_path):
+    out = tmp_path / "run"
+    train(TINY, None, dataclasses.replace(SMALL, eval_every=0), 100, 1, 0, out, progress=False)
+    ckpt = out / "checkpoints"
+    (ckpt / "rl_model_100_steps.zip").rename(ckpt / "model_100.zip")
+    (ckpt / "rl_model_replay_buffer_100_steps.pkl").rename(ckpt / "replay_buffer_100.pkl")
+    (ckpt / "latest.json").write_text(json.dumps({"num_timesteps": 100, "model": "model_100.zip",
+                                                  "replay_buffer": "replay_buffer_100.pkl"}))
+    (out / "model.zip").unlink()
+    resume(out, progress=False, timesteps=150)
+    assert DoubleDQN.load(out / "model.zip", device="cpu").num_timesteps == 150
+    assert sorted(p.name for p in ckpt.iterdir()) == [
+        "latest.json", "rl_model_150_steps.zip", "rl_model_replay_buffer_150_steps.pkl"]
+
+
+@pytest.mark.parametrize(("sets", "message"), [
+    (["batch_size=0"], "hctrl: error: --set: run.batch_size: expected a positive value, got 0\n"),
+    (["gama=0.9"], "hctrl: error: --set: run: unknown key 'gama' (expected one of: algo, "),
+    (["gamma"], "hctrl: error: --set 'gamma': expected KEY=VALUE\n"),
+    (["hidden_layers=[64, -1]"], "hctrl: error: --set: run.hidden_layers: expected a positive value, got -1\n"),
+    (["algo=ppo"], "hctrl: error: --set: run.algo: expected one of ddqn, dqn, got 'ppo'\n"),
+    (["exploration_initial_eps=0.01"], "hctrl: error: --set: run: exploration_final_eps must not exceed"),
+])
+def test_bad_set_override_is_one_line_and_writes_nothing(tmp_path, capsys, sets, message):
+    out = tmp_path / "run"
+    argv = ["train", "--scenario", "roundabout", "--timesteps", "10", "--out", str(out)]
+    assert main([*argv, *(a for s in sets for a in ("--set", s))]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(message) and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+def test_set_overrides_apply_over_the_spec_file(tmp_path):
+    spec = tmp_path / "s.toml"
+    spec.write_text("[run]\ngamma = 0.9\nbatch_size = 16\n")
+    got = with_overrides(load_run_spec(spec), ["batch_size=8", "hidden_layers=[64,64]", "algo=dqn", "dueling=true"])
+    assert (got.gamma, got.batch_size, got.hidden_layers, got.algo, got.dueling) == (0.9, 8, (64, 64), "dqn", True)
+
+
+def test_resume_refuses_set_and_bad_devices(tmp_path, capsys):
+    assert main(["train", "--resume", str(tmp_path), "--set", "gamma=0.9"]) == 2
+    assert "keeps the run's spec and env config; drop --set" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--resume", str(tmp_path), "--device", "gpu0"])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.endswith("invalid torch device 'gpu0' (e.g. cpu, cuda, cuda:1, auto)\n")

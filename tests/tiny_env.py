@@ -3,7 +3,7 @@
 An ego on a 40 m road picks one of three reference speeds (0, 2, 4 m/s) every 1 s; a tracking controller drives
 it for ten 0.1 s sub-steps. A crossing vehicle blocks the zone 18-24 m during a 3 s window whose start is drawn
 per episode from the reset seed. Its infos have the coordinator env's keys (crashed, completed, progress,
-controller, speed, failure, rewards, substeps) so the same training and evaluation code runs on it.
+controller, speed, failure, rewards, substeps, is_success) so the same training and evaluation code runs on it.
 
 Config: ``duration`` (s), ``split`` (train | test: different window starts), ``ego_driver`` (agent | rule: a
 built-in driver that waits for the window, ignoring the action), ``fail_seeds`` (reset seeds whose episode
@@ -78,7 +78,8 @@ class CrossingEnv(gym.Env):
         rewards = {"progress": (min(self.x, LENGTH) - x0) / LENGTH, "collision": -1.0 * crashed,
                    "completion": 1.0 * completed}
         truncated = self.t >= self.config["duration"] - 1e-9 and not (crashed or completed)
-        info = {"crashed": crashed, "completed": completed, "progress": progress, "controller": int(action),
+        info = {"crashed": crashed, "completed": completed, "is_success": completed, "progress": progress,
+                "controller": int(action),
                 "speed": self.v, "failure": "collision" if crashed else None, "rewards": rewards,
                 "substeps": {k: np.asarray(v, dtype=float) for k, v in sub.items()}}
         return self._obs(), float(sum(rewards.values())), crashed or completed, truncated, info

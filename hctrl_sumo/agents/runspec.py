@@ -7,11 +7,14 @@ The documented defaults live in :class:`RunSpec` and, for reading, in ``default_
 from __future__ import annotations
 
 import dataclasses
+import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from hctrl_sumo.errors import SpecError
-from hctrl_sumo.spec import load_spec
+from hctrl_sumo.spec import from_dict, load_spec
 
 DEFAULT_RUN_SPEC = Path(__file__).with_name("default_run.toml")
 
@@ -69,6 +72,36 @@ def load_run_spec(path: str | Path | None = None) -> RunSpec:
     :raises SpecError: a missing or malformed file, an unknown key, a value out of range (one line).
     """
     return load_spec(RunSpec, DEFAULT_RUN_SPEC if path is None else path, table="run", error=SpecError)
+
+
+def _override_value(text: str) -> Any:
+    """A TOML value (``1e-3``, ``[64, 64]``, ``true``, ``"dqn"``); anything else is the string itself."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except (tomllib.TOMLDecodeError, ValueError, RecursionError):
+        return text
+
+
+def with_overrides(spec: RunSpec, items: Sequence[str]) -> RunSpec:
+    """``spec`` with one-off ``KEY=VALUE`` overrides (``hctrl train --set``), checked as a spec file is.
+
+    A value is read as TOML (``learning_rate=1e-3``, ``hidden_layers=[64,64]``, ``dueling=true``), else taken as
+    a string (``algo=dqn``).
+
+    :raises SpecError: an item without ``=``, an unknown key, a value of the wrong type or out of range; the
+        message begins with ``--set`` and names the key.
+    """
+    data: dict[str, Any] = {f.name: getattr(spec, f.name) for f in dataclasses.fields(spec)}
+    data = {k: list(v) if isinstance(v, tuple) else v for k, v in data.items()}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise SpecError(f"--set {item!r}: expected KEY=VALUE")
+        key = key.strip()
+        if key not in data:
+            raise SpecError(f"--set: run: unknown key {key!r} (expected one of: {', '.join(data)})")
+        data[key] = _override_value(text.strip())
+    return from_dict(RunSpec, data, "--set: run", SpecError)
 
 
 def _toml_value(value: object) -> str:

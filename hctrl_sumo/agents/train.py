@@ -5,8 +5,11 @@ Layout of a run folder ``out_dir``::
     run.toml           the run spec ([run] table, loadable with load_run_spec)
     run.json           env id, env config, total steps, n_envs, seed (what --resume needs)
     command.txt        the command line of each invocation (the first one started the run)
-    checkpoints/       model_<N>.zip, replay_buffer_<N>.pkl, latest.json -> N (every spec.checkpoint_every steps)
+    checkpoints/       rl_model_<N>_steps.zip, rl_model_replay_buffer_<N>_steps.pkl (SB3's names), latest.json
+                       naming them (every spec.checkpoint_every steps)
     evaluations.csv    timesteps, mean return, completion and collision rates on the test split
+    evaluations.npz    the same evaluations as SB3's EvalCallback writes them (per-episode returns and lengths)
+    best_model.zip     the model of the evaluation with the highest mean return
     monitor/           per-env episode logs (stable-baselines3 Monitor)
     tb/                TensorBoard logs
     model.zip          the final model, written when the requested total is reached
@@ -14,10 +17,9 @@ Layout of a run folder ``out_dir``::
 
 from __future__ import annotations
 
-import csv
 import functools
-import io
 import json
+import math
 import shlex
 import shutil
 import sys
@@ -26,23 +28,22 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 import torch
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from hctrl_sumo.agents.callbacks import (EVAL_COLUMNS, AtomicCheckpointCallback, SeededEvalCallback, greedy_episode,
+                                         latest_checkpoint, read_evaluations_csv, save_checkpoint, save_model)
 from hctrl_sumo.agents.ddqn import DoubleDQN, DuelingDQNPolicy
 from hctrl_sumo.agents.envs import SubprocessEnv, make_env
 from hctrl_sumo.agents.exploration import with_held_exploration
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
 from hctrl_sumo.errors import ConfigError, SimulationError
-from hctrl_sumo.fileio import atomic_open, atomic_write_json, atomic_write_text, check_folder, json_text
+from hctrl_sumo.fileio import atomic_write_json, atomic_write_text, check_folder, json_text
 
 ALGOS: dict[str, type[DQN]] = {"ddqn": DoubleDQN, "dqn": DQN}
-EVAL_COLUMNS = ("timesteps", "episodes", "failed", "mean_return", "std_return", "completion_rate", "collision_rate",
-                "mean_length")
 
 
 class RestartOnSimulationError(gym.Wrapper):
@@ -88,150 +89,6 @@ def _vec_env(envs: Sequence[EnvChoice], n_envs: int, monitor_prefix: Path) -> Ve
     ]
     # one simulator per process when parallel (libsumo allows one simulation per process)
     return SubprocVecEnv(fns) if n_envs > 1 else DummyVecEnv(fns)
-
-
-def _save_model(model: DQN, path: Path) -> None:
-    with atomic_open(path, "wb") as fh:
-        model.save(fh)
-
-
-class _Checkpoints(BaseCallback):
-    """Saves model and replay buffer every ``every`` steps; ``latest.json`` names the last complete pair."""
-
-    def __init__(self, folder: Path, every: int) -> None:
-        super().__init__()
-        self.folder, self.every = folder, every
-        self._next = every
-
-    def _on_training_start(self) -> None:
-        self._next = (self.num_timesteps // self.every + 1) * self.every
-
-    def _on_rollout_start(self) -> None:
-        # here the last step's transition is in the buffer and its gradient update is done
-        if self.num_timesteps >= self._next:
-            save_checkpoint(self.model, self.folder)
-            self._next = (self.num_timesteps // self.every + 1) * self.every
-
-    def _on_step(self) -> bool:
-        return True
-
-
-def save_checkpoint(model: DQN, folder: Path) -> None:
-    """Write ``model_<N>.zip`` and ``replay_buffer_<N>.pkl``, then point ``latest.json`` at them, atomically.
-
-    A process killed at any moment leaves ``latest.json`` naming a complete pair; older pairs are removed after.
-    """
-    folder.mkdir(parents=True, exist_ok=True)
-    n = model.num_timesteps
-    _save_model(model, folder / f"model_{n}.zip")
-    with atomic_open(folder / f"replay_buffer_{n}.pkl", "wb") as fh:
-        model.save_replay_buffer(fh)
-    atomic_write_json(folder / "latest.json", {"num_timesteps": n, "model": f"model_{n}.zip",
-                                               "replay_buffer": f"replay_buffer_{n}.pkl"})
-    keep = {f"model_{n}.zip", f"replay_buffer_{n}.pkl", "latest.json"}
-    for item in folder.iterdir():
-        if item.name not in keep and not item.name.startswith("."):
-            item.unlink()
-
-
-def latest_checkpoint(folder: Path) -> dict[str, Any] | None:
-    """The ``latest.json`` record of a checkpoint folder, or ``None`` when there is none."""
-    path = folder / "latest.json"
-    if not path.is_file():
-        return None
-    return json.loads(path.read_text())
-
-
-def greedy_episode(model: DQN, env: gym.Env, seed: int) -> tuple[float, int, dict[str, Any]]:
-    """One greedy episode ``env.reset(seed=seed)``: its return, its length (steps) and its last info."""
-    obs, _ = env.reset(seed=seed)
-    total, length, done, info = 0.0, 0, False, {}
-    while not done:
-        action, _ = model.predict(obs, deterministic=True)
-        obs, reward, terminated, truncated, info = env.step(action)
-        total += float(reward)
-        length += 1
-        done = terminated or truncated
-    return total, length, info
-
-
-def _stats(returns: list[float], lengths: list[int], completed: int, crashed: int, failed: int) -> dict[str, Any]:
-    n = len(returns)
-    nan = float("nan")
-    return {"episodes": n + failed, "failed": failed, "mean_return": float(np.mean(returns)) if n else nan,
-            "std_return": float(np.std(returns)) if n else nan, "completion_rate": completed / n if n else nan,
-            "collision_rate": crashed / n if n else nan, "mean_length": float(np.mean(lengths)) if n else nan}
-
-
-def _read_evaluations(path: Path, up_to: int) -> list[dict[str, str]]:
-    if not path.is_file():
-        return []
-    with path.open(newline="") as fh:
-        return [row for row in csv.DictReader(fh) if int(row["timesteps"]) <= up_to]
-
-
-def _write_evaluations(path: Path, rows: list[dict[str, Any]]) -> None:
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=EVAL_COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic_write_text(path, buf.getvalue())
-
-
-class _Evaluation(BaseCallback):
-    """Every ``every`` steps, greedy episodes on a separate env; logged to TensorBoard and evaluations.csv.
-
-    Episode i is ``reset(seed=eval_seed + i)`` at every evaluation, so the curve compares like with like.
-    Completion and collision come from the last step's ``info["completed"]`` / ``info["crashed"]`` (false
-    where the env has no such keys). An episode whose simulator fails is counted in ``failed`` and left out;
-    the env is rebuilt with ``env_fn``.
-    """
-
-    def __init__(self, env_fn: Callable[[], gym.Env], spec: RunSpec, csv_path: Path,
-                 rows: list[dict[str, Any]], after: Callable[[Mapping[str, Any]], None] | None = None) -> None:
-        super().__init__()
-        self.env_fn, self.spec, self.csv_path, self.rows, self.after = env_fn, spec, csv_path, rows, after
-        self.env: gym.Env | None = env_fn()
-        self._next = spec.eval_every
-
-    def _on_training_start(self) -> None:
-        self._next = (self.num_timesteps // self.spec.eval_every + 1) * self.spec.eval_every
-
-    def evaluate_now(self) -> None:
-        returns, lengths, completed, crashed, failed = [], [], 0, 0, 0
-        for i in range(self.spec.eval_episodes):
-            try:
-                if self.env is None:
-                    self.env = self.env_fn()
-                total, length, info = greedy_episode(self.model, self.env, self.spec.eval_seed + i)
-            except SimulationError:
-                failed += 1
-                if self.env is not None:
-                    self.env.close()
-                self.env = None
-                continue
-            returns.append(total)
-            lengths.append(length)
-            completed += bool(info.get("completed", False))
-            crashed += bool(info.get("crashed", False))
-        stats = _stats(returns, lengths, completed, crashed, failed)
-        for key in ("mean_return", "completion_rate", "collision_rate"):
-            self.logger.record(f"eval/{key}", stats[key])
-        self.rows.append({"timesteps": self.num_timesteps, **stats})
-        _write_evaluations(self.csv_path, self.rows)
-        if self.after is not None:
-            self.after(self.rows[-1])
-
-    def close(self) -> None:
-        if self.env is not None:
-            self.env.close()
-            self.env = None
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps >= self._next:
-            self.evaluate_now()
-            self._next = (self.num_timesteps // self.spec.eval_every + 1) * self.spec.eval_every
-        return True
 
 
 def _algo_kwargs(spec: RunSpec) -> dict[str, Any]:
@@ -356,15 +213,15 @@ def train(
     # cores that the environments (one SUMO and one planner each) need.
     torch.set_num_threads(1)
     venv: VecEnv | None = None
-    evaluation: _Evaluation | None = None
+    evaluation: SeededEvalCallback | None = None
     try:
         try:
             if spec.eval_every > 0:
                 eval_config = eval_env_config if eval_env_config is not None else {**(env_config or {}),
                                                                                    "split": "test"}
                 eval_fn = functools.partial(SubprocessEnv, functools.partial(make_env, env_id, eval_config))
-                evaluation = _Evaluation(eval_fn, spec, out / "evaluations.csv",
-                                         _read_evaluations(out / "evaluations.csv", start), after_evaluation)
+                evaluation = SeededEvalCallback(eval_fn, spec.eval_episodes, spec.eval_every, spec.eval_seed, out,
+                                                start, after=after_evaluation)
             if n_envs > 1 or more_envs:
                 _check_envs(envs, n_envs)
             venv = _vec_env(envs, n_envs, out / "monitor" / f"from{start}")
@@ -388,16 +245,15 @@ def train(
             atomic_write_text(out / "run.toml", run_spec_toml(spec))
             atomic_write_json(out / "run.json", record)
             atomic_write_text(out / "command.txt", command + "\n")
-        callbacks: list[BaseCallback] = [_Checkpoints(ckpt_dir, spec.checkpoint_every)]
+        callbacks: list[BaseCallback] = [AtomicCheckpointCallback(spec.checkpoint_every, ckpt_dir)]
         if evaluation is not None:
             callbacks.append(evaluation)
         model.learn(timesteps - start, callback=callbacks, reset_num_timesteps=checkpoint is None,
                     tb_log_name="run", progress_bar=progress)
-        if evaluation is not None and (not evaluation.rows or
-                                       int(evaluation.rows[-1]["timesteps"]) != model.num_timesteps):
+        if evaluation is not None and evaluation.last_timesteps != model.num_timesteps:
             evaluation.evaluate_now()
         save_checkpoint(model, ckpt_dir)
-        _save_model(model, out / "model.zip")
+        save_model(model, out / "model.zip")
     finally:
         if venv is not None:
             venv.close()
@@ -407,17 +263,33 @@ def train(
 
 
 def resume(out_dir: str | Path, progress: bool = True, timesteps: int | None = None,
-           command: str | None = None) -> Path:
+           command: str | None = None, device: str = "cpu") -> Path:
     """Resume the run in ``out_dir`` with its stored arguments (``run.json``, ``run.toml``).
 
     :param timesteps: a new total (default: the stored one).
+    :param device: torch device (see :func:`train`).
     """
     stored = load_run(out_dir)
     spec = load_run_spec(Path(out_dir) / "run.toml")
     return train(stored["env_id"], stored["env_config"], spec, timesteps or stored["timesteps"],
                  stored["n_envs"], stored["seed"], out_dir, resume=True, progress=progress, command=command,
-                 more_envs=[(i, c) for i, c in stored.get("more_envs", ())])
+                 more_envs=[(i, c) for i, c in stored.get("more_envs", ())], device=device)
 
 
-__all__ = ["ALGOS", "RestartOnSimulationError", "greedy_episode", "latest_checkpoint", "load_run", "resume",
-           "save_checkpoint", "train"]
+def last_evaluation(out_dir: str | Path) -> dict[str, Any] | None:
+    """The last row of a run's ``evaluations.csv`` (:data:`EVAL_COLUMNS`, numbers; NaN as ``None``), or ``None``
+    when the run has made no evaluation."""
+    rows = read_evaluations_csv(Path(out_dir) / "evaluations.csv")
+    if not rows:
+        return None
+    row: dict[str, Any] = {}
+    for key, text in rows[-1].items():
+        value = float(text)
+        row[key] = None if math.isnan(value) else int(value) if value.is_integer() and key in _COUNTS else value
+    return row
+
+
+_COUNTS = ("timesteps", "episodes", "failed")
+
+__all__ = ["ALGOS", "EVAL_COLUMNS", "RestartOnSimulationError", "greedy_episode", "last_evaluation", "latest_checkpoint",
+           "load_run", "resume", "save_checkpoint", "train"]

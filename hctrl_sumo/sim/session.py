@@ -17,7 +17,10 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import subprocess
+import tempfile
 import threading
+import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -122,11 +125,7 @@ class SumoSession:
             raise SimulationError(f"{self.net_file}: SUMO network not found")
         cmd = self.command()
         if not self.gui:
-            # Its import prints a pyarrow version warning on stdout, where --json output goes; only SUMO's parquet
-            # output uses pyarrow, and the project writes none.
-            with contextlib.redirect_stdout(io.StringIO()):
-                import libsumo
-
+            libsumo = _libsumo()
             with _lock:
                 free = _libsumo_owner is None
                 if free:
@@ -139,13 +138,7 @@ class SumoSession:
                 self._api = libsumo
                 return self
         # sumo-gui, or a second simulation in this process (libsumo holds one): its own SUMO process via traci
-        import traci
-
-        try:
-            traci.start(cmd, label=self._label)
-        except (traci.exceptions.FatalTraCIError, traci.exceptions.TraCIException, OSError) as exc:
-            raise SimulationError(f"{self.net_file}: {'sumo-gui' if self.gui else 'SUMO'} failed to start ({exc})") from None
-        self._api = traci.getConnection(self._label)
+        self._api = _traci_start(cmd, self._label, f"{self.net_file}: {'sumo-gui' if self.gui else 'SUMO'}")
         return self
 
     def close(self) -> None:
@@ -376,13 +369,64 @@ class SumoSession:
         return str(edge), float(pos), int(lane)
 
     def _errors(self) -> tuple[type[BaseException], ...]:
-        import libsumo
-
+        libsumo = _libsumo()
         if self._api is libsumo:
             return (libsumo.TraCIException,)
-        import traci
+        from traci.main import TraCIException  # importing libsumo rebinds traci.exceptions.TraCIException
 
-        return (traci.exceptions.TraCIException,)
+        return (TraCIException,)
+
+
+def _libsumo() -> Any:
+    """libsumo, imported without its pyarrow version warning, which it prints on stdout, where --json output goes:
+    only SUMO's parquet output uses pyarrow, and the project writes none."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        import libsumo
+    return libsumo
+
+
+TRACI_START_TIMEOUT_S = 60.0
+"""How long a SUMO started for traci may take to open its port (a large network loads first)."""
+
+
+def _traci_start(cmd: list[str], label: str, what: str) -> Any:
+    """Start ``cmd`` as a SUMO process and connect traci to it under ``label``; return the connection.
+
+    Unlike ``traci.start`` it prints nothing: no " Retrying in 1 seconds" while SUMO loads (it polls every
+    20 ms instead of every second), and SUMO's own output goes to a file, which names the cause when SUMO exits
+    before it connects.
+
+    :param what: names the simulation in the error message.
+    :raises SimulationError: SUMO could not be started or exited before accepting the connection.
+    """
+    import sumolib
+    import traci
+    from traci.main import FatalTraCIError, TraCIException  # importing libsumo rebinds traci.exceptions'
+
+    port = sumolib.miscutils.getFreeSocketPort()
+    log = tempfile.TemporaryFile()
+    try:
+        proc = subprocess.Popen([*cmd, "--remote-port", str(port)], stdout=log, stderr=subprocess.STDOUT)
+    except OSError as exc:
+        log.close()
+        raise SimulationError(f"{what} failed to start ({exc})") from None
+    deadline = time.monotonic() + TRACI_START_TIMEOUT_S
+    while True:
+        try:
+            return traci.connect(port, numRetries=0, proc=proc, label=label)  # one attempt: no retry message
+        except (FatalTraCIError, TraCIException):
+            if proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.02)
+                continue
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
+            log.seek(0)
+            said = [line.strip() for line in log.read().decode("utf-8", "replace").splitlines()
+                    if line.strip() and not line.startswith("Quitting")]
+            log.close()
+            cause = " ".join(said)[-300:] if said else f"exit code {proc.returncode}"
+            raise SimulationError(f"{what} failed to start ({cause})") from None
 
 
 _VAR_POSITION, _VAR_ANGLE, _VAR_SPEED = tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED
