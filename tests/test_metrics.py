@@ -28,7 +28,7 @@ from hctrl_sumo.cli import main
 from hctrl_sumo.errors import ConfigError
 from hctrl_sumo.eval.evaluate import evaluate, journal_path
 from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, episode_metrics, failed_episode, wilson_interval
-from hctrl_sumo.eval.table import console_table, write_results
+from hctrl_sumo.eval.table import console_table, print_results, write_results
 
 
 def _step(t0: float, accel: list[float], ttc: list[float], **info):
@@ -117,7 +117,8 @@ def test_tables_in_three_formats(tmp_path):
     assert len(md) == 4 and md[2].startswith("| hctrl:m.zip | 0.50 | 0.00 [0.00, 0.66] | 0.50 [0.09, 0.91] | 9.0 |")
     buf = io.StringIO()
     Console(file=buf, width=250).print(console_table(results))
-    assert "│ cilqr:9     │ 0.00       │ 1.00 [0.21, 1.00]" in buf.getvalue()
+    row = next(line for line in buf.getvalue().splitlines() if "cilqr:9" in line)
+    assert [cell.strip() for cell in row.split("│")[1:4]] == ["cilqr:9", "0.00", "1.00 [0.21, 1.00]"]
 
 
 # ---- evaluation runner on the tiny crossing env (tests/tiny_env.py) ----
@@ -499,3 +500,23 @@ def test_evaluate_scenario_refuses_a_non_positive_jobs_before_any_output(tmp_pat
     with pytest.raises(ConfigError, match="jobs: expected a positive number of episodes at once, got 0"):
         evaluate_scenario("intersection", None, "cilqr:9", 1, 0, out, progress=False, show=False, jobs=0)
     assert not out.exists()
+
+
+@pytest.mark.parametrize("width", [80, 120, 250])
+def test_printed_table_never_cuts_a_policy_name(width):
+    """At 80 columns (a file, a pipe, a small terminal) the names used to be cut to 'hctrl…' and 'cilqr…'."""
+    names = ["hctrl:/home/someone/experiments/roundabout/seed-2/model.zip", "cilqr:3", "cilqr:9", "random", "sumo"]
+    results = {n: aggregate([_episode(0, completed=True, time_to_complete=9.0), _episode(1, crashed=True)])
+               for n in names}
+    buf = io.StringIO()
+    print_results(results, title="roundabout (2 episodes, seed 0)", console=Console(file=buf, width=width))
+    lines = buf.getvalue().splitlines()
+    assert "…" not in buf.getvalue() and max(map(len, lines)) <= width
+    for name in names:
+        assert any(name in line.split("│")[1 if "│" in line else 0].strip().split(" ") for line in lines), name
+    shown = {80: "collision 0.50 [0.09, 0.91]", 120: "results.md", 250: "Min TTC median / min (s)"}[width]
+    assert shown in buf.getvalue()  # one block per policy; fewer columns; the whole table
+    short = {n: results[n] for n in names[1:]}
+    buf = io.StringIO()
+    print_results(short, console=Console(file=buf, width=width))
+    assert "│ cilqr:3 │" in buf.getvalue() and "│ cilqr:9 │" in buf.getvalue()

@@ -19,8 +19,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from rich.cells import cell_len
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
 from hctrl_sumo.eval.metrics import AGGREGATE_KEYS
 from hctrl_sumo.eval.paired import ORACLE_NAME
@@ -159,21 +161,80 @@ def write_results(
 
 
 def console_table(results: Mapping[str, Mapping[str, Any]], title: str | None = None) -> Table:
-    """The results as a rich table for the console."""
-    table = Table(*COLUMNS, title=title)
-    for name, row in results.items():
-        table.add_row(*_cells(name, row))
+    """The results as a rich table for the console: every column of the written tables."""
+    return _rich_table(COLUMNS, [_cells(name, row) for name, row in results.items()], title)
+
+
+COMPACT_COLUMNS = ("Policy", "Return", "Collision", "Completion", "Time (s)", "Episodes")
+"""The console's columns where the full table is wider than the terminal (the rest are in the written tables)."""
+
+
+def _compact_cells(name: str, row: Mapping[str, Any]) -> list[str]:
+    return [name, _num(row["avg_return"]), _num(row["collision_rate"]), _num(row["completion_rate"]),
+            _num(row["mean_time_to_complete"], 1), f"{row['episodes']} ({row['failed']})"]
+
+
+def compact_table(results: Mapping[str, Mapping[str, Any]], title: str | None = None) -> Table:
+    """The results as a narrower rich table: :data:`COMPACT_COLUMNS`, rates without their intervals."""
+    return _rich_table(COMPACT_COLUMNS, [_compact_cells(name, row) for name, row in results.items()], title,
+                       caption="95% intervals, TTC, deceleration and jerk: in results.md")
+
+
+def _rich_table(columns: tuple[str, ...], rows: list[list[str]], title: str | None,
+                caption: str | None = None) -> Table:
+    # every column as wide as its widest cell: nothing wraps or is cut (a policy's name is the row's identity)
+    table = Table(title=title, caption=caption)
+    for i, column in enumerate(columns):
+        width = max(cell_len(text) for text in (column, *(cells[i] for cells in rows)))
+        table.add_column(column, no_wrap=True, min_width=width, justify="left" if i == 0 else "right")
+    for cells in rows:
+        table.add_row(*cells)
     return table
+
+
+def _table_width(table: Table) -> int:
+    """Columns a table takes with every column at its minimum width (cells padded by one each side, borders)."""
+    return sum(int(c.min_width or 0) + 2 for c in table.columns) + len(table.columns) + 1
+
+
+def _blocks(results: Mapping[str, Mapping[str, Any]], title: str | None) -> list[Text]:
+    """One block per policy: its full name on a line of its own, then its figures on three short lines."""
+    lines = [Text(title, style="italic")] if title else []
+    for name, row in results.items():
+        c = _cells(name, row)
+        lines += [Text(name, style="bold", overflow="fold"),
+                  Text(f"  return {c[1]} · collision {c[2]} · completion {c[3]}"),
+                  Text(f"  time to complete {c[4]} s · min TTC {c[5]} s · episodes (failed) {c[8]}"),
+                  Text(f"  peak decel {c[6]} m/s² · RMS jerk {c[7]} m/s³")]
+    return lines
 
 
 def print_results(results: Mapping[str, Mapping[str, Any]], title: str | None = None,
                   console: Console | None = None, paired: Mapping[str, Any] | None = None) -> None:
-    """Print :func:`console_table` (to stderr by default, so that stdout can carry JSON), and the paired
-    comparison's table when given."""
+    """Print the results (to stderr by default, so that stdout can carry JSON), and the paired comparison's
+    table when given, never cutting a policy's name.
+
+    Each table is printed whole where it fits the console's width (a file or pipe counts 80 columns, or
+    ``COLUMNS``); else the results with :func:`compact_table`'s fewer columns; else one block per policy.
+    """
     console = console or Console(stderr=True)
-    console.print(console_table(results, title))
+    _print_fitting(console, (console_table(results, title), compact_table(results, title)),
+                   _blocks(results, title))
     if paired is not None:
-        table = Table(*PAIRED_COLUMNS, title=f"paired against {paired['reference']}")
-        for cells in _paired_rows(paired):
-            table.add_row(*cells)
-        console.print(table)
+        title = f"paired against {paired['reference']}"
+        rows = _paired_rows(paired)
+        blocks = [Text(title, style="italic")]
+        for name, diff, counts, episodes in rows:
+            blocks += [Text(name, style="bold", overflow="fold"),
+                       Text(f"  return − reference {diff} · better / worse / tied {counts} · {episodes} episodes")]
+        _print_fitting(console, (_rich_table(PAIRED_COLUMNS, rows, title),), blocks)
+
+
+def _print_fitting(console: Console, tables: tuple[Table, ...], blocks: list[Text]) -> None:
+    """The first of ``tables`` that fits the console's width, else the ``blocks``, line by line."""
+    for table in tables:
+        if _table_width(table) <= console.width:
+            console.print(table)
+            return
+    for line in blocks:
+        console.print(line)
