@@ -21,6 +21,7 @@ from hctrl_sumo.sim.drivers import LIMITS
 from hctrl_sumo.sim.network import network_for
 from hctrl_sumo.sim.record import record_scenario
 from hctrl_sumo.sim.replay import run_replay
+from hctrl_sumo.sim.session import SumoSession
 
 
 def test_bundled_specs_load() -> None:
@@ -200,6 +201,26 @@ def test_generated_scenario_runs_in_sumo(tmp_path: Path, capsys: pytest.CaptureF
     assert "Error" not in run.stderr
     trips = ET.parse(tripinfo).getroot().findall("tripinfo")
     assert len(trips) >= 5  # vehicles completed their routes in 400 steps
+
+
+def _options(command: list[str]) -> dict[str, str]:
+    """``--name value`` pairs of a SUMO command line (binary first)."""
+    return {name.removeprefix("--"): value for name, value in zip(command[1::2], command[2::2])}
+
+
+def test_generated_sumocfg_holds_the_sessions_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The .sumocfg once written by hand lacked --time-to-teleport.disconnected and --no-warnings; SUMO now
+    writes it from the command line a SumoSession on the same files runs."""
+    out = tmp_path / "gen"
+    assert main(["scenarios", "generate", "--scenario", "intersection", "--seed", "7", "--out", str(out),
+                 "--json"]) == 0
+    g = json.loads(capsys.readouterr().out)
+    assert Path(g["config"]) == out / "intersection.sumocfg" and g["vehicles"] > 0
+    written = {el.tag: el.get("value") for section in ET.parse(g["config"]).getroot() for el in section}
+    session = SumoSession("intersection.net.xml", seed=7, route_files=["intersection.rou.xml"], begin=g["begin_s"])
+    expected = {**_options(session.command()), "end": repr(g["end_s"])}
+    assert written == expected
+    assert written["time-to-teleport.disconnected"] == "-1" and written["no-warnings"] == "true"
 
 
 # -- CLI -----------------------------------------------------------------------------------------------------

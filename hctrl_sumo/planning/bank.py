@@ -44,7 +44,10 @@ class BankSpec:
 def make_controller(spec: BankSpec, v_ref: float) -> Controller:
     """One member of the bank with reference speed ``v_ref`` [m/s]."""
     if spec.planner == "ipopt":
-        from hctrl_sumo.planning.mpc_ipopt import IpoptController  # casadi is only imported when asked for
+        try:  # casadi is an extra, imported only when asked for
+            from hctrl_sumo.planning.mpc_ipopt import IpoptController
+        except ModuleNotFoundError as exc:
+            raise SpecError(f"planner = \"ipopt\" needs {exc.name} (pip install 'hctrl-sumo[ipopt]')") from None
 
         return IpoptController(v_ref, spec.vehicle, spec.weights, spec.barrier, spec.safety, spec.solver, spec.dt,
                                spec.horizon)

@@ -3,24 +3,28 @@
 :func:`generate_scenario` writes ``NAME.net.xml`` (the converted map), ``NAME.rou.xml`` (one ``<vehicle>`` per
 recorded track, departing at its recorded time, lane, position and speed on its matched route and arriving
 where its recording ends, with its recorded length and width and its driver calibrated on its track,
-:mod:`hctrl_sumo.sim.drivers`) and ``NAME.sumocfg``, which ``sumo`` and
-``sumo-gui`` open and run as they are, with the project's settings (0.1 s steps, collision checks, no
-teleporting). The simulation ends when every vehicle has had twice its recorded travel time.
+:mod:`hctrl_sumo.sim.drivers`) and ``NAME.sumocfg``, which ``sumo`` and ``sumo-gui`` open and run as they are.
+SUMO itself writes the configuration from a :class:`SumoSession`'s command line, so it holds the options the
+project's simulations run with (0.1 s steps, collision checks, no teleporting, ...). The simulation ends when
+every vehicle has had twice its recorded travel time.
 """
 
 from __future__ import annotations
 
 import os
+import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 from hctrl_sumo.dataset.scenario import load_scenario
 from hctrl_sumo.dataset.tracks import FRAME_S, load_tracks
+from hctrl_sumo.errors import SimulationError
 from hctrl_sumo.fileio import atomic_copy, atomic_write_text, staging_dir
 from hctrl_sumo.sim.network import network_for
 from hctrl_sumo.sim.reactive import Departure, drivers_for, lane_index_for, plan_departures, routes_for
 from hctrl_sumo.sim.replay import vehicle_id
+from hctrl_sumo.sim.session import SumoSession
 
 
 @dataclass(frozen=True)
@@ -60,33 +64,20 @@ def routes_xml(departures: list[Departure], prefix: str = "rec") -> str:
     return "\n".join(lines) + "\n"
 
 
-def sumocfg_xml(net_name: str, routes_name: str, begin_s: float, end_s: float, seed: int = 0) -> str:
-    """A ``.sumocfg`` with the project's simulation settings (the ones :class:`SumoSession` uses)."""
-    return f"""<?xml version="1.0" encoding="UTF-8"?>
-<configuration>
-    <input>
-        <net-file value="{net_name}"/>
-        <route-files value="{routes_name}"/>
-    </input>
-    <time>
-        <begin value="{begin_s:.1f}"/>
-        <end value="{end_s:.1f}"/>
-        <step-length value="0.1"/>
-    </time>
-    <processing>
-        <collision.action value="warn"/>
-        <collision.check-junctions value="true"/>
-        <collision.mingap-factor value="0"/>
-        <time-to-teleport value="-1"/>
-    </processing>
-    <random_number>
-        <seed value="{seed}"/>
-    </random_number>
-    <report>
-        <no-step-log value="true"/>
-    </report>
-</configuration>
-"""
+def write_sumocfg(path: Path, net_name: str, routes_name: str, begin_s: float, end_s: float, seed: int = 0) -> None:
+    """Have SUMO write ``path`` (``--save-configuration``) from the command line of a :class:`SumoSession` on
+    these files, so that ``sumo -c`` and ``sumo-gui -c`` run with exactly the options the project's simulations
+    run with. ``net_name`` and ``routes_name`` are files beside ``path``, named relative to it.
+
+    :raises SimulationError: SUMO refused the command line.
+    """
+    session = SumoSession(net_name, seed=seed, route_files=[routes_name], begin=begin_s,
+                          extra_args=["--end", repr(end_s)])
+    cmd = [*session.command(), "--save-configuration", path.name, "--save-configuration.relative", "true"]
+    run = subprocess.run(cmd, cwd=path.parent, capture_output=True, text=True, check=False)
+    if run.returncode != 0 or not path.is_file():
+        said = " ".join(line.strip() for line in (run.stderr + run.stdout).splitlines() if line.strip())
+        raise SimulationError(f"{path}: SUMO could not write the configuration ({said[-300:]})")
 
 
 def generate_scenario(
@@ -122,6 +113,6 @@ def generate_scenario(
     with staging_dir(out) as stage:
         atomic_copy(net.net, stage / f"{name}.net.xml")
         atomic_write_text(stage / f"{name}.rou.xml", routes_xml(departures))
-        atomic_write_text(stage / f"{name}.sumocfg", sumocfg_xml(f"{name}.net.xml", f"{name}.rou.xml", begin, end, seed))
+        write_sumocfg(stage / f"{name}.sumocfg", f"{name}.net.xml", f"{name}.rou.xml", begin, end, seed)
     return GeneratedScenario(out / f"{name}.net.xml", out / f"{name}.rou.xml", out / f"{name}.sumocfg",
                              len(departures), sum(1 for r in routes.values() if r is None), begin, end)
