@@ -11,10 +11,12 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
+from stable_baselines3 import DQN
 
 from hctrl_sumo.agents.ddqn import DoubleDQN, DuelingHead
 from hctrl_sumo.agents.policies import make_policies
@@ -381,3 +383,50 @@ def test_resume_refuses_set_and_bad_devices(tmp_path, capsys):
         main(["train", "--resume", str(tmp_path), "--device", "gpu0"])
     assert exc.value.code == 2
     assert capsys.readouterr().err.endswith("invalid torch device 'gpu0' (e.g. cpu, cuda, cuda:1, auto)\n")
+
+
+# ---- rl-zoo3 ----
+
+ROOT = TESTS_DIR.parent
+
+
+def test_zoo_hyperparams_are_the_shipped_run_spec():
+    import yaml
+
+    zoo = yaml.safe_load((ROOT / "hyperparams" / "dqn.yml").read_text())
+    spec = load_run_spec(ROOT / "models" / "run.toml")
+    assert set(zoo) == {"hctrl/Roundabout-v0", "hctrl/Intersection-v0"}
+    for params in zoo.values():
+        assert params["policy"] == ("hctrl_sumo.agents.ddqn.DuelingDQNPolicy" if spec.dueling else "MlpPolicy")
+        assert params["policy_kwargs"] == f"dict(net_arch={list(spec.hidden_layers)})"
+        for key, value in params.items():
+            if key not in ("policy", "policy_kwargs", "n_timesteps"):
+                assert getattr(spec, key) == value, key
+        # every hyperparameter of the algorithm is there (the rest of the spec is hctrl's: evaluation, hold)
+        assert set(_ALGO_KEYS) <= set(params)
+
+
+_ALGO_KEYS = ("learning_rate", "buffer_size", "learning_starts", "batch_size", "gamma", "train_freq",
+              "gradient_steps", "n_steps", "target_update_interval", "exploration_fraction",
+              "exploration_initial_eps", "exploration_final_eps", "max_grad_norm")
+
+
+@pytest.mark.slow
+def test_rl_zoo3_trains_the_roundabout_with_the_shipped_hyperparams(tmp_path):
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "dqn", "--env", "hctrl/Roundabout-v0",
+           "--gym-packages", "hctrl_sumo.envs", "-conf", str(ROOT / "hyperparams" / "dqn.yml"), "-n", "20",
+           "--eval-freq", "20", "--eval-episodes", "1", "--env-kwargs", "config:dict(duration=5.0)",
+           "--eval-env-kwargs", "config:dict(duration=5.0, split='test')",
+           "--hyperparams", "learning_starts:10", "batch_size:8", "buffer_size:100", "-f", "logs", "--seed", "0"]
+    run = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert run.returncode == 0, run.stderr[-2000:]
+    folder = tmp_path / "logs" / "dqn" / "hctrl-Roundabout-v0_1"
+    with warnings.catch_warnings():  # SB3's load warns that a saved n-step buffer's n_steps is not re-applied
+        warnings.simplefilter("ignore", UserWarning)
+        model = DQN.load(folder / "hctrl-Roundabout-v0.zip", device="cpu")
+    assert model.num_timesteps == 20 and isinstance(model.q_net.q_net, DuelingHead) and model.n_steps == 3
+    with np.load(folder / "evaluations.npz") as npz:
+        assert npz["timesteps"].tolist() == [20] and npz["ep_lengths"].tolist() == [[5]]
+    assert (folder / "best_model.zip").is_file()
+    assert "Retrying" not in run.stdout + run.stderr and "Traceback" not in run.stderr
