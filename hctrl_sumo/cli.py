@@ -11,37 +11,9 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from hctrl_sumo.cli_args import (ENV_CONFIG_HELP, FOLD_HELP, JOBS_HELP, Parser, add_command, device_arg, engine_args,
+                                 fold_arg, frames_arg, jobs_arg, json_arg, one_line, positive_int, seed_arg)
 from hctrl_sumo.errors import EnvironmentCrash, HctrlError
-
-
-def _one_line(message: object) -> str:
-    """``message`` with its line breaks escaped: a value the user typed may hold one."""
-    return str(message).replace("\r", "\\r").replace("\n", "\\n")
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, status 2, as for every other user error
-        self.exit(2, f"{self.prog}: error: {_one_line(message)}\n")
-
-    def format_help(self) -> str:
-        """argparse's help with the description (what the command does, an example) before the usage line."""
-        formatter = self._get_formatter()
-        formatter.add_text(self.description)
-        formatter.add_usage(self.usage, self._actions, self._mutually_exclusive_groups)
-        for group in self._action_groups:
-            formatter.start_section(group.title)
-            formatter.add_text(group.description)
-            formatter.add_arguments(group._group_actions)
-            formatter.end_section()
-        formatter.add_text(self.epilog)
-        return formatter.format_help()
-
-
-def _add(sub: Any, name: str, what: str, example: str) -> argparse.ArgumentParser:
-    """A sub-command whose ``--help`` starts with ``what`` it does and an ``example`` command line."""
-    return sub.add_parser(name, help=what[0].lower() + what.split("\n")[0][1:].rstrip("."),
-                          description=f"{what}\n\nexample:\n  {example}",
-                          formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
 def _print_json(obj: Any) -> None:
@@ -52,7 +24,10 @@ def _print_json(obj: Any) -> None:
 
 def _print_path(path: object, as_json: bool) -> None:
     """The file a command wrote, on stdout: the path alone, or ``{"path": ...}`` with ``--json``."""
-    sys.stdout.write(json.dumps({"path": str(path)}) + "\n" if as_json else f"{path}\n")
+    if as_json:
+        _print_json({"path": str(path)})
+    else:
+        sys.stdout.write(f"{path}\n")
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
@@ -91,8 +66,8 @@ def _convert_folder(results: Any, as_json: bool) -> int:
     for osm, result in results:
         if isinstance(result, MapError):
             failed.append(osm.name)
-            row = {"map": str(osm), "status": "failed", "error": _one_line(result)}
-            cells = [osm.name, "-", "-", "-", "-", "-", "-", f"failed: {_one_line(result)}"]
+            row = {"map": str(osm), "status": "failed", "error": one_line(result)}
+            cells = [osm.name, "-", "-", "-", "-", "-", "-", f"failed: {one_line(result)}"]
         else:
             r = result.to_json()
             row = {**r, "status": "failed" if result.problems else "ok"}
@@ -195,68 +170,6 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-_ENV_CONFIG_HELP = ("TOML of env config keys, e.g. duration, [reward], [observation] controller = true "
-                    "(a model is evaluated with the env config it was trained with)")
-
-MAX_SEED = 2**31 - 1
-"""Largest seed: SUMO reads --seed as a 32-bit int; numpy, gymnasium and torch take any seed from 0 up to it."""
-
-
-def _seed_arg(text: str) -> int:
-    try:
-        seed = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid seed {text!r} (expected an integer)") from None
-    if not 0 <= seed <= MAX_SEED:
-        raise argparse.ArgumentTypeError(f"seed {seed} out of range (0 to {MAX_SEED})")
-    return seed
-
-
-def _int_at_least(text: str, low: int, name: str, what: str, expected: str) -> int:
-    """``text`` as an integer of at least ``low``, else argparse's error (``what``: the invalid value's name)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid {what} {text!r} (expected {expected})") from None
-    if value < low:
-        raise argparse.ArgumentTypeError(f"{name} must be at least {low}, got {value}")
-    return value
-
-
-def _fold_arg(text: str) -> int:
-    return _int_at_least(text, 0, "fold", "fold", "a track-file number")
-
-
-_FOLD_HELP = "leave-one-recording-out: track file K is the test split, the scenario's other recordings train"
-
-
-def _jobs_arg(text: str) -> int:
-    return _int_at_least(text, 1, "jobs", "number of jobs", "a positive integer")
-
-
-def _positive_int(text: str) -> int:
-    return _int_at_least(text, 1, "the number", "number", "a positive integer")
-
-
-def _engine_args(p: argparse.ArgumentParser, what: str) -> None:
-    p.add_argument("--engine", choices=("local", "ray"), default="local",
-                   help=f"where {what} run: here (default) or on Ray (pip install \"hctrl-sumo[ray]\")")
-    p.add_argument("--address",
-                   help="with --engine ray: the cluster (auto, HOST:PORT, ray://HOST:PORT; default a new local one)")
-
-
-_JOBS_HELP = "episodes run at once, one simulator process each (default: the CPUs); results do not change"
-
-
-def _frames_arg(text: str) -> tuple[int, int]:
-    from hctrl_sumo.sim.runner import parse_frames
-
-    try:
-        return parse_frames(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
 def _cmd_replay(args: argparse.Namespace) -> int:
     from hctrl_sumo.sim.runner import run_recording
 
@@ -341,44 +254,28 @@ def _episode_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
     p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
-    p.add_argument("--seed", type=_seed_arg, default=0, help="the episode's reset seed, test split (default 0)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="the episode's reset seed, test split (default 0)")
     p.add_argument("--duration", type=float, help="episode time limit in s (default the environment's)")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
-    _json_arg(p, "the result (the file written) as one JSON object")
-
-
-def _json_arg(p: argparse.ArgumentParser, what: str) -> None:
-    p.add_argument("--json", action="store_true", help=f"print {what} on stdout")
-
-
-def _device_arg(text: str) -> str:
-    import torch
-
-    if text == "auto":  # SB3's: cuda when there is one
-        return text
-    try:
-        torch.device(text)
-    except RuntimeError:
-        raise argparse.ArgumentTypeError(f"invalid torch device {text!r} (e.g. cpu, cuda, cuda:1, auto)") from None
-    return text
+    json_arg(p, "the result (the file written) as one JSON object")
 
 
 def build_parser() -> argparse.ArgumentParser:
     from hctrl_sumo import __version__
 
-    parser = _Parser(prog="hctrl", description="Safe hierarchical behaviour planning in recorded traffic, on SUMO."
+    parser = Parser(prog="hctrl", description="Safe hierarchical behaviour planning in recorded traffic, on SUMO."
                      "\n\nexample:\n  hctrl demo --episodes 20 --out demo",
                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"hctrl {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    # One block per sub-command: p = _add(sub, name, what, example); arguments; p.set_defaults(func=_cmd_name).
-    p = _add(sub, "convert", "Convert a Lanelet2 map, or every map of a folder, into SUMO networks in the map's x/y.",
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
+    # One block per sub-command: p = add_command(sub, name, what, example); arguments; p.set_defaults(func=_cmd_name).
+    p = add_command(sub, "convert", "Convert a Lanelet2 map, or every map of a folder, into SUMO networks in the map's x/y.",
              "hctrl convert maps/hctrl_roundabout.osm --out nets/")
     p.add_argument("map", help="Lanelet2 .osm map (INTERACTION conventions), or a folder: each of its .osm maps")
     p.add_argument("--out", required=True, help="output folder for <stem>.net.xml, plain XML and <stem>.lanes.json")
-    _json_arg(p, "the conversion report as one JSON object (a folder: one per map, one a line)")
+    json_arg(p, "the conversion report as one JSON object (a folder: one per map, one a line)")
     p.set_defaults(func=_cmd_convert)
-    p = _add(sub, "train", "Train the coordinator (Double DQN on stable-baselines3) on a scenario's recordings.\n"
+    p = add_command(sub, "train", "Train the coordinator (Double DQN on stable-baselines3) on a scenario's recordings.\n"
                            "Checkpoints, evaluations on the test split and TensorBoard logs go to the run folder.",
              "hctrl train --scenario roundabout --spec models/run.toml --set learning_rate=1e-3 --timesteps 70000 "
              "--out runs/roundabout")
@@ -390,20 +287,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spec", help="run spec TOML ([run] table; default: hctrl_sumo/agents/default_run.toml)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="one run spec key for this run, checked like the spec file (repeatable), e.g. gamma=0.9")
-    p.add_argument("--env-config", metavar="FILE", help=_ENV_CONFIG_HELP)
+    p.add_argument("--env-config", metavar="FILE", help=ENV_CONFIG_HELP)
     p.add_argument("--algo", choices=("ddqn", "dqn"), help="override the spec's algorithm")
-    p.add_argument("--fold", metavar="K", type=_fold_arg, help=_FOLD_HELP)
+    p.add_argument("--fold", metavar="K", type=fold_arg, help=FOLD_HELP)
     p.add_argument("--timesteps", type=int, help="total coordinator steps (with --resume: a new total)")
     p.add_argument("--n-envs", type=int, default=1, help="parallel environments, one process each (default 1)")
-    p.add_argument("--seed", type=_seed_arg, default=0, help="random seed (default 0)")
-    p.add_argument("--device", type=_device_arg, default="cpu",
+    p.add_argument("--seed", type=seed_arg, default=0, help="random seed (default 0)")
+    p.add_argument("--device", type=device_arg, default="cpu",
                    help="torch device of the network: cpu (default; one env is then deterministic), cuda, auto")
     p.add_argument("--out", help="run folder: model.zip, best_model.zip, evaluations.{csv,npz}, checkpoints/, tb/")
     p.add_argument("--resume", metavar="DIR", help="continue the interrupted run in DIR from its last checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    _json_arg(p, "the model's path and the last evaluation as one JSON object")
+    json_arg(p, "the model's path and the last evaluation as one JSON object")
     p.set_defaults(func=_cmd_train)
-    p = _add(sub, "evaluate", "Evaluate policies on the same seeded test episodes (Table I).\n"
+    p = add_command(sub, "evaluate", "Evaluate policies on the same seeded test episodes (Table I).\n"
                               "The results table is written as Markdown, CSV and JSON and printed.",
              "hctrl evaluate --scenario roundabout --policies hctrl:models/roundabout/model.zip,cilqr:3,random "
              "--episodes 100 --out results/roundabout")
@@ -417,48 +314,48 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the policy every other is compared with on the same episodes (paired bootstrap 95 %% "
                         "interval of the return difference; default the best cilqr:K evaluated, by mean return)")
     p.add_argument("--episodes", type=int, default=100, help="episodes per policy (default 100)")
-    p.add_argument("--seed", type=_seed_arg, default=0, help="episode i is reset with seed + i (default 0)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="episode i is reset with seed + i (default 0)")
     p.add_argument("--out", required=True, help="folder for results.{md,csv,json} and episodes/ journals")
-    p.add_argument("--env-config", metavar="FILE", help=_ENV_CONFIG_HELP)
+    p.add_argument("--env-config", metavar="FILE", help=ENV_CONFIG_HELP)
     p.add_argument("--split", choices=("test", "train"), default="test",
                    help="test recordings (default; Table I), or training recordings: where to choose between "
                         "models or planner settings, so that test only reports the choice")
-    p.add_argument("--fold", metavar="K", type=_fold_arg, help=_FOLD_HELP)
-    p.add_argument("--jobs", type=_jobs_arg, help=_JOBS_HELP)
-    _engine_args(p, "the episodes")
-    _json_arg(p, "the results as one JSON object")
+    p.add_argument("--fold", metavar="K", type=fold_arg, help=FOLD_HELP)
+    p.add_argument("--jobs", type=jobs_arg, help=JOBS_HELP)
+    engine_args(p, "the episodes")
+    json_arg(p, "the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate)
-    p = _add(sub, "sweep", "Train each grid point of run spec values with each seed, and choose on the train split.",
+    p = add_command(sub, "sweep", "Train each grid point of run spec values with each seed, and choose on the train split.",
              "hctrl sweep --scenario roundabout --grid gamma=0.9,0.95 --seeds 0-2 --timesteps 20000 --out sweeps/g")
     p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
     p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
     p.add_argument("--spec", help="the run spec the grid's values are set on (default: the documented defaults)")
-    p.add_argument("--env-config", metavar="FILE", help=_ENV_CONFIG_HELP)
+    p.add_argument("--env-config", metavar="FILE", help=ENV_CONFIG_HELP)
     p.add_argument("--grid", action="append", required=True, metavar="KEY=V1,V2",
                    help="run spec key and its values (repeat for a product grid), e.g. learning_rate=1e-4,5e-4")
     p.add_argument("--seeds", required=True, help="training seeds of every grid point: A-B, A or A,B,C")
-    p.add_argument("--timesteps", type=_positive_int, required=True, help="training steps of each trial")
-    p.add_argument("--n-envs", type=_positive_int, default=1, help="parallel envs of each trial (default 1)")
+    p.add_argument("--timesteps", type=positive_int, required=True, help="training steps of each trial")
+    p.add_argument("--n-envs", type=positive_int, default=1, help="parallel envs of each trial (default 1)")
     p.add_argument("--out", required=True, help="sweep folder: trials/, selection/, best/, sweep.{md,csv,json}")
-    _engine_args(p, "the trials")
+    engine_args(p, "the trials")
     p.add_argument("--cpus-per-trial", type=float, help="with --engine ray: CPUs per trial (default --n-envs)")
-    p.add_argument("--episodes", type=_positive_int, default=20, help="train-split episodes per trial (default 20)")
-    p.add_argument("--seed", type=_seed_arg, default=0, help="train-split episode i is reset with seed + i")
-    _json_arg(p, "the sweep's table as one JSON object")
+    p.add_argument("--episodes", type=positive_int, default=20, help="train-split episodes per trial (default 20)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="train-split episode i is reset with seed + i")
+    json_arg(p, "the sweep's table as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.set_defaults(func=_cmd_sweep)
-    p = _add(sub, "demo", "Run the main job: the shipped models against every baseline on the bundled scenarios.\n"
+    p = add_command(sub, "demo", "Run the main job: the shipped models against every baseline on the bundled scenarios.\n"
                           "Writes the results tables and figures of each scenario.", "hctrl demo --episodes 20 --out demo")
     p.add_argument("--out", default="demo", help="folder for <scenario>/results.* and figures (default demo/)")
     p.add_argument("--episodes", type=int, default=20, help="episodes per policy and scenario (default 20)")
-    p.add_argument("--seed", type=_seed_arg, default=0, help="episode i is reset with seed + i (default 0)")
-    p.add_argument("--jobs", type=_jobs_arg, help=_JOBS_HELP)
-    _json_arg(p, "the results as one JSON object")
+    p.add_argument("--seed", type=seed_arg, default=0, help="episode i is reset with seed + i (default 0)")
+    p.add_argument("--jobs", type=jobs_arg, help=JOBS_HELP)
+    json_arg(p, "the results as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_demo)
-    p = _add(sub, "replay", "Run a recording in SUMO and measure its fidelity and speed.\n"
+    p = add_command(sub, "replay", "Run a recording in SUMO and measure its fidelity and speed.\n"
                             "Replayed with moveToXY, or driven by SUMO's own drivers (--agents reactive).",
              "hctrl replay --scenario roundabout --track-file 0 --frames 1:300 --json")
     p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
@@ -466,37 +363,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--track-file", required=True, help="track-file number K (vehicle_tracks_K.csv) or file name")
     p.add_argument("--agents", choices=("replay", "reactive"), default="replay",
                    help="replay: moveToXY every step (default); reactive: SUMO's drivers drive the demand")
-    p.add_argument("--frames", type=_frames_arg, help="inclusive frame window A:B (default the whole recording)")
-    p.add_argument("--seed", type=_seed_arg, default=0, help="SUMO seed (default 0)")
-    _json_arg(p, "the measurements as one JSON object")
+    p.add_argument("--frames", type=frames_arg, help="inclusive frame window A:B (default the whole recording)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="SUMO seed (default 0)")
+    json_arg(p, "the measurements as one JSON object")
     p.set_defaults(func=_cmd_replay)
-    p = _add(sub, "scenarios", "Stand-alone SUMO scenarios of a recording, and the bundled recordings.",
+    p = add_command(sub, "scenarios", "Stand-alone SUMO scenarios of a recording, and the bundled recordings.",
              "hctrl scenarios generate --scenario roundabout --out gen/")
-    ssub = p.add_subparsers(dest="scenarios_command", required=True, parser_class=_Parser)
-    q = _add(ssub, "generate", "Write a stand-alone SUMO scenario of a recording: network, routes and .sumocfg.\n"
+    ssub = p.add_subparsers(dest="scenarios_command", required=True, parser_class=Parser)
+    q = add_command(ssub, "generate", "Write a stand-alone SUMO scenario of a recording: network, routes and .sumocfg.\n"
                                "sumo and sumo-gui open NAME.sumocfg as they are; it holds the options the "
                                "project's simulations run with.",
              "hctrl scenarios generate --scenario roundabout --out gen/ && sumo-gui -c gen/roundabout.sumocfg")
     q.add_argument("--scenario", required=True, help="bundled scenario or one of --dataset-dir")
     q.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     q.add_argument("--track-file", help="track-file number or name (default the scenario's first)")
-    q.add_argument("--seed", type=_seed_arg, default=0, help="SUMO seed written into the configuration (default 0)")
+    q.add_argument("--seed", type=seed_arg, default=0, help="SUMO seed written into the configuration (default 0)")
     q.add_argument("--out", required=True, help="output folder")
-    _json_arg(q, "the written files and what they hold as one JSON object")
+    json_arg(q, "the written files and what they hold as one JSON object")
     q.set_defaults(func=_cmd_scenarios_generate)
-    q = _add(ssub, "record", "Record SUMO's default drivers on a bundled map in the INTERACTION track format.\n"
+    q = add_command(ssub, "record", "Record SUMO's default drivers on a bundled map in the INTERACTION track format.\n"
                              "This remakes the bundled recordings.", "hctrl scenarios record --scenario roundabout")
     q.add_argument("--scenario", required=True, help="bundled scenario (its spec's [scenario.recording] gives defaults)")
-    q.add_argument("--seed", type=_seed_arg, help="seed of vehicle_tracks_000 (file k gets seed + k)")
+    q.add_argument("--seed", type=seed_arg, help="seed of vehicle_tracks_000 (file k gets seed + k)")
     q.add_argument("--count", type=int, help="number of recordings")
     q.add_argument("--duration", type=float, help="recorded seconds per file")
     q.add_argument("--out", help="output folder (default the scenario's recordings folder)")
-    _json_arg(q, "the summary as one JSON object")
+    json_arg(q, "the summary as one JSON object")
     q.set_defaults(func=_cmd_scenarios_record)
-    p = _add(sub, "plot", "Figures of an episode, of several policies' speeds, of a training run.",
+    p = add_command(sub, "plot", "Figures of an episode, of several policies' speeds, of a training run.",
              "hctrl plot episode --scenario roundabout --policy cilqr:3 --seed 0 --out episode.png")
-    psub = p.add_subparsers(dest="plot_command", required=True, parser_class=_Parser)
-    q = _add(psub, "episode", "Draw an episode: the map, the traffic and the ego's path coloured by the controller.\n"
+    psub = p.add_subparsers(dest="plot_command", required=True, parser_class=Parser)
+    q = add_command(psub, "episode", "Draw an episode: the map, the traffic and the ego's path coloured by the controller.\n"
                               "Three snapshots show every vehicle as an oriented box.",
              "hctrl plot episode --scenario roundabout --policy hctrl:models/roundabout/model.zip --seed 0 "
              "--out episode.png")
@@ -504,20 +401,20 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--policy", required=True, help="hctrl:MODEL.zip, cilqr:K, random or sumo")
     q.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
     q.set_defaults(func=_cmd_plot_episode)
-    q = _add(psub, "speed", "Plot speed along the route and progress over time, one curve per policy.\n"
+    q = add_command(psub, "speed", "Plot speed along the route and progress over time, one curve per policy.\n"
                             "Every policy drives the same seeded test episode.",
              "hctrl plot speed --scenario roundabout --policies cilqr:3,cilqr:9 --seed 0 --out speed.png")
     _episode_args(q)
     q.add_argument("--policies", required=True, help="comma-separated: hctrl:MODEL.zip, cilqr:K, random, sumo")
     q.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
     q.set_defaults(func=_cmd_plot_speed)
-    q = _add(psub, "training", "Plot a training run's evaluations against training steps.\n"
+    q = add_command(psub, "training", "Plot a training run's evaluations against training steps.\n"
                                "Mean return, completion and collision rate, from DIR/evaluations.csv.", "hctrl plot training models/roundabout --out training.png")
     q.add_argument("run_dir", metavar="DIR", help="training run folder (with evaluations.csv)")
     q.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
-    _json_arg(q, "the written file as one JSON object")
+    json_arg(q, "the written file as one JSON object")
     q.set_defaults(func=_cmd_plot_training)
-    p = _add(sub, "render", "Render a video of an episode, one frame per coordinator step.\n"
+    p = add_command(sub, "render", "Render a video of an episode, one frame per coordinator step.\n"
                             "Each frame shows the time, speed, progress and the controller chosen.",
              "hctrl render --scenario roundabout --policy cilqr:3 --seed 0 --out episode.gif")
     _episode_args(p)
@@ -533,10 +430,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except HctrlError as exc:
-        sys.stderr.write(f"hctrl: error: {_one_line(exc)}\n")
+        sys.stderr.write(f"hctrl: error: {one_line(exc)}\n")
         return 2
     except EnvironmentCrash as exc:  # a bug inside an environment's process: its cause, not its traceback
-        sys.stderr.write(f"hctrl: internal error: {_one_line(exc)}\n")
+        sys.stderr.write(f"hctrl: internal error: {one_line(exc)}\n")
         return 1
     except KeyboardInterrupt:
         sys.stderr.write("hctrl: interrupted\n")

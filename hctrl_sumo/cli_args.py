@@ -1,0 +1,127 @@
+"""The ``hctrl`` command's argument parsing: its parser class, sub-command help, and the option value types.
+
+A bad value becomes argparse's one-line error (exit status 2), as every other user error does.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+
+def one_line(message: object) -> str:
+    """``message`` with its line breaks escaped: a value the user typed may hold one."""
+    return str(message).replace("\r", "\\r").replace("\n", "\\n")
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse's parser with one-line errors and the description first in ``--help``."""
+
+    def error(self, message: str) -> None:  # one line, status 2, as for every other user error
+        self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
+
+    def format_help(self) -> str:
+        """argparse's help with the description (what the command does, an example) before the usage line."""
+        formatter = self._get_formatter()
+        formatter.add_text(self.description)
+        formatter.add_usage(self.usage, self._actions, self._mutually_exclusive_groups)
+        for group in self._action_groups:
+            formatter.start_section(group.title)
+            formatter.add_text(group.description)
+            formatter.add_arguments(group._group_actions)
+            formatter.end_section()
+        formatter.add_text(self.epilog)
+        return formatter.format_help()
+
+
+def add_command(sub: Any, name: str, what: str, example: str) -> argparse.ArgumentParser:
+    """A sub-command whose ``--help`` starts with ``what`` it does and an ``example`` command line."""
+    return sub.add_parser(name, help=what[0].lower() + what.split("\n")[0][1:].rstrip("."),
+                          description=f"{what}\n\nexample:\n  {example}",
+                          formatter_class=argparse.RawDescriptionHelpFormatter)
+
+
+ENV_CONFIG_HELP = ("TOML of env config keys, e.g. duration, [reward], [observation] controller = true "
+                   "(a model is evaluated with the env config it was trained with)")
+
+MAX_SEED = 2**31 - 1
+"""Largest seed: SUMO reads --seed as a 32-bit int; numpy, gymnasium and torch take any seed from 0 up to it."""
+
+
+def seed_arg(text: str) -> int:
+    """A seed from 0 to :data:`MAX_SEED`."""
+    try:
+        seed = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid seed {text!r} (expected an integer)") from None
+    if not 0 <= seed <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"seed {seed} out of range (0 to {MAX_SEED})")
+    return seed
+
+
+def int_at_least(text: str, low: int, name: str, what: str, expected: str) -> int:
+    """``text`` as an integer of at least ``low``, else argparse's error (``what``: the invalid value's name)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid {what} {text!r} (expected {expected})") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"{name} must be at least {low}, got {value}")
+    return value
+
+
+def fold_arg(text: str) -> int:
+    """A track-file number (``--fold``)."""
+    return int_at_least(text, 0, "fold", "fold", "a track-file number")
+
+
+FOLD_HELP = "leave-one-recording-out: track file K is the test split, the scenario's other recordings train"
+
+
+def jobs_arg(text: str) -> int:
+    """A positive number of jobs (``--jobs``)."""
+    return int_at_least(text, 1, "jobs", "number of jobs", "a positive integer")
+
+
+def positive_int(text: str) -> int:
+    """A positive integer."""
+    return int_at_least(text, 1, "the number", "number", "a positive integer")
+
+
+def engine_args(p: argparse.ArgumentParser, what: str) -> None:
+    """``--engine`` and ``--address``: where ``what`` run."""
+    p.add_argument("--engine", choices=("local", "ray"), default="local",
+                   help=f"where {what} run: here (default) or on Ray (pip install \"hctrl-sumo[ray]\")")
+    p.add_argument("--address",
+                   help="with --engine ray: the cluster (auto, HOST:PORT, ray://HOST:PORT; default a new local one)")
+
+
+JOBS_HELP = "episodes run at once, one simulator process each (default: the CPUs); results do not change"
+
+
+def frames_arg(text: str) -> tuple[int, int]:
+    """An inclusive frame window ``A:B`` (``--frames``)."""
+    from hctrl_sumo.sim.runner import parse_frames
+
+    try:
+        return parse_frames(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def json_arg(p: argparse.ArgumentParser, what: str) -> None:
+    """The ``--json`` option: ``what`` the command prints as JSON on stdout."""
+    p.add_argument("--json", action="store_true", help=f"print {what} on stdout")
+
+
+def device_arg(text: str) -> str:
+    """A torch device name (``--device``): checked here, so a typo is one line before any work."""
+    import torch
+
+    if text == "auto":  # SB3's: cuda when there is one
+        return text
+    try:
+        torch.device(text)
+    except RuntimeError:
+        raise argparse.ArgumentTypeError(f"invalid torch device {text!r} (e.g. cpu, cuda, cuda:1, auto)") from None
+    return text
