@@ -363,7 +363,7 @@ def test_every_command_takes_json(path: tuple[str, ...]) -> None:
     assert "--json" in next(c for c in COMMANDS if c.path == path).long_options
 
 
-def test_plot_training_json_names_the_figure_on_stdout(tmp_path: Path) -> None:
-    proc = _hctrl(["plot", "training", str(ROOT / "models" / "roundabout"), "--out", "t.png", "--json"], tmp_path)
-    assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout) == {"path": "t.png"} and (tmp_path / "t.png").stat().st_size > 0
+def test_plot_training_json_names_the_figure_on_stdout(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "t.png"
+    assert cli.main(["plot", "training", str(ROOT / "models" / "roundabout"), "--out", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"path": str(out)} and out.stat().st_size > 0
