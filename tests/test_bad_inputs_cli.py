@@ -323,7 +323,7 @@ def test_resume_keeps_the_runs_env_config(tmp_path: Path, capsys: pytest.Capture
     env_config.write_text("duration = 8.0\n")
     assert cli.main(["train", "--resume", str(tmp_path / "run"), "--env-config", str(env_config)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "keeps the run's env config" in err
+    assert err.count("\n") == 1 and "keeps the run's spec and env config; drop --env-config" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["env.toml"]
 
 
