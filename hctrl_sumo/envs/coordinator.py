@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -117,7 +118,9 @@ def _route_edges(route: TaskRoute, lanelet_lanes: dict[int, list[str]]) -> list[
 class CoordinatorEnv(AbstractEnv):
     """H-CtRL's coordinator POMDP over SUMO; see the module docstring and :meth:`default_config`."""
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 1}
+    """``render_fps``: frames per second of simulated time, so that recorded videos play at real time (one frame
+    per coordinator step; with highway-env's ``set_record_video_wrapper``, one per 0.1 s sub-step)."""
 
     def __init__(self, config: dict | None = None, render_mode: str | None = None) -> None:
         self._world: _World | None = None
@@ -136,6 +139,7 @@ class CoordinatorEnv(AbstractEnv):
         self.task = "straight"
         self.progress = 0.0
         super().__init__(config, render_mode)
+        self.update_metadata()  # before a RecordVideo wrapper reads it
 
     # -- configuration ------------------------------------------------------------------------------------
 
@@ -642,6 +646,9 @@ class CoordinatorEnv(AbstractEnv):
             rows.append(self._check_step(control))
             if self.crashed or self.offroad or self.completed:
                 break
+            if len(rows) < self.frames_per_step:  # the step's last frame is the env.render() after it
+                self._automatic_rendering()
+        self.enable_auto_render = False
         self.substeps = {k: np.array([r[i] for r in rows]) for i, k in enumerate(SUBSTEP_KEYS)}
         self.steps += self.frames_per_step
         self._sync_road()
@@ -726,6 +733,7 @@ class CoordinatorEnv(AbstractEnv):
             "speed": float(self.ego_state[2]),
             "crashed": bool(self.crashed),
             "completed": bool(self.completed and not self.crashed),
+            "is_success": bool(self.completed and not self.crashed),  # what SB3's success_rate reads
             "progress": float(self.progress),
             "controller": int(index),
             "controller_name": world.bank.names[index] if self.config["ego_driver"] == "cilqr" else "sumo",
@@ -786,7 +794,24 @@ class CoordinatorEnv(AbstractEnv):
             veh.heading = float(h)
             veh.speed = float(v)
 
+    def update_metadata(self, video_real_time_ratio: int = 1) -> None:
+        """``render_fps`` for real-time videos: the coordinator's step rate, or the simulation's where highway-env's
+        video hook (``set_record_video_wrapper``) records every sub-step (highway-env's own default plays them
+        twice as fast). Set on this env only: highway-env's writes into the class's shared dict."""
+        c = self.config
+        rate = c["simulation_frequency"] if self._record_video_wrapper else c["policy_frequency"]
+        self.metadata = {**type(self).metadata, "render_fps": video_real_time_ratio * rate}
+
+    def _automatic_rendering(self) -> None:
+        """A sub-step's frame, for highway-env's video hook: the highway-env vehicles follow SUMO first."""
+        if self.viewer is not None and self.enable_auto_render:
+            self._sync_road()
+            super()._automatic_rendering()
+
     def render(self) -> np.ndarray | None:
+        # Frames are drawn off screen; without a display, SDL would probe for one (Wayland) and complain on stderr.
+        if self.render_mode == "rgb_array" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
         frame = super().render()
         if frame is not None:
             return np.ascontiguousarray(frame[::-1])
