@@ -65,8 +65,9 @@ class Departure:
 
 
 def match_tracks(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | None]:
-    """The matched route of every track of a recording (``None`` for a track that never lies on a lane), from
-    the on-disk cache beside the network when it was matched before (:func:`~hctrl_sumo.sim.matching.matched_routes`)."""
+    """The matched route of every track of a recording (``None`` for a track that never lies on a lane), read
+    from the on-disk cache beside the network when it was matched before
+    (:func:`~hctrl_sumo.sim.matching.matched_routes`)."""
     return matched_routes(index, tracks)
 
 
