@@ -52,7 +52,7 @@ def main() -> None:
                 steps += 1
                 if terminated or truncated:
                     break
-            reasons[(info["failure"] or "completed").split(":")[0]] += 1
+            reasons[(info["end"] or "completed").split(":")[0]] += 1
         except Exception as exc:  # every error is counted and named: the point of the run
             errors.append(f"episode {episode}: {type(exc).__name__}: {exc}")
     end = rss_mb()

@@ -93,20 +93,20 @@ def test_hundred_episodes_start_clear_end_with_a_reason_and_replay_stays_faithfu
     worst_error = 0.0
     for seed in range(100):
         obs, info = env.reset(seed=seed)
-        x, y, v, h = env.ego_state
-        box = np.array([x, y, h, *env.ego_size])
-        others = env.others_state
+        x, y, v, h = env.episode.ego
+        box = np.array([x, y, h, *env.episode.ego_size])
+        others = env.episode.others
         assert not overlaps(box, np.ascontiguousarray(others[:, [0, 1, 3, 4, 5]])).any(), f"seed {seed} starts in a collision"
         while True:
             obs, reward, terminated, truncated, info = env.step(4)
-            errors, missing = env.traffic.position_errors(env.frame)
+            errors, missing = env.traffic.recorded.position_errors(env.episode.frame)
             assert missing == 0
             if errors.size:
                 worst_error = max(worst_error, float(errors.max()))
             if terminated or truncated:
                 break
         assert terminated != truncated
-        reason = info["failure"] if info["failure"] else ("completed" if info["completed"] else None)
+        reason = info["end"] if info["end"] else ("completed" if info["completed"] else None)
         assert reason is not None, f"seed {seed} ended without a reason"
         if truncated:
             assert reason == "time limit"
@@ -151,9 +151,9 @@ def test_rgb_array_shows_the_ego_and_recorded_vehicles_where_their_poses_say(int
         row = h - 1 - (xy[1] - surface.origin[1]) * scaling
         return np.array([col, row])
     ego_px = _colour_centroid(img, (50, 200, 0))
-    assert np.linalg.norm(ego_px - to_pixel(env.ego_state[:2])) < 3.0
+    assert np.linalg.norm(ego_px - to_pixel(env.episode.ego[:2])) < 3.0
     # A recorded vehicle in view, drawn alone in its colour near its pose.
-    visible = [o for o in env.others_state if np.all((to_pixel(o[:2]) > 20) & (to_pixel(o[:2]) < 580))]
+    visible = [o for o in env.episode.others if np.all((to_pixel(o[:2]) > 20) & (to_pixel(o[:2]) < 580))]
     assert visible, "no recorded vehicle in view"
     px = to_pixel(visible[0][:2]).astype(int)
     patch = img[px[1] - 4: px[1] + 5, px[0] - 4: px[0] + 5].astype(int)
@@ -180,12 +180,13 @@ def test_bundled_ids_keep_their_scenario_whatever_the_config(env_id, scenario):
     bundled(scenario)
     env = gym.make(env_id, config={"duration": 5.0})
     assert env.unwrapped.config["scenario"] == scenario
-    assert env.unwrapped.recording.parent.name == scenario
+    assert env.unwrapped.episode.recording.parent.name == scenario
     env.close()
 
 
 def test_planners_see_each_cars_yaw_rate_from_its_recorded_headings(tmp_path):
-    from hctrl_sumo.envs.coordinator import VEHICLE_PREFIX, YAW_SMOOTHING
+    from hctrl_sumo.envs.traffic import YAW_SMOOTHING
+    from hctrl_sumo.sim.replay import VEHICLE_PREFIX
     from hctrl_sumo.paths import CONTROLLERS_DIR
 
     spec = (CONTROLLERS_DIR / "cilqr9.toml").read_text(encoding="utf-8")
@@ -196,7 +197,7 @@ def test_planners_see_each_cars_yaw_rate_from_its_recorded_headings(tmp_path):
     try:  # the default predictor reads no yaw rates, so none are estimated
         default.reset(seed=3)
         default.step(8)
-        assert not default.unwrapped.others_yaw_rate.any()
+        assert not default.unwrapped.episode.others_yaw_rate.any()
     finally:
         default.close()
     env = gym.make("hctrl/Roundabout-v0", config={"reactive_followers": False, "controllers": str(bank)})
@@ -206,15 +207,15 @@ def test_planners_see_each_cars_yaw_rate_from_its_recorded_headings(tmp_path):
             env.step(8)
         u = env.unwrapped
         tracks, dt = u.traffic.tracks, 0.1
-        scene = u._scene()
+        scene = u.driver.scene(u.episode)
         assert scene.yaw_rates is not None and len(scene.yaw_rates) == len(scene.obstacles)
         checked = turning = 0
-        for vid, rate in zip(u.others_ids, u.others_yaw_rate):
+        for vid, rate in zip(u.episode.others_ids, u.episode.others_yaw_rate):
             rows = tracks.track_rows(int(vid[len(VEHICLE_PREFIX):]))
             frames = tracks.frame_id[rows]
-            if frames[0] > u.start_frame:
+            if frames[0] > u.episode.start_frame:
                 continue  # appeared during the episode: its estimate starts later
-            psi = tracks.psi_rad[rows][(frames >= u.start_frame) & (frames <= u.frame)]
+            psi = tracks.psi_rad[rows][(frames >= u.episode.start_frame) & (frames <= u.episode.frame)]
             expected = 0.0
             for a, b in zip(psi[:-1], psi[1:]):
                 expected = YAW_SMOOTHING * expected + (1 - YAW_SMOOTHING) * math.remainder(b - a, math.tau) / dt
@@ -227,13 +228,13 @@ def test_planners_see_each_cars_yaw_rate_from_its_recorded_headings(tmp_path):
 
 
 def test_a_recorded_car_entering_where_the_ego_is_is_not_replayed():
-    from hctrl_sumo.envs.coordinator import START_HEADWAY_S
+    from hctrl_sumo.envs.traffic import START_HEADWAY_S
 
     env = gym.make("hctrl/Roundabout-v0", config={"split": "test"})
     try:
         _, info = env.reset(seed=91)
         u = env.unwrapped
-        start, ego_at, seen = u.start_frame, {}, set()
+        start, ego_at, seen = u.episode.start_frame, {}, set()
         done = False
         while not done:
             _, _, terminated, truncated, info = env.step(8)
@@ -241,12 +242,12 @@ def test_a_recorded_car_entering_where_the_ego_is_is_not_replayed():
             sub = info["substeps"]
             for k in range(len(sub["t"])):
                 ego_at[start + int(round(sub["t"][k] * 10))] = (sub["x"][k], sub["y"][k], sub["v"][k], sub["psi"][k])
-            seen.update(u.others_ids)
+            seen.update(u.episode.others_ids)
         tracks = u.traffic.tracks
-        assert u.entry_excluded, "episode 91 of the test split has a car entering onto the ego"
-        length, width = u.ego_size
+        assert u.traffic.entry_excluded, "episode 91 of the test split has a car entering onto the ego"
+        length, width = u.episode.ego_size
         pad = 2.0 * u.config["start_clearance"]
-        at_start = u.traffic.excluded - set(u.entry_excluded)  # removed at the start (start box)
+        at_start = u.traffic.recorded.excluded - set(u.traffic.entry_excluded)  # removed at the start (start box)
         born_later = 0
         for tid in np.unique(tracks.track_id).tolist():
             rows = tracks.track_rows(tid)
@@ -261,9 +262,9 @@ def test_a_recorded_car_entering_where_the_ego_is_is_not_replayed():
             r = rows.start
             car = np.array([[tracks.x[r], tracks.y[r], tracks.psi_rad[r], tracks.length[r], tracks.width[r]]])
             on_ego = bool(overlaps(box, car)[0])
-            assert (tid in u.entry_excluded) == on_ego, tid
+            assert (tid in u.traffic.entry_excluded) == on_ego, tid
             assert (f"rec{tid}" in seen) != on_ego, tid  # the others all appear
-        assert born_later > len(u.entry_excluded)
+        assert born_later > len(u.traffic.entry_excluded)
     finally:
         env.close()
 
@@ -282,7 +283,7 @@ def test_sr_test_episodes_start_after_every_training_episode_ends(interaction_di
             starts[split] = []
             for seed in range(3):
                 env.reset(seed=seed)
-                starts[split].append(u.start_frame)
+                starts[split].append(u.episode.start_frame)
             horizon = int(round(u.config["duration"] * u.config["simulation_frequency"]))
         finally:
             env.close()
@@ -313,8 +314,9 @@ def test_observation_ends_with_the_driving_controller_the_route_frame_pose_and_t
             assert np.array_equal(obs[:base.size], base)
             onehot = obs[base.size:base.size + n]
             assert onehot.sum() == 1.0 and onehot[action] == 1.0
-            s, lateral = u.route.project(u.ego_state[:2], s_hint=u.s_progress)
-            dh = u.ego_state[3] - u.route.point_at(u.s_progress)[2]
+            ep = u.episode
+            s, lateral = ep.route.project(ep.ego[:2], s_hint=ep.s)
+            dh = ep.ego[3] - ep.route.point_at(ep.s)[2]
             np.testing.assert_allclose(obs[-4:-1], [lateral / u.config["offroad_distance"], math.cos(dh),
                                                     math.sin(dh)], atol=1e-5)
             assert obs[-1] == pytest.approx((t + 1) / u.config["duration"], abs=1e-6)

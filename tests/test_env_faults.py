@@ -27,7 +27,7 @@ class SumoDiesAt(gym.Wrapper):
     def step(self, action):
         self.count += 1
         if self.seed_now == self.kill_seed and self.count == self.kill_step:
-            self.env.unwrapped._world.session.api.close()
+            self.env.unwrapped.traffic.world.session.api.close()
         return self.env.step(action)
 
 

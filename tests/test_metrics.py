@@ -36,7 +36,7 @@ def _step(t0: float, accel: list[float], ttc: list[float], **info):
     t = t0 + 0.1 * np.arange(1, n + 1)
     subs = {"t": t, "x": np.zeros(n), "y": np.zeros(n), "v": np.ones(n), "psi": np.zeros(n),
             "accel": np.asarray(accel, dtype=float), "steer": np.zeros(n), "ttc": np.asarray(ttc, dtype=float)}
-    base = {"crashed": False, "completed": False, "progress": 0.5, "controller": 0, "speed": 1.0, "failure": None,
+    base = {"crashed": False, "completed": False, "progress": 0.5, "controller": 0, "speed": 1.0, "end": None,
             "rewards": {}}
     return {**base, **info, "substeps": subs}
 
@@ -57,7 +57,7 @@ def test_episode_metrics_by_hand():
 
 def test_collision_mid_step_and_time_limit():
     infos = [_step(0.0, [0.0] * 10, [np.inf] * 10),
-             _step(1.0, [-1.0, -1.0, -1.0], [0.4, 0.2, 0.0], crashed=True, failure="collision")]
+             _step(1.0, [-1.0, -1.0, -1.0], [0.4, 0.2, 0.0], crashed=True, end="collision")]
     m = episode_metrics(0, 0, [0.1, -1.0], infos)
     assert m.crashed and not m.completed and m.time_to_complete is None and m.reason == "collision"
     assert m.duration == pytest.approx(1.3) and m.min_ttc == 0.0 and m.peak_decel == 1.0

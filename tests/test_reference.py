@@ -72,7 +72,7 @@ def run_trajectory(scenario: str, config: dict[str, Any], seed: int) -> dict[str
                 "obs": _finite(obs), "ego": _finite(info["ego"]), "reward": float(reward),
                 "rewards": {k: float(v) for k, v in info["rewards"].items()},
                 "substeps": {k: _finite(info["substeps"][k]) for k in SUBSTEPS},
-                "terminated": bool(terminated), "truncated": bool(truncated), "end": info.get("end", info.get("failure")),
+                "terminated": bool(terminated), "truncated": bool(truncated), "end": info["end"],
                 "controller": info["controller_name"], "progress": float(info["progress"]),
             })
         return {"recording": info["recording"], "start_frame": info["start_frame"], "task": info["task"],

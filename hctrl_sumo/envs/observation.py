@@ -102,23 +102,25 @@ class CoordinatorObservation(ObservationType):
 
     def observe(self) -> np.ndarray:
         env = self.env
-        ego = env.ego_state
-        block = relative_features(ego, env.others_state, self.vehicles_count, self.perception_distance,
+        episode = env.episode
+        ego = episode.ego
+        block = relative_features(ego, episode.others, self.vehicles_count, self.perception_distance,
                                   self.position_scale, self.speed_scale)
-        goal = np.array([1.0 if env.task == g else 0.0 for g in self.goals])
-        parts = [block.ravel(), np.array([ego[2] / self.speed_scale, env.progress]), goal]
+        goal = np.array([1.0 if episode.task == g else 0.0 for g in self.goals])
+        # the progress paid up to the previous step: the reward for this one is paid after the observation
+        parts = [block.ravel(), np.array([ego[2] / self.speed_scale, episode.progress]), goal]
         if self.controller:
             onehot = np.zeros(len(env.bank))
-            if env.steps > 0:  # a controller has been chosen in this episode
+            if episode.decisions > 0:  # a controller has been chosen in this episode
                 onehot[env.action_type.selected] = 1.0
             parts.append(onehot)
         if self.route_frame:
-            dh = ego[3] - env.route.point_at(env.s_progress)[2]
-            parts.append(np.array([env.lateral / env.config["offroad_distance"], np.cos(dh), np.sin(dh)]))
+            dh = ego[3] - episode.route.point_at(episode.s)[2]
+            parts.append(np.array([episode.lateral / env.config["offroad_distance"], np.cos(dh), np.sin(dh)]))
         if self.time:
-            parts.append(np.array([env.elapsed / env.config["duration"]]))
+            parts.append(np.array([episode.time / env.config["duration"]]))
         if self.plans:
             driving = env.plans
-            parts.append(driving.plan(env._scene()).ravel() if driving is not None
+            parts.append(driving.plan(env.driver.scene(episode)).ravel() if driving is not None
                          else np.zeros(len(env.bank) * len(PLAN_FEATURES)))
         return np.concatenate(parts).astype(np.float32)

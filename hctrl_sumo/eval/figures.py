@@ -159,7 +159,7 @@ def _save(fig: Figure, out: Path, dpi: int = 110) -> Path:
 
 def _substep_row(env: Any) -> dict[str, np.ndarray]:
     u = env.unwrapped
-    x, y, v, h = (float(a) for a in u.ego_state)
+    x, y, v, h = (float(a) for a in u.episode.ego)
     return {"t": np.array([0.0]), "x": np.array([x]), "y": np.array([y]), "v": np.array([v]),
             "psi": np.array([h]), "accel": np.array([0.0]), "steer": np.array([0.0]), "ttc": np.array([math.inf])}
 
@@ -180,8 +180,8 @@ def trace_episode(env: Any, policy: Any, name: str, seed: int, render: bool = Fa
     u = env.unwrapped
     bank = u.bank
     drives_itself = u.config["ego_driver"] != "cilqr"
-    t, ego, progress = [0.0], [u.ego_state.copy()], [0.0]
-    others, ids = [u.others_state.copy()], [list(u.others_ids)]
+    t, ego, progress = [0.0], [u.episode.ego.copy()], [0.0]
+    others, ids = [u.episode.others.copy()], [list(u.episode.others_ids)]
     controllers: list[int] = []
     subs = [_substep_row(env)]
     frames = [env.render()] if render else []
@@ -196,8 +196,8 @@ def trace_episode(env: Any, policy: Any, name: str, seed: int, render: bool = Fa
         t.append(float(step_t[-1]) if len(step_t) else t[-1])
         ego.append(np.asarray(info["ego"], dtype=float).copy())
         progress.append(float(info["progress"]))
-        others.append(u.others_state.copy())
-        ids.append(list(u.others_ids))
+        others.append(u.episode.others.copy())
+        ids.append(list(u.episode.others_ids))
         subs.append({k: np.asarray(v, dtype=float) for k, v in info["substeps"].items()})
         if render:
             frames.append(env.render())
@@ -205,10 +205,10 @@ def trace_episode(env: Any, policy: Any, name: str, seed: int, render: bool = Fa
             on_step(len(controllers))
     substeps = {k: np.concatenate([s[k] for s in subs]) for k in subs[0]}
     return EpisodeTrace(
-        policy=name, seed=seed, route=u.route, task=str(info["task"]), ego_size=tuple(u.ego_size),
+        policy=name, seed=seed, route=u.episode.route, task=str(info["task"]), ego_size=tuple(u.episode.ego_size),
         v_refs=tuple(float(v) for v in bank.spec.v_refs), controller_names=tuple(bank.names),
         t=np.asarray(t), ego=np.asarray(ego), progress=np.asarray(progress), others=others, other_ids=ids,
-        controllers=np.asarray(controllers, dtype=int), substeps=substeps, end_reason=info["failure"],
+        controllers=np.asarray(controllers, dtype=int), substeps=substeps, end_reason=info["end"],
         total_reward=total, frames=frames,
     )
 

@@ -1,6 +1,6 @@
 """Per-episode metrics from the coordinator env's infos, and their aggregation per policy.
 
-Each coordinator step's ``info`` carries ``crashed``, ``completed``, ``progress``, ``failure`` and
+Each coordinator step's ``info`` carries ``crashed``, ``completed``, ``progress``, ``end`` (why it ended) and
 ``info["substeps"]``: equal-length arrays over the step's 0.1 s sub-steps, of which these are used:
 ``t`` (s), ``accel`` (m/s^2, longitudinal) and ``ttc`` (s, to the most critical vehicle, inf if none).
 """
@@ -27,7 +27,7 @@ class EpisodeMetrics:
     :param episode: index i of the episode (reset with seed + i).
     :param seed: the env's reset seed.
     :param failed: the simulator failed (the episode says nothing about the policy and is left out of the rates).
-    :param reason: why it ended: the env's ``failure`` (e.g. collision), ``completed``, ``time limit``, or
+    :param reason: why it ended: the env's ``end`` (e.g. collision), ``completed``, ``time limit``, or
         the simulator's error for a failed episode.
     :param episode_return: sum of rewards.
     :param steps: coordinator steps.
@@ -96,8 +96,8 @@ def episode_metrics(
     crashed, completed = bool(last.get("crashed", False)), bool(last.get("completed", False))
     if completed:
         reason = "completed"
-    elif last.get("failure"):
-        reason = str(last["failure"])
+    elif last.get("end"):
+        reason = str(last["end"])
     elif crashed:
         reason = "collision"
     else:
