@@ -49,7 +49,7 @@ ALGOS: dict[str, type[DQN]] = {"ddqn": DoubleDQN, "dqn": DQN}
 class RestartOnSimulationError(gym.Wrapper):
     """Rebuilds the environment when its simulator fails mid-episode, ending that episode as truncated.
 
-    The failed transition is reported with reward 0, ``truncated=True`` and ``info["failure"]`` set to the
+    The failed transition is reported with reward 0, ``truncated=True`` and ``info["end"]`` set to the
     error, so a vectorised training run goes on instead of losing every worker.
 
     :param env_fn: builds a fresh environment.
@@ -68,7 +68,7 @@ class RestartOnSimulationError(gym.Wrapper):
             self.env = self._env_fn()
             self.restarts += 1
             obs, _ = self.env.reset()
-            return obs, 0.0, False, True, {"failure": f"simulation error: {exc}", "crashed": False,
+            return obs, 0.0, False, True, {"end": f"simulation error: {exc}", "crashed": False,
                                             "completed": False}
 
 
