@@ -90,7 +90,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import dataclasses
     import shlex
 
-    from hctrl_sumo.agents.envs import load_env_config, scenario_envs
+    from hctrl_sumo.agents.env_factory import scenario_envs
+    from hctrl_sumo.envs.config import load_env_config
     from hctrl_sumo.agents.runspec import load_run_spec, with_overrides
     from hctrl_sumo.agents.train import last_evaluation, resume, train
     from hctrl_sumo.errors import ConfigError
@@ -128,7 +129,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from hctrl_sumo.agents.envs import load_env_config
+    from hctrl_sumo.envs.config import load_env_config
     from hctrl_sumo.eval.evaluate import evaluate_scenario
 
     overrides = load_env_config(args.env_config) if args.env_config else None
@@ -142,7 +143,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from hctrl_sumo.agents.envs import env_config_for, env_id_for, load_env_config
+    from hctrl_sumo.agents.env_factory import env_config_for, env_id_for, load_env_config
     from hctrl_sumo.agents.runspec import load_run_spec
     from hctrl_sumo.eval.sweep import run_sweep
 

@@ -94,6 +94,8 @@ def _convert(value: Any, tp: Any, where: str, error: type[Exception]) -> Any:
 
 
 def _validate(value: Any, meta: typing.Mapping[str, Any], where: str, error: type[Exception]) -> None:
+    if value is None:  # an optional key left unset
+        return
     items = value if isinstance(value, tuple) else (value,)
     for v in items:
         if meta.get("positive") and not v > 0:

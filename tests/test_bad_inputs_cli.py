@@ -20,16 +20,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hctrl_sumo import cli
-from strategies import chain_map, deadline, report_tally, tally, tree_snapshot  # noqa: F401
+from strategies import chain_map, deadline, tally, tree_snapshot  # noqa: F401
 
 SETTINGS = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 SUBPROCESS = settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _report(report_tally: None) -> None:  # noqa: F811
-    """Print how many generated command lines were tried and passed."""
 
 
 @dataclass(frozen=True)
@@ -298,10 +293,10 @@ def test_stage_regressions(tmp_path: Path, argv: list[str]) -> None:
     ('split = "train"\n', "'split' is set by the command's options"),
     ('scenario = "intersection"\n', "'scenario' is set by the command's options"),
     ("durration = 5.0\n", "unknown key 'durration'"),
-    ("duration = -5.0\n", "'duration' must be a positive number"),
-    ("[reward]\nbonus = 1.0\n", "unknown key 'reward.bonus'"),
-    ('[observation]\ntime = "yes"\n', "'observation.time' must be true or false"),
-    ("observation = 3\n", "'observation' must be a table"),
+    ("duration = -5.0\n", "config.duration: expected a positive value"),
+    ("[reward]\nbonus = 1.0\n", "config.reward: unknown key 'bonus'"),
+    ('[observation]\ntime = "yes"\n', "config.observation.time: expected true or false"),
+    ("observation = 3\n", "config.observation: expected a table"),
     ("duration = \n", "not valid TOML"),
 ])
 @pytest.mark.parametrize("command", ["train", "evaluate"])

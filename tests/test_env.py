@@ -13,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import hctrl_sumo.envs  # noqa: F401  (registers the ids)
-from hctrl_sumo.agents.envs import SubprocessEnv, make_env
+from hctrl_sumo.agents.env_factory import SubprocessEnv, make_env
 from hctrl_sumo.envs.coordinator import CoordinatorEnv
 from hctrl_sumo.errors import ConfigError, ScenarioError, SpecError
 from hctrl_sumo.paths import SCENARIOS_DIR
@@ -164,9 +164,9 @@ def test_rgb_array_shows_the_ego_and_recorded_vehicles_where_their_poses_say(int
 def test_bad_config_names_the_key(interaction_dir):
     with pytest.raises(ConfigError, match="unknown key 'speeed'"):
         CoordinatorEnv(sr_config(interaction_dir, speeed=3))
-    with pytest.raises(ConfigError, match="'agents'"):
+    with pytest.raises(ConfigError, match="config.agents: expected one of replay, reactive, got 'ghosts'"):
         CoordinatorEnv(sr_config(interaction_dir, agents="ghosts"))
-    with pytest.raises(ConfigError, match="reward.bonus"):
+    with pytest.raises(ConfigError, match="config.reward: unknown key 'bonus'"):
         CoordinatorEnv(sr_config(interaction_dir, reward={"bonus": 1.0}))
     with pytest.raises(ScenarioError, match="unknown scenario 'Nowhere'"):
         CoordinatorEnv({"scenario": "Nowhere", "dataset_dir": str(interaction_dir)})
@@ -356,5 +356,5 @@ def test_partial_observation_table_keeps_the_other_keys_and_a_wrong_flag_is_name
     assert env.config["observation"]["type"] == "Coordinator" and env.config["observation"]["vehicles_count"] == 4
     assert env.observation_space.shape == (4 * 6 + 2 + 3 + 1,)
     env.close()
-    with pytest.raises(ConfigError, match="'observation.time' must be true or false, got 'yes'"):
+    with pytest.raises(ConfigError, match="config.observation.time: expected true or false, got 'yes'"):
         CoordinatorEnv({"scenario": "roundabout", "observation": {"time": "yes"}})

@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 from map_strategies import MapSpec, intersections, ramps, roundabouts
 
 import hctrl_sumo.envs  # noqa: F401  (registers the ids)
-from hctrl_sumo.agents.envs import SubprocessEnv
+from hctrl_sumo.agents.env_factory import SubprocessEnv
 from hctrl_sumo.envs.road import SPLINE_SAMPLE_DISTANCE, lane_centreline, lane_from_shape, road_network_from_net
 from hctrl_sumo.errors import EnvironmentCrash
 from hctrl_sumo.paths import MAPS_DIR

@@ -20,7 +20,7 @@ import torch
 from rich.console import Console
 
 from hctrl_sumo.agents.ddqn import DoubleDQN
-from hctrl_sumo.agents.envs import SubprocessEnv, make_env
+from hctrl_sumo.agents.env_factory import SubprocessEnv, make_env
 from hctrl_sumo.agents.policies import EnvDriverPolicy, make_policies
 from hctrl_sumo.agents.runspec import RunSpec
 from hctrl_sumo.agents.train import train
@@ -271,7 +271,7 @@ def test_evaluation_killed_half_way_resumes_without_redoing_episodes(tmp_path):
     names, episodes = "cilqr:2,cilqr:4,random", 6
     code = (
         "import sys\n"
-        "from hctrl_sumo.agents.envs import make_env\n"
+        "from hctrl_sumo.agents.env_factory import make_env\n"
         "from hctrl_sumo.agents.policies import make_policies\n"
         "from hctrl_sumo.eval.evaluate import evaluate\n"
         f"mk = lambda cfg: make_env({TINY!r}, {{'duration': 30.0, 'split': 'test', 'step_seconds': 0.01, **cfg}})\n"
@@ -460,7 +460,7 @@ def test_ctrl_c_on_a_parallel_evaluation_keeps_only_finished_episodes(tmp_path):
     names, episodes = "cilqr:2,cilqr:4", 8
     code = (
         "import functools, signal, sys\n"
-        "from hctrl_sumo.agents.envs import SubprocessEnv, make_env\n"
+        "from hctrl_sumo.agents.env_factory import SubprocessEnv, make_env\n"
         "from hctrl_sumo.agents.policies import make_policies\n"
         "from hctrl_sumo.eval.evaluate import evaluate\n"
         "if __name__ == '__main__':\n"

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from hctrl_sumo.agents.envs import scenario_envs
+from hctrl_sumo.agents.env_factory import scenario_envs
 from hctrl_sumo.agents.runspec import RunSpec
 from hctrl_sumo.agents.train import resume, train
 from hctrl_sumo.cli import main

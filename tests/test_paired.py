@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from hctrl_sumo.agents.envs import make_env
+from hctrl_sumo.agents.env_factory import make_env
 from hctrl_sumo.agents.policies import make_policies
 from hctrl_sumo.cli import main
 from hctrl_sumo.errors import PolicyError

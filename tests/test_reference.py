@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hctrl_sumo.agents.envs import env_id_for, make_env
+from hctrl_sumo.agents.env_factory import env_id_for, make_env
 from hctrl_sumo.cli import main
 
 REPO = Path(__file__).resolve().parent.parent

@@ -37,7 +37,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from hctrl_sumo.agents.callbacks import (EVAL_COLUMNS, AtomicCheckpointCallback, SeededEvalCallback, greedy_episode,
                                          latest_checkpoint, read_evaluations_csv, save_checkpoint, save_model)
 from hctrl_sumo.agents.ddqn import DoubleDQN, DuelingDQNPolicy
-from hctrl_sumo.agents.envs import SubprocessEnv, make_env
+from hctrl_sumo.agents.env_factory import SubprocessEnv, make_env
 from hctrl_sumo.agents.exploration import with_held_exploration
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
 from hctrl_sumo.errors import ConfigError, SimulationError

@@ -19,13 +19,11 @@ episode's state, its checks and reward, read by the observation and the info).
 
 from __future__ import annotations
 
-import copy
 import math
 import os
 from typing import Any
 
 import numpy as np
-from highway_env import utils
 from highway_env.envs.common.abstract import AbstractEnv
 from highway_env.envs.common.observation import observation_factory
 from highway_env.road.road import Road
@@ -33,20 +31,17 @@ from highway_env.vehicle.graphics import VehicleGraphics
 from highway_env.vehicle.kinematics import Vehicle
 
 from hctrl_sumo.envs.action import ControllerAction
+from hctrl_sumo.envs.config import COORDINATOR, EnvConfig, as_dict, env_config
 from hctrl_sumo.envs.driver import EGO_ID, EGO_ROUTE, EgoDriver, make_driver
-from hctrl_sumo.envs.episode import REWARD_KEYS, SUBSTEP_KEYS, EpisodeState
-from hctrl_sumo.envs.observation import EGO_FEATURES, CoordinatorObservation
+from hctrl_sumo.envs.episode import SUBSTEP_KEYS, EpisodeState
+from hctrl_sumo.envs.observation import CoordinatorObservation
 from hctrl_sumo.envs.plans import BankPlans
-from hctrl_sumo.envs.start import Noise, draw_recording, episode_start
+from hctrl_sumo.envs.start import draw_recording, episode_start
 from hctrl_sumo.envs.traffic import TrafficAroundEgo, clearance_box, start_clearance
 from hctrl_sumo.envs.world import World, load_world, world_key
-from hctrl_sumo.errors import ConfigError, SimulationError
+from hctrl_sumo.errors import SimulationError
 from hctrl_sumo.maps.routes import TaskRoute
 from hctrl_sumo.planning.bank import ControllerBank
-
-TASK_NAMES = ("left", "right", "straight", "uturn")
-_REWARD_KEYS = REWARD_KEYS
-_NOISE_KEYS = ("lateral_std", "longitudinal_std", "heading_std", "speed_std")
 
 
 class CoordinatorEnv(AbstractEnv):
@@ -71,136 +66,29 @@ class CoordinatorEnv(AbstractEnv):
 
     @classmethod
     def default_config(cls) -> dict:
-        """Defaults (units in brackets).
-
-        - ``scenario``: bundled spec name (``intersection``, ``roundabout``) or a scenario of ``dataset_dir``.
-        - ``dataset_dir``: an INTERACTION folder in the official layout, or None for the bundled data.
-        - ``split``: ``train`` or ``test`` recordings. ``agents``: ``replay`` or ``reactive``.
-        - ``fold``: None, or a track-file number K: leave-one-recording-out, recording K is the test split and the
-          scenario's other recordings the training split.
-        - ``controllers``: controller-bank spec (path or bundled name, default ``cilqr9``).
-        - ``ego_driver``: ``cilqr`` (the chosen controller drives) or ``sumo`` (SUMO's default driver drives
-          the ego on the same route; the action is ignored).
-        - ``simulation_frequency`` 10 [Hz], ``policy_frequency`` 1 [Hz] (p = 10), ``duration`` 50 [s].
-        - ``tasks``: tasks to draw from (default left, right, straight).
-        - ``observation``: :class:`~hctrl_sumo.envs.observation.CoordinatorObservation` (default: the paper's,
-          k = 8 within 50 m; ``controller``, ``route_frame`` and ``time`` add ego features; a partial table keeps
-          the other keys) or any highway-env type (replaces the table).
-        - ``reward``: ``progress`` (for the whole route), ``completion`` bonus, penalties ``collision``,
-          ``failure`` (controller failure), ``offroad``, and ``switch``, added each time the coordinator changes
-          controller (a deliberation cost for training; 0, the paper's reward, by default).
-        - ``ego_noise``: start perturbation std: ``lateral_std`` [m] (clipped to +-0.4 m, inside the lane),
-          ``longitudinal_std`` [m] (folded forward, into the map), ``heading_std`` [rad], ``speed_std`` [m/s].
-        - ``planner_obstacles``: nearest vehicles given to the controller (default 8).
-        - ``reactive_followers``: in replay mode, hand a recorded vehicle that closes in on the ego from behind
-          in its lane to SUMO's car-following model (on its matched route) instead of replaying it into the ego.
-        - ``offroad_distance`` [m]: lateral distance from the route centreline that counts as leaving the road.
-        - ``completion_distance`` [m]: the episode completes this close to the route's end.
-        - ``start_clearance`` [m], ``start_clearance_s`` [s]: recorded vehicles that overlap the ego's start box
-          inflated by ``start_clearance`` within the first ``start_clearance_s`` are removed from the episode
-          (they would run into the ego before it could move).
-        - ``default_start_speed`` [m/s]: start speed where no recorded vehicle entered on the route's entry.
-        """
-        config = super().default_config()
-        utils.update_config(config, {
-            "scenario": "roundabout",
-            "dataset_dir": None,
-            "split": "train",
-            "fold": None,
-            "agents": "replay",
-            "controllers": "cilqr9",
-            "ego_driver": "cilqr",
-            "simulation_frequency": 10,
-            "policy_frequency": 1,
-            "duration": 50.0,
-            "tasks": ["left", "right", "straight"],
-            "observation": {"type": "Coordinator", "vehicles_count": 8, "perception_distance": 50.0,
-                            "controller": False, "route_frame": False, "time": False, "plans": False},
-            "action": {"type": "ControllerBank"},
-            "reward": {"progress": 10.0, "completion": 5.0, "collision": -20.0, "failure": -20.0,
-                       "offroad": -20.0, "switch": 0.0},
-            "ego_noise": {"lateral_std": 0.2, "longitudinal_std": 1.0, "heading_std": 0.03, "speed_std": 0.5},
-            "planner_obstacles": 8,
-            "offroad_distance": 3.0,
-            "completion_distance": 2.0,
-            "reactive_followers": True,
-            "start_clearance": 1.0,
-            "start_clearance_s": 3.0,
-            "default_start_speed": 5.0,
-            "sumo_seed": 0,
-            "screen_width": 600,
-            "screen_height": 600,
-            "centering_position": [0.5, 0.5],
-            "scaling": 3.0,
-        })
-        return config
+        """The defaults of :class:`~hctrl_sumo.envs.config.EnvConfig` (its fields say what each key does), as
+        highway-env's config dict."""
+        return as_dict(EnvConfig())
 
     def configure(self, config: dict | None) -> None:
-        if config:
-            defaults = self.default_config()
-            unknown = sorted(set(config) - set(defaults))
-            if unknown:
-                raise ConfigError(f"config: unknown key '{unknown[0]}' (expected one of: {', '.join(defaults)})")
-            merged = copy.deepcopy(config)
-            for key in ("reward", "ego_noise"):
-                if key in merged:
-                    if not isinstance(merged[key], dict):
-                        raise ConfigError(f"config: '{key}' must be a table, got {merged[key]!r}")
-                    allowed = _REWARD_KEYS if key == "reward" else _NOISE_KEYS
-                    bad = sorted(set(merged[key]) - set(allowed))
-                    if bad:
-                        raise ConfigError(f"config: unknown key '{key}.{bad[0]}' (expected one of: {', '.join(allowed)})")
-                    merged[key] = {**self.config.get(key, defaults[key]), **merged[key]}
-            obs = merged.get("observation")
-            if isinstance(obs, dict) and obs.get("type", "Coordinator") == "Coordinator":
-                # a partial Coordinator table keeps the other keys; another highway-env type replaces it whole
-                merged["observation"] = {**self.config.get("observation", defaults["observation"]), **obs}
-            config = merged
-        super().configure(config)
-        self._check_config()
+        """Set ``config``'s keys over the current config (a partial table keeps its other keys), checked.
 
-    def _check_config(self) -> None:
-        c = self.config
-        choices = {"split": ("train", "test"), "agents": ("replay", "reactive"), "ego_driver": ("cilqr", "sumo")}
-        for key, allowed in choices.items():
-            if c[key] not in allowed:
-                raise ConfigError(f"config: '{key}' must be one of {', '.join(allowed)}, got {c[key]!r}")
-        for key in ("simulation_frequency", "policy_frequency", "duration", "planner_obstacles",
-                    "offroad_distance", "completion_distance"):
-            value = c[key]
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 or not math.isfinite(value):
-                raise ConfigError(f"config: '{key}' must be a positive number, got {value!r}")
-        fold = c["fold"]
-        if fold is not None and (isinstance(fold, bool) or not isinstance(fold, int) or fold < 0):
-            raise ConfigError(f"config: 'fold' must be a track-file number >= 0 or None, got {fold!r}")
-        if c["simulation_frequency"] % c["policy_frequency"]:
-            raise ConfigError("config: 'simulation_frequency' must be a multiple of 'policy_frequency'")
-        if not c["tasks"] or any(t not in TASK_NAMES for t in c["tasks"]):
-            raise ConfigError(f"config: 'tasks' must be a non-empty list among {', '.join(TASK_NAMES)}, got {c['tasks']!r}")
-        obs = c["observation"]
-        if not isinstance(obs, dict):
-            raise ConfigError(f"config: 'observation' must be a table, got {obs!r}")
-        if obs.get("type") == "Coordinator":
-            for key in EGO_FEATURES:
-                if not isinstance(obs.get(key, False), bool):
-                    raise ConfigError(f"config: 'observation.{key}' must be true or false, got {obs[key]!r}")
-        for key in ("reward", "ego_noise"):
-            for sub, value in c[key].items():
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                    raise ConfigError(f"config: '{key}.{sub}' must be a number, got {value!r}")
-                if key == "ego_noise" and value < 0:
-                    raise ConfigError(f"config: 'ego_noise.{sub}' must be >= 0, got {value!r}")
+        :raises ConfigError: an unknown key or a bad value, named.
+        """
+        self.settings, observation = env_config(config, base=self.config)
+        self.config = as_dict(self.settings, observation)
+        super().configure(None)
 
     # -- the world ----------------------------------------------------------------------------------------
 
     def _ensure_world(self) -> World:
-        c = self.config
-        key = world_key(c["scenario"], c["dataset_dir"], c["fold"], c["controllers"], c["sumo_seed"])
+        c = self.settings
+        key = world_key(c.scenario, c.dataset_dir, c.fold, c.controllers, c.sumo_seed)
         if self._world is not None and self._world.key == key:
             return self._world
         self._close_world()
-        self._world = load_world(c["scenario"], c["dataset_dir"], c["fold"], c["controllers"], c["sumo_seed"],
-                                 step_length=1.0 / c["simulation_frequency"])
+        self._world = load_world(c.scenario, c.dataset_dir, c.fold, c.controllers, c.sumo_seed,
+                                 step_length=1.0 / c.simulation_frequency)
         return self._world
 
     def _close_world(self) -> None:
@@ -225,10 +113,7 @@ class CoordinatorEnv(AbstractEnv):
             self.observation_type = CoordinatorObservation(self, **obs_config)
         else:
             self.observation_type = observation_factory(self, obs_config)
-        act_config = dict(self.config["action"])
-        if act_config.get("type") != "ControllerBank":
-            raise ConfigError(f"config: 'action.type' must be ControllerBank, got {act_config.get('type')!r}")
-        self.action_type = ControllerAction(self, **act_config)
+        self.action_type = ControllerAction(self)
         self.observation_space = self.observation_type.space()
         self.action_space = self.action_type.space()
 
@@ -236,35 +121,34 @@ class CoordinatorEnv(AbstractEnv):
 
     def _reset(self) -> None:
         world = self._ensure_world()
-        c = self.config
+        c = self.settings
         rng = self.np_random
-        freq = c["simulation_frequency"]
-        self.frames_per_step = int(freq // c["policy_frequency"])
-        recording = draw_recording(world, c["split"], rng)
-        start = episode_start(world, recording, rng, split=c["split"], tasks=tuple(c["tasks"]),
-                              horizon_frames=int(round(c["duration"] * freq)), noise=Noise(**c["ego_noise"]),
-                              default_speed=c["default_start_speed"])
+        freq = c.simulation_frequency
+        self.frames_per_step = int(freq // c.policy_frequency)
+        recording = draw_recording(world, c.split, rng)
+        start = episode_start(world, recording, rng, split=c.split, tasks=c.tasks,
+                              horizon_frames=int(round(c.duration * freq)), noise=c.ego_noise,
+                              default_speed=c.default_start_speed)
         vehicle = world.bank.vehicle
         episode = EpisodeState(
             recording=recording, start_frame=start.start_frame, frame=start.start_frame, task=start.task,
             route_index=start.route_index, route=world.routes[start.route_index],
             path=world.paths[start.route_index], ego=start.ego,
             ego_size=(float(vehicle.length), float(vehicle.width)))
-        box = clearance_box(episode.ego, episode.ego_size, c["start_clearance"])
+        box = clearance_box(episode.ego, episode.ego_size, c.start_clearance)
         excluded = start_clearance(world.tracks(recording), episode.start_frame, box,
-                                   int(round(c["start_clearance_s"] * freq)))
+                                   int(round(c.start_clearance_s * freq)))
         session = world.session
         session.close()
         session.begin = (episode.start_frame - 1) / freq
         session.start()
         self.traffic = TrafficAroundEgo(
-            world, recording, episode.start_frame, c["agents"], excluded, c["start_clearance"],
-            release_followers=c["reactive_followers"],
+            world, recording, episode.start_frame, c.agents, excluded, c.start_clearance,
+            release_followers=c.reactive_followers,
             yaw_rates=world.bank.spec.solver.predictor == "constant_turn", dt=1.0 / freq)
-        obs_config = c["observation"]
-        wants_plans = obs_config.get("type") == "Coordinator" and obs_config.get("plans", False)
-        self.plans = BankPlans(world.bank) if wants_plans and c["ego_driver"] == "cilqr" else None
-        self.driver = make_driver(c["ego_driver"], world.bank, c["planner_obstacles"], self.plans)
+        wants_plans = self.config["observation"].get("type") == COORDINATOR and c.observation.plans
+        self.plans = BankPlans(world.bank) if wants_plans and c.ego_driver == "cilqr" else None
+        self.driver = make_driver(c.ego_driver, world.bank, c.planner_obstacles, self.plans)
         edges = world.route_edges[episode.route_index]
         session.add_route(EGO_ROUTE, edges)
         self.driver.add(session, episode, edges)
@@ -302,9 +186,9 @@ class CoordinatorEnv(AbstractEnv):
         episode.switched = episode.choice is not None and index != episode.choice
         if driver.chooses:
             episode.choice = index
-        c = self.config
+        c = self.settings
         session = self._world.session
-        dt = 1.0 / c["simulation_frequency"]
+        dt = 1.0 / c.simulation_frequency
         rows = []
         for _ in range(self.frames_per_step):
             control = driver.act(index, episode, dt)
@@ -318,14 +202,14 @@ class CoordinatorEnv(AbstractEnv):
                 session.step()
             except Exception as exc:  # libsumo's TraCIException, a closed or dead SUMO, the session's own errors
                 raise SimulationError(f"SUMO failed at frame {episode.frame} of {episode.recording.name} "
-                                      f"(scenario {c['scenario']}): {exc}") from exc
+                                      f"(scenario {c.scenario}): {exc}") from exc
             control, present = driver.read(session, episode, control, dt)
             if not present:  # SUMO's driver took the ego to its route's end
                 episode.completed = True
             episode.others_ids, episode.others, episode.others_yaw_rate = traffic.observe(episode.frame, EGO_ID)
             traffic.hand_off_followers(episode.ego, episode.ego_size, episode.others_ids, episode.others)
             episode.time += dt
-            rows.append(episode.check(control, c["offroad_distance"], c["completion_distance"]))
+            rows.append(episode.check(control, c.offroad_distance, c.completion_distance))
             if episode.crashed or episode.offroad or episode.completed:
                 break
             if len(rows) < self.frames_per_step:  # the step's last frame is the env.render() after it
@@ -336,13 +220,13 @@ class CoordinatorEnv(AbstractEnv):
         self._sync_road()
 
     def _reward(self, action: int | np.integer | np.ndarray | None) -> float:
-        return float(sum(self.episode.pay(self.config["reward"], self.config["completion_distance"]).values()))
+        return float(sum(self.episode.pay(self.settings.reward, self.settings.completion_distance).values()))
 
     def _is_terminated(self) -> bool:
         return self.episode.terminated
 
     def _is_truncated(self) -> bool:
-        return bool(self.episode.out_of_time(self.config["duration"]) and not self.episode.terminated)
+        return bool(self.episode.out_of_time(self.settings.duration) and not self.episode.terminated)
 
     def _info(self, obs: Any, action: int | np.integer | np.ndarray | None = None) -> dict:
         episode = self.episode
@@ -356,7 +240,7 @@ class CoordinatorEnv(AbstractEnv):
             "controller": int(index),
             "controller_name": self.driver.controller_name(index),
             "action": None if action is None else int(np.asarray(action).reshape(())),
-            "end": episode.end(self.config["duration"]),
+            "end": episode.end(self.settings.duration),
             "rewards": dict(episode.rewards),
             "substeps": {k: v.copy() for k, v in episode.substeps.items()},
             "task": episode.task,

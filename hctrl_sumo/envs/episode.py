@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hctrl_sumo.envs.config import RewardConfig
 from hctrl_sumo.maps.routes import TaskRoute
 from hctrl_sumo.planning.scene import ReferencePath
 from hctrl_sumo.sim.collision import ego_contact
@@ -101,18 +102,18 @@ class EpisodeState:
             self.completed = True
         return (self.time, x, y, v, h, float(control[0]), float(control[1]), ttc)
 
-    def pay(self, weights: dict[str, float], completion_distance: float) -> dict[str, float]:
-        """The reward terms of the step just run (``weights`` by :data:`REWARD_KEYS`); ``progress`` is paid for
-        the share of the route (start to completion) gained since the last step."""
+    def pay(self, weights: RewardConfig, completion_distance: float) -> dict[str, float]:
+        """The reward terms of the step just run (:data:`REWARD_KEYS`); ``progress`` is paid for the share of the
+        route (start to completion) gained since the last step."""
         span = max(self.route.length - completion_distance - self.s_start, 1e-6)
         progress = float(min(max((self.s - self.s_start) / span, 0.0), 1.0))
         self.rewards = {
-            "progress": weights["progress"] * (progress - self.progress),
-            "completion": weights["completion"] * float(self.completed and not self.crashed),
-            "collision": weights["collision"] * float(self.crashed),
-            "failure": weights["failure"] * float(self.failure is not None and not self.crashed),
-            "offroad": weights["offroad"] * float(self.offroad and not self.crashed),
-            "switch": weights["switch"] * float(self.switched),
+            "progress": weights.progress * (progress - self.progress),
+            "completion": weights.completion * float(self.completed and not self.crashed),
+            "collision": weights.collision * float(self.crashed),
+            "failure": weights.failure * float(self.failure is not None and not self.crashed),
+            "offroad": weights.offroad * float(self.offroad and not self.crashed),
+            "switch": weights.switch * float(self.switched),
         }
         self.progress = progress
         return self.rewards

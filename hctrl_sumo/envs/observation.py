@@ -37,8 +37,6 @@ if TYPE_CHECKING:
     from hctrl_sumo.envs.coordinator import CoordinatorEnv
 
 FEATURES = ("presence", "x", "y", "v", "cos_h", "sin_h")
-EGO_FEATURES = ("controller", "route_frame", "time", "plans")
-"""The optional ego features, each a boolean key of the observation config."""
 
 
 def relative_features(ego: np.ndarray, others: np.ndarray, count: int, distance: float,
@@ -116,9 +114,9 @@ class CoordinatorObservation(ObservationType):
             parts.append(onehot)
         if self.route_frame:
             dh = ego[3] - episode.route.point_at(episode.s)[2]
-            parts.append(np.array([episode.lateral / env.config["offroad_distance"], np.cos(dh), np.sin(dh)]))
+            parts.append(np.array([episode.lateral / env.settings.offroad_distance, np.cos(dh), np.sin(dh)]))
         if self.time:
-            parts.append(np.array([episode.time / env.config["duration"]]))
+            parts.append(np.array([episode.time / env.settings.duration]))
         if self.plans:
             driving = env.plans
             parts.append(driving.plan(env.driver.scene(episode)).ravel() if driving is not None

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from hctrl_sumo.dataset.tracks import Tracks
+from hctrl_sumo.envs.config import NoiseConfig
 from hctrl_sumo.envs.world import World
 from hctrl_sumo.errors import ConfigError
 from hctrl_sumo.maps.routes import start_pose
@@ -26,21 +27,6 @@ LEADER_RANGE_M = 40.0
 """The ego starts no faster than a recorded vehicle this close ahead of it in its lane (m)."""
 LANE_HALF_WIDTH_M = 2.5
 """A recorded vehicle this close (m) sideways of the ego's heading line is in its lane."""
-
-
-@dataclass(frozen=True)
-class Noise:
-    """Standard deviations of the start's perturbation.
-
-    :param lateral_std: sideways (m; clipped to :data:`MAX_START_LATERAL_M`).
-    :param longitudinal_std: along the route (m; folded forward, into the map).
-    :param heading_std: heading (rad). :param speed_std: speed (m/s).
-    """
-
-    lateral_std: float
-    longitudinal_std: float
-    heading_std: float
-    speed_std: float
 
 
 @dataclass(frozen=True)
@@ -69,7 +55,7 @@ def draw_recording(world: World, split: str, rng: np.random.Generator) -> Path:
 
 
 def episode_start(world: World, recording: Path, rng: np.random.Generator, *, split: str, tasks: tuple[str, ...],
-                  horizon_frames: int, noise: Noise, default_speed: float) -> EpisodeStart:
+                  horizon_frames: int, noise: NoiseConfig, default_speed: float) -> EpisodeStart:
     """The start of an episode on ``recording``: frame, task, route and noisy ego pose and speed (in that order of
     draws from ``rng``).
 

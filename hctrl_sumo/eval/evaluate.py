@@ -30,8 +30,8 @@ import gymnasium as gym
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from hctrl_sumo.agents.envs import SubprocessEnv, controller_v_refs, env_config_for, env_id_for
-from hctrl_sumo.agents.envs import make_env as make_gym_env
+from hctrl_sumo.agents.env_factory import SubprocessEnv, controller_v_refs, env_config_for, env_id_for
+from hctrl_sumo.agents.env_factory import make_env as make_gym_env
 from hctrl_sumo.agents.policies import ALL_FIXED, Policy, make_policies, split_policy_names
 from hctrl_sumo.cluster import check_engine
 from hctrl_sumo.errors import ConfigError, PolicyError, SimulationError

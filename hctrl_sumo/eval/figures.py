@@ -32,7 +32,7 @@ from matplotlib.patches import Polygon
 from rich.console import Console
 from rich.progress import Progress, TextColumn
 
-from hctrl_sumo.agents.envs import controller_v_refs, env_config_for, env_id_for, make_env
+from hctrl_sumo.agents.env_factory import controller_v_refs, env_config_for, env_id_for, make_env
 from hctrl_sumo.agents.policies import make_policy, split_policy_names
 from hctrl_sumo.dataset.scenario import load_scenario
 from hctrl_sumo.errors import ConfigError

@@ -1,4 +1,4 @@
-"""From scenario names to gymnasium environments, and an environment in its own process.
+"""Making environments: from scenario names to gymnasium environments, and an environment in its own process.
 
 libsumo runs one simulation per process, so any second environment (the evaluation env beside a training
 env, an env that may crash) lives in a :class:`SubprocessEnv`.
@@ -42,39 +42,12 @@ def env_id_for(scenario: str, dataset_dir: str | Path | None) -> str:
     return BUNDLED_ENV_IDS[scenario]
 
 
-SET_BY_COMMAND = ("scenario", "dataset_dir", "split", "fold", "agents", "ego_driver")
-"""Env config keys an ``--env-config`` file may not set: the command's own options and policies set them."""
-
-
-def load_env_config(path: str | Path) -> dict[str, Any]:
-    """Env config overrides from a TOML file (``hctrl train|evaluate --env-config``), checked as the env checks
-    its config: e.g. ``duration = 40.0`` or a table ``[observation]`` with ``controller = true``.
-
-    :raises ConfigError: a missing or malformed file, an unknown key or a bad value, or a key in
-        :data:`SET_BY_COMMAND`; the message names the file.
-    """
-    from hctrl_sumo.envs.coordinator import CoordinatorEnv
-    from hctrl_sumo.spec import read_toml
-
-    data = read_toml(path, ConfigError)
-    for key in SET_BY_COMMAND:
-        if key in data:
-            raise ConfigError(f"{path}: '{key}' is set by the command's options, not by an env config file")
-    check = CoordinatorEnv.__new__(CoordinatorEnv)  # configure and its checks, without a map or a SUMO
-    check.config = CoordinatorEnv.default_config()
-    try:
-        check.configure(data)
-    except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
-    return data
-
-
 def env_config_for(scenario: str, dataset_dir: str | Path | None, agents: str | None = None,
                    overrides: Mapping[str, Any] | None = None, fold: int | None = None) -> dict[str, Any]:
     """The env config selecting ``scenario`` (of ``dataset_dir`` when given) and the traffic mode.
 
     :param agents: ``replay`` or ``reactive`` (the env's default when ``None``).
-    :param overrides: further env config keys (from :func:`load_env_config`).
+    :param overrides: further env config keys (from :func:`~hctrl_sumo.envs.config.load_env_config`).
     :param fold: leave-one-recording-out: this track-file number is the test split, the others train.
     :raises ScenarioError: a ``fold`` that is not a recording of the scenario (checked here, before any env).
     """
