@@ -26,11 +26,12 @@ from hctrl_sumo.eval.figures import (
     read_evaluations,
     snapshot_steps,
     speed_figure,
-    trace_episodes,
     training_figure,
     vref_norm,
 )
+from hctrl_sumo.eval.rollout import rollout_policies
 from hctrl_sumo.eval.video import TEXT_BAND_PX, annotated_frames, frame_caption, write_video
+from helpers import distance_to_polyline
 
 POLICIES = ("random", "cilqr:0", "cilqr:9")
 SEED = 64  # test-split episode 64 of the bundled roundabout: cilqr:9 fails at the road edge within 12 s
@@ -38,7 +39,7 @@ SEED = 64  # test-split episode 64 of the bundled roundabout: cilqr:9 fails at t
 
 @pytest.fixture(scope="module")
 def traces():
-    return trace_episodes("roundabout", ",".join(POLICIES), SEED, duration=12.0)
+    return rollout_policies("roundabout", ",".join(POLICIES), SEED, duration=12.0)
 
 
 @pytest.fixture(scope="module")
@@ -53,15 +54,6 @@ def _axes(fig, gid):
 
 def _by_gid(ax, gid):
     return [a for a in [*ax.lines, *ax.collections, *ax.patches] if a.get_gid() == gid]
-
-
-def _distance_to_polyline(points, line):
-    """Distance (m) of each point to the polyline ``line`` (both (N, 2))."""
-    a, b = line[:-1], line[1:]
-    d = b - a
-    t = np.clip(np.einsum("pij,ij->pi", points[:, None, :] - a[None], d) / np.einsum("ij,ij->i", d, d), 0, 1)
-    nearest = a[None] + t[..., None] * d[None]
-    return np.linalg.norm(points[:, None, :] - nearest, axis=2).min(axis=1)
 
 
 def test_traces_are_the_same_episode_for_every_policy(traces):
@@ -83,7 +75,7 @@ def test_episode_path_is_the_driven_path_and_lies_on_the_route(traces, map_path)
     (path,) = _by_gid(ax, "ego_path")
     xy = np.column_stack(path.get_data())
     np.testing.assert_allclose(xy, np.column_stack([trace.substeps["x"], trace.substeps["y"]]))
-    assert _distance_to_polyline(xy, trace.route.centerline).max() < 2.0
+    assert distance_to_polyline(xy, trace.route.centerline).max() < 2.0
     # The path's pixels in the rendered image are dark (black line or a marker's fill over the light map).
     canvas = FigureCanvasAgg(fig)
     canvas.draw()
@@ -100,7 +92,7 @@ def test_episode_path_is_the_driven_path_and_lies_on_the_route(traces, map_path)
 
     route_px = ax.transData.transform(trace.route.centerline)
     metre_px = ax.transData.transform([[1.0, 0.0]])[0, 0] - ax.transData.transform([[0.0, 0.0]])[0, 0]
-    assert _distance_to_polyline(ax.transData.transform(xy), route_px).max() < 2.0 * metre_px
+    assert distance_to_polyline(ax.transData.transform(xy), route_px).max() < 2.0 * metre_px
     on_path = darkest(xy)
     assert len(on_path) > 0.8 * len(xy) and np.all(on_path < 100)
     # A stretch of the route the ego never reached is not dark there: the check above can fail.
@@ -240,7 +232,7 @@ def test_render_gif_one_frame_per_step_with_caption(tmp_path, capsys):
 
 
 def test_caption_and_mp4(tmp_path):
-    (trace,) = trace_episodes("roundabout", ["cilqr:5"], 2, duration=2.0, render=True)
+    (trace,) = rollout_policies("roundabout", ["cilqr:5"], 2, duration=2.0, render=True)
     assert len(trace.frames) == trace.steps + 1 == 3
     annotated = annotated_frames(trace)
     band = np.s_[:TEXT_BAND_PX]
@@ -305,10 +297,10 @@ def test_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, argv, messa
 
 
 def test_real_roundabout_episode_figure(interaction_dir, tmp_path):
-    (trace,) = trace_episodes("DR_USA_Roundabout_SR", ["cilqr:5"], 0, dataset_dir=interaction_dir, duration=3.0)
+    (trace,) = rollout_policies("DR_USA_Roundabout_SR", ["cilqr:5"], 0, dataset_dir=interaction_dir, duration=3.0)
     fig = episode_figure(trace, interaction_dir / "maps" / "DR_USA_Roundabout_SR.osm")
     ax = _axes(fig, "overview")
     (path,) = _by_gid(ax, "ego_path")
     xy = np.column_stack(path.get_data())
-    assert len(xy) == len(trace.substeps["x"]) and _distance_to_polyline(xy, trace.route.centerline).max() < 2.0
+    assert len(xy) == len(trace.substeps["x"]) and distance_to_polyline(xy, trace.route.centerline).max() < 2.0
     assert len(_by_gid(ax, "map")) > 50 and math.isfinite(trace.total_reward)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import hctrl_sumo.envs  # noqa: F401  (registers the env ids)
-from hctrl_sumo.agents.envs import load_env_config
+from hctrl_sumo.envs.config import load_env_config
 from hctrl_sumo.envs.plans import CLEARANCE_SCALE, PLAN_FEATURES, ROAD_SCALE, BankPlans, plan_features
 from hctrl_sumo.errors import ConfigError
 from hctrl_sumo.planning.bank import load_bank

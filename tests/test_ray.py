@@ -54,7 +54,7 @@ def _python(code: str, *args: str, **kwargs) -> subprocess.Popen:
 # 3 policies x 4 episodes of the tiny env, 2 at once; an env step takes 50 ms, so an episode lasts about 1 s.
 TINY_EVALUATION = """
 import functools, sys
-from hctrl_sumo.agents.envs import SubprocessEnv, make_env
+from hctrl_sumo.agents.env_factory import SubprocessEnv, make_env
 from hctrl_sumo.agents.policies import make_policies
 from hctrl_sumo.eval.evaluate import evaluate
 

@@ -1,26 +1,21 @@
 """Evaluation: every policy on the same seeded episodes, journaled so that a killed run resumes, then tabled.
 
 Episode ``i`` of every policy is ``env.reset(seed=seed + i)``, so recording, start frame, task and ego noise
-match across policies. Each finished episode is appended (one JSON line, flushed to disk) to
-``out_dir/episodes/<policy>.jsonl``; a run started again on the same folder skips the episodes found there.
+match across policies. Each finished episode is appended to the policy's journal
+(:mod:`~hctrl_sumo.eval.journal`); a run started again on the same folder skips the episodes found there.
 An episode whose simulator fails (:class:`~hctrl_sumo.errors.SimulationError`) is recorded as failed with that
 reason, and the next episode gets a fresh environment. With ``jobs`` > 1, that many workers (threads, each
-driving its own simulator process) run at once: each takes a policy no one has started, and when none is left,
-helps the policy with the most episodes to go (with its own shallow copy of the policy, which ``reset`` makes
-independent). Which worker runs which episode changes nothing recorded: journals are put in episode order at the
-end.
+driving its own simulator process) run at once, handed episodes by a :class:`~hctrl_sumo.eval.schedule.Scheduler`
+(a helper on a policy runs a shallow copy of it, which ``reset`` makes independent). Which worker runs which
+episode changes nothing recorded: journals are put in episode order at the end.
 """
 
 from __future__ import annotations
 
 import copy
 import functools
-import hashlib
 import json
 import os
-import re
-import threading
-from collections import deque
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
@@ -30,110 +25,86 @@ import gymnasium as gym
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from hctrl_sumo.agents.env_factory import SubprocessEnv, controller_v_refs, env_config_for, env_id_for
-from hctrl_sumo.agents.env_factory import make_env as make_gym_env
+from hctrl_sumo.agents.env_factory import SubprocessEnv, controller_v_refs, env_config_for, env_id_for, make_env
 from hctrl_sumo.agents.policies import ALL_FIXED, Policy, make_policies, split_policy_names
 from hctrl_sumo.cluster import check_engine
 from hctrl_sumo.errors import ConfigError, PolicyError, SimulationError
-from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, episode_metrics, failed_episode
+from hctrl_sumo.eval.journal import JOURNAL_DIR, Journal
+from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, failed_episode
 from hctrl_sumo.eval.paired import default_reference, paired_comparison
+from hctrl_sumo.eval.rollout import Stopped, rollout
+from hctrl_sumo.eval.schedule import Scheduler
 from hctrl_sumo.eval.table import print_results, write_results
-from hctrl_sumo.fileio import atomic_write_text, check_folder, json_text
+from hctrl_sumo.fileio import check_folder
 
 SPLITS = ("test", "train")
 """Splits ``evaluate_scenario`` runs: test (reported), train (episodes of the training recordings, for choosing)."""
 
-JOURNAL_DIR = "episodes"
 
-
-def journal_path(out_dir: str | Path, name: str) -> Path:
-    """The journal file of policy ``name`` (a file-safe form of the name plus a short hash of it)."""
-    slug = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_")[:60]
-    digest = hashlib.sha1(name.encode()).hexdigest()[:8]
-    return Path(out_dir) / JOURNAL_DIR / f"{slug}-{digest}.jsonl"
-
-
-def read_journal(path: Path, name: str, seed: int, identity: str | None = None,
-                 episodes_of: Mapping[str, Any] | None = None) -> dict[int, EpisodeMetrics]:
-    """The episodes recorded in ``path``, by index; a line cut short by a kill is dropped and the file repaired
-    (removed when not even its header line is whole).
-
-    :param identity: what identifies the policy beyond its name (a model file's hash), or None.
-    :param episodes_of: what identifies the episodes beyond their seeds (scenario, split, traffic), or None.
-    :raises ConfigError: the journal belongs to another policy, model, seed or set of episodes.
-    """
-    if not path.is_file():
-        return {}
-    lines = path.read_text(encoding="utf-8").split("\n")
-    complete, records = [], {}
-    for k, line in enumerate(lines):
-        if not line.strip():
-            continue
-        try:
-            data = json.loads(line)
-        except json.JSONDecodeError:
-            if k >= len(lines) - 2:  # the last line, written when the process was killed
-                break
-            raise ConfigError(f"{path}:{k + 1}: not a journal line") from None
-        if k == 0:
-            if data.get("policy") != name or data.get("seed") != seed:
-                raise ConfigError(
-                    f"{path}: holds policy {data.get('policy')!r} with seed {data.get('seed')!r}, not {name!r} "
-                    f"with seed {seed}; use the same --seed or another --out"
-                )
-            if data.get("identity") != identity:
-                raise ConfigError(f"{path}: holds episodes of another {name!r} ({data.get('identity')}); "
-                                  f"use another --out")
-            stored = data.get("episodes_of")
-            if stored != (None if episodes_of is None else json.loads(json_text(dict(episodes_of)))):
-                raise ConfigError(f"{path}: holds episodes of {stored}, not of {dict(episodes_of or {})}; "
-                                  f"use another --out")
-        else:
-            m = EpisodeMetrics.from_json(data)
-            records[m.episode] = m
-        complete.append(line)
-    repaired = "".join(ln + "\n" for ln in complete)
-    if not complete:
-        path.unlink()
-    elif repaired != "\n".join(lines):
-        atomic_write_text(path, repaired)
-    return records
-
-
-def _append(path: Path, obj: Mapping[str, Any]) -> None:
-    with path.open("a", encoding="utf-8") as fh:
-        fh.write(json_text(obj) + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-
-
-class Stopped(Exception):
-    """An episode abandoned because the evaluation is stopping (another policy failed, or Ctrl-C)."""
-
-
-def run_episode(env: gym.Env, policy: Policy, episode: int, seed: int,
-                stop: threading.Event | None = None) -> EpisodeMetrics:
-    """One episode of ``policy`` reset with ``seed``; a :class:`SimulationError` makes it a failed episode.
+def run_episode(env: gym.Env, policy: Policy, episode: int, seed: int, scheduler: Scheduler | None = None) -> EpisodeMetrics:
+    """The metrics of one episode of ``policy`` reset with ``seed``; a :class:`SimulationError` makes it a failed
+    episode.
 
     :param episode: its index (recorded).
-    :param stop: when set, the episode is abandoned before its next step (:class:`Stopped`).
+    :param scheduler: when it is stopping, the episode is abandoned before its next step (:class:`Stopped`).
     """
-    steps = 0
+    steps = [0]
     try:
-        obs, info = env.reset(seed=seed)
-        policy.reset(seed)
-        rewards, infos, done, truncated = [], [], False, False
-        while not done:
-            if stop is not None and stop.is_set():
-                raise Stopped
-            obs, reward, terminated, truncated, info = env.step(policy.predict(obs, info))
-            steps += 1
-            rewards.append(float(reward))
-            infos.append(info)
-            done = terminated or truncated
+        record = rollout(env, policy, seed, on_step=lambda k: steps.__setitem__(0, k),
+                         stop=None if scheduler is None else scheduler.stop)
     except SimulationError as exc:
-        return failed_episode(episode, seed, f"simulation error: {exc}", steps)
-    return episode_metrics(episode, seed, rewards, infos, truncated=bool(truncated and not terminated))
+        return failed_episode(episode, seed, f"simulation error: {exc}", steps[0])
+    return record.metrics(episode)
+
+
+class _Worker:
+    """One worker's loop: claim an episode, run it on the worker's own env, journal it."""
+
+    def __init__(self, make_env: Callable[[Mapping[str, Any]], gym.Env], policies: Mapping[str, Policy],
+                 seed: int, journals: Mapping[str, Journal], done: dict[str, dict[int, EpisodeMetrics]],
+                 scheduler: Scheduler, advance: Callable[[], None]) -> None:
+        self.make_env, self.policies, self.seed = make_env, policies, seed
+        self.journals, self.done, self.scheduler, self.advance = journals, done, scheduler, advance
+
+    def __call__(self) -> None:
+        env: gym.Env | None = None
+        current: str | None = None
+        policy: Policy | None = None
+        stop = self.scheduler.stop
+        try:
+            while (claim := self.scheduler.claim(current)) is not None:
+                if claim.name != current:
+                    if env is not None:
+                        env.close()
+                        env = None
+                    current = claim.name
+                    policy = self.policies[current] if claim.first else copy.copy(self.policies[current])
+                assert policy is not None
+                i, seed = claim.episode, self.seed + claim.episode
+                try:
+                    if env is None:
+                        env = self.make_env(dict(policy.env_config))
+                    record = run_episode(env, policy, i, seed, self.scheduler)
+                except SimulationError as exc:  # the simulator did not start
+                    record = failed_episode(i, seed, f"simulation error: {exc}")
+                except Stopped:
+                    return
+                if stop.is_set():  # stopping: the episode's end may be the stop's doing (a simulator gone)
+                    return
+                if record.failed and env is not None:  # the simulator may be in any state: start afresh
+                    close_quietly(env)
+                    env = None
+                with self.scheduler.lock:
+                    self.journals[current].append(record)
+                    self.done[current][i] = record
+                    self.advance()
+        finally:
+            if env is not None:
+                if stop.is_set():
+                    close_quietly(env)
+                else:
+                    env.close()
+            self.scheduler.leave(current)
 
 
 def evaluate(
@@ -185,109 +156,35 @@ def evaluate(
     check_reference(reference, policies)
     out = check_folder(out_dir)
     (out / JOURNAL_DIR).mkdir(parents=True, exist_ok=True)
-    done: dict[str, dict[int, EpisodeMetrics]] = {}
-    for name in policies:
-        path = journal_path(out, name)
-        if not resume and path.exists():
-            path.unlink()
-        identity = getattr(policies[name], "identity", None)
-        done[name] = read_journal(path, name, seed, identity, meta)
-        if not path.exists():
-            _append(path, {"policy": name, "seed": seed, "identity": identity,
-                           "episodes_of": None if meta is None else dict(meta)})
-    pending = {name: deque(i for i in range(episodes) if i not in done[name]) for name in policies}
+    journals = {name: Journal(out, name, seed, getattr(policy, "identity", None), meta)
+                for name, policy in policies.items()}
+    done = {name: journal.open(resume) for name, journal in journals.items()}
     bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                    console=Console(stderr=True), disable=not progress, transient=True)
-    stop = threading.Event()
-    lock = threading.Lock()
-    started: set[str] = set()  # policies a worker has taken: the first worker holds the policy, helpers copies
-    running: list[str] = []
-
-    def claim(current: str | None) -> tuple[str, int, bool] | None:
-        """The next episode for a worker on ``current`` (under ``lock``): its own policy's next one, else the
-        first policy no one has started, else the next one of the policy with the most episodes left unclaimed;
-        with whether this worker is the first to take that policy."""
-        first = False
-        if current is None or not pending[current]:
-            fresh = [n for n in policies if n not in started and pending[n]]
-            left = [n for n in policies if pending[n]]
-            if not left:
-                return None
-            current = fresh[0] if fresh else max(left, key=lambda n: len(pending[n]))
-            first = current not in started
-            started.add(current)
-        return current, pending[current].popleft(), first
-
-    def worker() -> None:
-        env: gym.Env | None = None
-        current: str | None = None
-        policy: Policy | None = None
-        try:
-            while True:
-                with lock:
-                    task = None if stop.is_set() else claim(current)
-                    if task is not None and task[0] != current:
-                        if current is not None:
-                            running.remove(current)
-                        running.append(task[0])
-                        bar.update(job, description=", ".join(dict.fromkeys(running)))
-                if task is None:
-                    return
-                name, i, first = task
-                if name != current:
-                    if env is not None:
-                        env.close()
-                        env = None
-                    current = name
-                    policy = policies[name] if first else copy.copy(policies[name])
-                assert policy is not None
-                try:
-                    if env is None:
-                        env = make_env(dict(policy.env_config))
-                    record = run_episode(env, policy, i, seed + i, stop)
-                except SimulationError as exc:  # the simulator did not start
-                    record = failed_episode(i, seed + i, f"simulation error: {exc}")
-                except Stopped:
-                    return
-                if stop.is_set():  # stopping: the episode's end may be the stop's doing (a simulator gone)
-                    return
-                if record.failed and env is not None:  # the simulator may be in any state: start afresh
-                    close_quietly(env)
-                    env = None
-                with lock:
-                    _append(journal_path(out, name), record.to_json())
-                    done[name][i] = record
-                    bar.advance(job)
-        finally:
-            if env is not None:
-                if stop.is_set():
-                    close_quietly(env)
-                else:
-                    env.close()
-            with lock:
-                if current is not None and current in running:
-                    running.remove(current)
-
+    job = bar.add_task("evaluating", total=None)
+    scheduler = Scheduler({name: [i for i in range(episodes) if i not in done[name]] for name in policies},
+                          on_running=lambda names: bar.update(job, description=", ".join(names)))
+    bar.update(job, total=scheduler.total)
+    worker = _Worker(make_env, policies, seed, journals, done, scheduler, advance=lambda: bar.advance(job))
     with bar:
-        job = bar.add_task("evaluating", total=sum(len(q) for q in pending.values()))
         if engine == "ray":
             from hctrl_sumo.cluster import ray_session
             from hctrl_sumo.eval.ray_engine import run_on_ray
 
             def journal(name: str, record: EpisodeMetrics) -> None:
-                _append(journal_path(out, name), record.to_json())
+                journals[name].append(record)
                 done[name][record.episode] = record
                 bar.advance(job)
 
             with ray_session(address):
-                run_on_ray(make_env, policies, [(n, i, seed + i) for n in policies for i in pending[n]], journal,
-                           jobs)
+                run_on_ray(make_env, policies, [(n, i, seed + i) for n in policies
+                                                for i in range(episodes) if i not in done[n]], journal, jobs)
         elif jobs is None or jobs <= 1:
             worker()
         else:
-            _run_side_by_side(worker, jobs, stop)
-    for name in policies:  # helpers journal episodes as they end; the journal is kept in episode order
-        _sort_journal(journal_path(out, name))
+            _run_side_by_side(worker, jobs, scheduler)
+    for journal in journals.values():
+        journal.sort()
     records = {name: [done[name][i] for i in range(episodes)] for name in policies}
     results = {name: aggregate(records[name]) for name in policies}
     reference = reference or default_reference(results)
@@ -314,7 +211,7 @@ def available_cpus() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _run_side_by_side(worker: Callable[[], None], jobs: int, stop: threading.Event) -> None:
+def _run_side_by_side(worker: Callable[[], None], jobs: int, scheduler: Scheduler) -> None:
     """``jobs`` threads running ``worker``; the first error (or Ctrl-C) stops the others after their current
     step, with their unfinished episodes left out of the journals, and is raised."""
     with ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="evaluate") as pool:
@@ -323,19 +220,10 @@ def _run_side_by_side(worker: Callable[[], None], jobs: int, stop: threading.Eve
             for future in as_completed(futures):
                 future.result()
         except BaseException:
-            stop.set()
+            scheduler.stop.set()
             for future in futures:
                 future.cancel()
             raise
-
-
-def _sort_journal(path: Path) -> None:
-    """Rewrite a journal's episode lines in episode order (atomically; untouched when already in order)."""
-    lines = path.read_text(encoding="utf-8").splitlines()
-    records = lines[1:]
-    ordered = sorted(records, key=lambda ln: json.loads(ln)["episode"])
-    if ordered != records:
-        atomic_write_text(path, "".join(ln + "\n" for ln in [lines[0], *ordered]))
 
 
 def close_quietly(env: gym.Env) -> None:
@@ -398,7 +286,7 @@ def evaluate_scenario(
     if reference is not None and ALL_FIXED not in names:
         check_reference(reference, names)
     config = {**env_config_for(scenario, dataset_dir, agents, env_config, fold), "split": split}
-    probe = SubprocessEnv(functools.partial(make_gym_env, env_id, config))
+    probe = SubprocessEnv(functools.partial(make_env, env_id, config))
     try:
         index = {v: i for i, v in enumerate(probe.call(controller_v_refs))}
         named = make_policies(policies, probe.observation_space, probe.action_space, index)
@@ -407,7 +295,7 @@ def evaluate_scenario(
     check_reference(reference, named)
 
     def remote_env(overrides: Mapping[str, Any]) -> gym.Env:
-        return SubprocessEnv(functools.partial(make_gym_env, env_id, {**config, **overrides}))
+        return SubprocessEnv(functools.partial(make_env, env_id, {**config, **overrides}))
 
     meta = {"scenario": scenario, "env_id": env_id, "agents": agents, "split": split}
     if fold is not None:

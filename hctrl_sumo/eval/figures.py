@@ -9,7 +9,7 @@
 - :func:`plot_training`: mean return, completion and collision rate of the evaluation during training against
   training steps, from a run folder's ``evaluations.csv``.
 
-Episodes are run once with :func:`trace_episodes` into :class:`EpisodeTrace` records, which the figures (and the
+Episodes are run once with :func:`trace_episodes` into :class:`EpisodeRecord` records, which the figures (and the
 video in :mod:`hctrl_sumo.eval.video`) draw from. Figures are written atomically; bad input raises an
 :class:`~hctrl_sumo.errors.HctrlError` before anything is written.
 """
@@ -18,8 +18,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,16 +28,12 @@ from matplotlib.axes import Axes
 from matplotlib.colors import BoundaryNorm, Colormap, LinearSegmentedColormap
 from matplotlib.figure import Figure
 from matplotlib.patches import Polygon
-from rich.console import Console
-from rich.progress import Progress, TextColumn
 
-from hctrl_sumo.agents.env_factory import controller_v_refs, env_config_for, env_id_for, make_env
-from hctrl_sumo.agents.policies import make_policy, split_policy_names
 from hctrl_sumo.dataset.scenario import load_scenario
 from hctrl_sumo.errors import ConfigError
 from hctrl_sumo.fileio import atomic_open
-from hctrl_sumo.maps.lanelet_map import load_map
-from hctrl_sumo.maps.routes import TaskRoute
+from hctrl_sumo.eval.map_lines import MapLines, box_corners, draw_map, map_lines
+from hctrl_sumo.eval.rollout import EpisodeRecord, rollout_policies
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 EGO_COLOUR = "#2ca02c"
@@ -50,79 +45,6 @@ VREF_CMAP: Colormap = LinearSegmentedColormap.from_list(
     "vref", [(0.42, 0.0, 0.0), (0.80, 0.08, 0.04), (0.95, 0.55, 0.05), (0.72, 0.76, 0.10), (0.10, 0.62, 0.16)])
 TRAINING_COLUMNS = ("timesteps", "mean_return", "completion_rate", "collision_rate")
 OPTIONAL_TRAINING_COLUMNS = ("std_return", "episodes")
-
-
-@dataclass
-class EpisodeTrace:
-    """What one episode did, at every coordinator step and every 0.1 s sub-step.
-
-    Coordinator-step arrays have ``K + 1`` rows: the state after reset, then after each of the ``K`` steps.
-
-    :param policy: the policy's name as written on the command line.
-    :param seed: the episode's reset seed.
-    :param route: the ego's task route.
-    :param task: ``left``, ``right``, ``straight`` or ``uturn``.
-    :param ego_size: ego length and width (m).
-    :param v_refs: reference speed (m/s) of each controller of the bank.
-    :param controller_names: bank names (``cilqr:3``), by action index.
-    :param t: (K + 1,) time of each coordinator step's state (s from the episode's start).
-    :param ego: (K + 1, 4) ego x, y [m], speed [m/s], heading [rad].
-    :param progress: (K + 1,) task progress, 0..1.
-    :param others: K + 1 arrays (M_k, 6) of the other vehicles: x, y, speed, heading, length, width.
-    :param other_ids: K + 1 lists of their ids.
-    :param controllers: (K,) the action index chosen at each step (-1 where the environment drove the ego).
-    :param substeps: ``t, x, y, v, psi, accel, steer, ttc`` over every 0.1 s sub-step, the reset state first.
-    :param end_reason: why it ended: ``None`` (completed), ``time limit``, ``collision``, ...
-    :param total_reward: the episode's return.
-    :param frames: ``rgb_array`` frames (K + 1) when rendered, else empty.
-    """
-
-    policy: str
-    seed: int
-    route: TaskRoute
-    task: str
-    ego_size: tuple[float, float]
-    v_refs: tuple[float, ...]
-    controller_names: tuple[str, ...]
-    t: np.ndarray
-    ego: np.ndarray
-    progress: np.ndarray
-    others: list[np.ndarray]
-    other_ids: list[list[str]]
-    controllers: np.ndarray
-    substeps: dict[str, np.ndarray]
-    end_reason: str | None
-    total_reward: float
-    frames: list[np.ndarray] = field(default_factory=list)
-
-    @property
-    def steps(self) -> int:
-        """Number of coordinator steps."""
-        return len(self.controllers)
-
-    @property
-    def ended_early(self) -> bool:
-        """Ended by a collision, a controller failure or leaving the road (not completed, not the time limit)."""
-        return self.end_reason not in (None, "time limit")
-
-    @property
-    def outcome(self) -> str:
-        """``completed``, ``time limit`` or the reason it ended early."""
-        return "completed" if self.end_reason is None else self.end_reason
-
-    def chosen_v_refs(self) -> np.ndarray:
-        """(K,) reference speed (m/s) of the controller chosen at each step; NaN where the environment drove."""
-        v = np.asarray(self.v_refs, dtype=float)
-        return np.where(self.controllers >= 0, v[np.clip(self.controllers, 0, len(v) - 1)], np.nan)
-
-    def arc_length(self) -> np.ndarray:
-        """Arc length (m) along the route of every sub-step position, projected forward step by step."""
-        s_out = np.empty(len(self.substeps["x"]))
-        hint = None
-        for i, (x, y) in enumerate(zip(self.substeps["x"], self.substeps["y"])):
-            s_out[i], _ = self.route.project(np.array([x, y]), s_hint=hint)
-            hint = s_out[i]
-        return s_out
 
 
 def display_name(name: str) -> str:
@@ -154,210 +76,6 @@ def _save(fig: Figure, out: Path, dpi: int = 110) -> Path:
     return out
 
 
-# -- running episodes ----------------------------------------------------------------------------------------
-
-
-def _substep_row(env: Any) -> dict[str, np.ndarray]:
-    u = env.unwrapped
-    x, y, v, h = (float(a) for a in u.episode.ego)
-    return {"t": np.array([0.0]), "x": np.array([x]), "y": np.array([y]), "v": np.array([v]),
-            "psi": np.array([h]), "accel": np.array([0.0]), "steer": np.array([0.0]), "ttc": np.array([math.inf])}
-
-
-def trace_episode(env: Any, policy: Any, name: str, seed: int, render: bool = False,
-                  on_step: Callable[[int], None] | None = None) -> EpisodeTrace:
-    """Run one episode of ``policy`` on ``env`` reset with ``seed`` and record it.
-
-    :param env: a coordinator environment (``render_mode="rgb_array"`` when ``render``).
-    :param policy: a policy of :mod:`hctrl_sumo.agents.policies`.
-    :param name: the policy's name (kept in the trace).
-    :param seed: the reset seed.
-    :param render: keep an ``rgb_array`` frame of the start and of every coordinator step.
-    :param on_step: called with the step count after each coordinator step (progress display).
-    """
-    obs, info = env.reset(seed=seed)
-    policy.reset(seed)
-    u = env.unwrapped
-    bank = u.bank
-    drives_itself = u.config["ego_driver"] != "cilqr"
-    t, ego, progress = [0.0], [u.episode.ego.copy()], [0.0]
-    others, ids = [u.episode.others.copy()], [list(u.episode.others_ids)]
-    controllers: list[int] = []
-    subs = [_substep_row(env)]
-    frames = [env.render()] if render else []
-    total, done = 0.0, False
-    while not done:
-        obs, reward, terminated, truncated, info = env.step(policy.predict(obs, info))
-        done = bool(terminated or truncated)
-        total += float(reward)
-        controllers.append(-1 if drives_itself else int(info["controller"]))
-        step_t = np.asarray(info["substeps"]["t"], dtype=float)
-        # An episode can end part-way through a step (a collision), or before its first sub-step (a failure).
-        t.append(float(step_t[-1]) if len(step_t) else t[-1])
-        ego.append(np.asarray(info["ego"], dtype=float).copy())
-        progress.append(float(info["progress"]))
-        others.append(u.episode.others.copy())
-        ids.append(list(u.episode.others_ids))
-        subs.append({k: np.asarray(v, dtype=float) for k, v in info["substeps"].items()})
-        if render:
-            frames.append(env.render())
-        if on_step is not None:
-            on_step(len(controllers))
-    substeps = {k: np.concatenate([s[k] for s in subs]) for k in subs[0]}
-    return EpisodeTrace(
-        policy=name, seed=seed, route=u.episode.route, task=str(info["task"]), ego_size=tuple(u.episode.ego_size),
-        v_refs=tuple(float(v) for v in bank.spec.v_refs), controller_names=tuple(bank.names),
-        t=np.asarray(t), ego=np.asarray(ego), progress=np.asarray(progress), others=others, other_ids=ids,
-        controllers=np.asarray(controllers, dtype=int), substeps=substeps, end_reason=info["end"],
-        total_reward=total, frames=frames,
-    )
-
-
-def episode_config(scenario: str, dataset_dir: str | Path | None = None, agents: str | None = None,
-                   duration: float | None = None, split: str = "test") -> tuple[str, dict[str, Any]]:
-    """The env id and config of a scenario's episodes for figures (the test split, as evaluation uses).
-
-    :param duration: episode time limit (s); the env's default when ``None``.
-    :raises ScenarioError: an unknown scenario.
-    """
-    env_id = env_id_for(scenario, dataset_dir)
-    load_scenario(scenario, dataset_dir)  # an unknown scenario of a dataset folder fails here, before any env
-    config = {**env_config_for(scenario, dataset_dir, agents), "split": split}
-    if duration is not None:
-        config["duration"] = float(duration)
-    return env_id, config
-
-
-def trace_episodes(scenario: str, policies: str | Sequence[str], seed: int, dataset_dir: str | Path | None = None,
-                   agents: str | None = None, duration: float | None = None, render: bool = False,
-                   progress: bool = False) -> list[EpisodeTrace]:
-    """Run every policy on the same episode (``reset(seed=seed)`` of the scenario's test split) and trace it.
-
-    Policies that need the same env config share one environment; each environment is closed before the next
-    is made.
-
-    :param scenario: a bundled scenario, or one of ``dataset_dir``.
-    :param policies: comma-separated names or a list: ``hctrl:MODEL.zip``, ``cilqr:K``, ``random``, ``sumo``.
-    :param seed: the episode's reset seed.
-    :param dataset_dir: an INTERACTION dataset folder, or ``None`` for the bundled scenarios.
-    :param agents: ``replay`` or ``reactive`` traffic (the env's default when ``None``).
-    :param duration: episode time limit (s), the env's default when ``None``.
-    :param render: keep ``rgb_array`` frames.
-    :param progress: show the policy and its step count on stderr while the episodes run.
-    :raises PolicyError, ScenarioError, ConfigError: bad input (names are checked before any env starts).
-    """
-    names = split_policy_names(policies if isinstance(policies, str) else ",".join(policies))
-    env_id, config = episode_config(scenario, dataset_dir, agents, duration)
-    render_mode = "rgb_array" if render else None
-    traces: list[EpisodeTrace] = []
-    bar = Progress(TextColumn("{task.description}"), TextColumn("step {task.completed:.0f}"),
-                   console=Console(stderr=True), disable=not progress, transient=True)
-    env = make_env(env_id, config, render_mode=render_mode)
-    overrides: dict[str, Any] = {}
-    try:
-        # Every policy is built (and a model checked against the env's spaces) before the first episode runs.
-        made = {name: _policy(name, env) for name in names}
-        with bar:
-            for name, policy in made.items():
-                if dict(policy.env_config) != overrides:
-                    env.close()
-                    overrides = dict(policy.env_config)
-                    env = make_env(env_id, {**config, **overrides}, render_mode=render_mode)
-                task = bar.add_task(f"{name}, seed {seed}", total=None)
-                traces.append(trace_episode(env, policy, name, seed, render=render,
-                                            on_step=lambda k, task=task: bar.update(task, completed=k)))
-                bar.remove_task(task)
-    finally:
-        env.close()
-    return traces
-
-
-def _policy(name: str, env: Any) -> Any:
-    index = {v: i for i, v in enumerate(controller_v_refs(env))}
-    return make_policy(name, env.observation_space, env.action_space, index)
-
-
-# -- map drawing ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class MapLines:
-    """A map's lanelet shapes, ready to draw: lanelet areas and boundary lines by style.
-
-    :param areas: lanelet polygons (left bound then reversed right bound), (P, 2) each.
-    :param lines: ``(xy, style)`` per boundary line string, style one of ``curb``, ``solid``, ``dashed``,
-        ``virtual``, ``stop``.
-    """
-
-    areas: list[np.ndarray]
-    lines: list[tuple[np.ndarray, str]]
-
-    def bounds(self) -> tuple[float, float, float, float]:
-        """x min, x max, y min, y max of every line (m)."""
-        xy = np.concatenate([a for a, _ in self.lines] + self.areas)
-        return float(xy[:, 0].min()), float(xy[:, 0].max()), float(xy[:, 1].min()), float(xy[:, 1].max())
-
-
-def _line_style(attributes: Any) -> str:
-    kind = attributes["type"] if "type" in attributes else ""
-    subtype = attributes["subtype"] if "subtype" in attributes else ""
-    if kind in ("curbstone", "road_border", "guard_rail", "fence", "wall"):
-        return "curb"
-    if kind == "virtual":
-        return "virtual"
-    if kind == "stop_line":
-        return "stop"
-    if kind in ("line_thin", "line_thick"):
-        return "dashed" if "dashed" in subtype else "solid"
-    return "other"
-
-
-def map_lines(map_path: str | Path) -> MapLines:
-    """The lanelet areas and boundary line strings of a Lanelet2 map, in the dataset's projected metres.
-
-    :raises MapError: an unreadable map.
-    """
-    lmap = load_map(map_path).lanelet_map
-    areas = []
-    for ll in lmap.laneletLayer:
-        left = np.array([(p.x, p.y) for p in ll.leftBound])
-        right = np.array([(p.x, p.y) for p in ll.rightBound])
-        areas.append(np.vstack([left, right[::-1]]))
-    lines = []
-    for ls in lmap.lineStringLayer:
-        style = _line_style(ls.attributes)
-        if style == "other" or len(ls) < 2:
-            continue
-        lines.append((np.array([(p.x, p.y) for p in ls]), style))
-    return MapLines(areas, lines)
-
-
-_LINE_KW = {
-    "curb": {"color": "0.15", "lw": 1.4, "ls": "-"},
-    "solid": {"color": "0.45", "lw": 0.9, "ls": "-"},
-    "dashed": {"color": "0.45", "lw": 0.9, "ls": (0, (5, 4))},
-    "virtual": {"color": "0.72", "lw": 0.6, "ls": (0, (2, 3))},
-    "stop": {"color": "0.3", "lw": 1.4, "ls": "-"},
-}
-
-
-def draw_map(ax: Axes, lines: MapLines) -> None:
-    """Lanelet areas (light grey) and boundaries (kerbs black, markings grey, virtual lines dotted)."""
-    for area in lines.areas:
-        ax.add_patch(Polygon(area, closed=True, facecolor="0.93", edgecolor="none", zorder=0))
-    for xy, style in lines.lines:
-        ax.plot(xy[:, 0], xy[:, 1], zorder=1, gid="map", **_LINE_KW[style])
-    ax.set_aspect("equal")
-    ax.set_facecolor("white")
-
-
-def box_corners(x: float, y: float, heading: float, length: float, width: float) -> np.ndarray:
-    """(4, 2) corners of an oriented box centred at ``x, y`` (m), heading in radians."""
-    c, s = math.cos(heading), math.sin(heading)
-    half = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * [0.5 * length, 0.5 * width]
-    return np.column_stack([x + half[:, 0] * c - half[:, 1] * s, y + half[:, 0] * s + half[:, 1] * c])
-
-
 def _draw_box(ax: Axes, x: float, y: float, h: float, length: float, width: float, colour: str,
               gid: str, zorder: int = 4) -> None:
     ax.add_patch(Polygon(box_corners(x, y, h, length, width), closed=True, facecolor=colour, edgecolor="black",
@@ -381,7 +99,7 @@ def vref_norm(v_refs: Sequence[float]) -> BoundaryNorm:
     return BoundaryNorm(edges, VREF_CMAP.N)
 
 
-def snapshot_steps(trace: EpisodeTrace) -> list[tuple[str, int]]:
+def snapshot_steps(trace: EpisodeRecord) -> list[tuple[str, int]]:
     """Three coordinator-step states to show: entering (the start), the slowest in between, and the last one
     (``exiting`` when the task was completed, else ``end``)."""
     last = len(trace.t) - 1
@@ -393,7 +111,7 @@ def snapshot_steps(trace: EpisodeTrace) -> list[tuple[str, int]]:
             ("exiting" if trace.end_reason is None else "end", last)]
 
 
-def _other_paths(trace: EpisodeTrace) -> dict[str, np.ndarray]:
+def _other_paths(trace: EpisodeRecord) -> dict[str, np.ndarray]:
     paths: dict[str, list[np.ndarray]] = {}
     for ids, state in zip(trace.other_ids, trace.others):
         for vid, row in zip(ids, state):
@@ -401,7 +119,7 @@ def _other_paths(trace: EpisodeTrace) -> dict[str, np.ndarray]:
     return {vid: np.array(p) for vid, p in paths.items()}
 
 
-def _overview_limits(trace: EpisodeTrace, lines: MapLines) -> tuple[float, float, float, float]:
+def _overview_limits(trace: EpisodeRecord, lines: MapLines) -> tuple[float, float, float, float]:
     """A square window around the route and the ego's path, kept inside the map where the map allows."""
     xy = np.vstack([trace.route.centerline, np.column_stack([trace.substeps["x"], trace.substeps["y"]])])
     lo, hi = xy.min(axis=0) - OVERVIEW_MARGIN, xy.max(axis=0) + OVERVIEW_MARGIN
@@ -413,7 +131,7 @@ def _overview_limits(trace: EpisodeTrace, lines: MapLines) -> tuple[float, float
     return cx - half, cx + half, cy - half, cy + half
 
 
-def _draw_overview(ax: Axes, trace: EpisodeTrace, lines: MapLines) -> Any:
+def _draw_overview(ax: Axes, trace: EpisodeRecord, lines: MapLines) -> Any:
     draw_map(ax, lines)
     route = trace.route.centerline
     ax.plot(route[:, 0], route[:, 1], color="0.55", lw=0.8, ls=(0, (1, 2)), zorder=2, gid="route",
@@ -447,7 +165,7 @@ def _draw_overview(ax: Axes, trace: EpisodeTrace, lines: MapLines) -> Any:
     return scatter
 
 
-def _draw_snapshot(ax: Axes, trace: EpisodeTrace, lines: MapLines, label: str, k: int) -> None:
+def _draw_snapshot(ax: Axes, trace: EpisodeRecord, lines: MapLines, label: str, k: int) -> None:
     draw_map(ax, lines)
     x, y, v, h = trace.ego[k]
     sub_t = trace.substeps["t"]
@@ -466,7 +184,7 @@ def _draw_snapshot(ax: Axes, trace: EpisodeTrace, lines: MapLines, label: str, k
     ax.tick_params(labelsize=7)
 
 
-def episode_figure(trace: EpisodeTrace, map_path: str | Path, title: str | None = None) -> Figure:
+def episode_figure(trace: EpisodeRecord, map_path: str | Path, title: str | None = None) -> Figure:
     """The figure of one episode: an overview (map, recorded vehicles, the ego's path with a marker per
     coordinator step coloured by the chosen controller's v_ref) above three snapshots (entering, slowest, exiting).
 
@@ -500,14 +218,14 @@ def plot_episode(scenario: str, policy: str, seed: int, out: str | Path, dataset
     :raises PolicyError, ScenarioError, ConfigError: bad input, before anything is written.
     """
     path = check_figure_path(out)
-    (trace,) = trace_episodes(scenario, [policy], seed, dataset_dir, agents, duration, progress=progress)
+    (trace,) = rollout_policies(scenario, [policy], seed, dataset_dir, agents, duration, progress=progress)
     return _save(episode_figure(trace, load_scenario(scenario, dataset_dir).map_path), path)
 
 
 # -- speed figure --------------------------------------------------------------------------------------------
 
 
-def speed_figure(traces: Sequence[EpisodeTrace], title: str | None = None) -> Figure:
+def speed_figure(traces: Sequence[EpisodeRecord], title: str | None = None) -> Figure:
     """Speed against arc length along the route (left) and task progress against time (right), one curve per
     policy, with a cross where an episode ended early (the paper's Fig. 5).
 
@@ -551,7 +269,7 @@ def plot_speed(scenario: str, policies: str | Sequence[str], seed: int, out: str
     :raises PolicyError, ScenarioError, ConfigError: bad input, before anything is written.
     """
     path = check_figure_path(out)
-    traces = trace_episodes(scenario, policies, seed, dataset_dir, agents, duration, progress=progress)
+    traces = rollout_policies(scenario, policies, seed, dataset_dir, agents, duration, progress=progress)
     return _save(speed_figure(traces), path)
 
 
@@ -647,7 +365,7 @@ def demo_figures(out_dir: str | Path, scenario: str, policies: str | Sequence[st
     """
     out = Path(out_dir)
     data = read_evaluations(training_dir) if training_dir is not None else None
-    traces = trace_episodes(scenario, policies, seed, dataset_dir, agents, duration, progress=progress)
+    traces = rollout_policies(scenario, policies, seed, dataset_dir, agents, duration, progress=progress)
     written = {
         "episode": _save(episode_figure(traces[0], load_scenario(scenario, dataset_dir).map_path),
                          out / "episode.png"),

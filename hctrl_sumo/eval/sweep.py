@@ -24,7 +24,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from hctrl_sumo.agents.envs import SubprocessEnv, make_env
+from hctrl_sumo.agents.env_factory import SubprocessEnv, make_env
 from hctrl_sumo.agents.policies import ModelPolicy
 from hctrl_sumo.agents.runspec import RunSpec
 from hctrl_sumo.agents.sweep import SweepJob, Trial, parse_grid, parse_seeds, run_local, run_tune, start_sweep

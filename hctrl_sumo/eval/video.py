@@ -17,7 +17,8 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from hctrl_sumo.errors import ConfigError
-from hctrl_sumo.eval.figures import EpisodeTrace, display_name, trace_episodes
+from hctrl_sumo.eval.figures import display_name
+from hctrl_sumo.eval.rollout import EpisodeRecord, rollout_policies
 from hctrl_sumo.fileio import atomic_open
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
@@ -37,7 +38,7 @@ def check_video_path(out: str | Path) -> Path:
     return path
 
 
-def frame_caption(trace: EpisodeTrace, k: int) -> tuple[str, str]:
+def frame_caption(trace: EpisodeRecord, k: int) -> tuple[str, str]:
     """The two text lines of frame ``k``: time, speed and progress; the controller chosen next (or the outcome).
 
     :param trace: a rendered episode.
@@ -75,7 +76,7 @@ def annotate(frame: np.ndarray, lines: tuple[str, ...]) -> np.ndarray:
     return np.asarray(image)
 
 
-def annotated_frames(trace: EpisodeTrace) -> list[np.ndarray]:
+def annotated_frames(trace: EpisodeRecord) -> list[np.ndarray]:
     """The trace's frames with :func:`frame_caption` written on each.
 
     :raises ConfigError: the trace was not rendered.
@@ -112,7 +113,7 @@ def write_video(frames: list[np.ndarray], out: str | Path, fps: float = 2.0) -> 
 
 def render_episode(scenario: str, policy: str, seed: int, out: str | Path, dataset_dir: str | Path | None = None,
                    agents: str | None = None, duration: float | None = None, fps: float = 2.0,
-                   progress: bool = False) -> tuple[Path, EpisodeTrace]:
+                   progress: bool = False) -> tuple[Path, EpisodeRecord]:
     """Run ``policy`` on the seeded episode (test split) and write its annotated video to ``out``.
 
     :param out: ``.gif`` or ``.mp4``.
@@ -127,6 +128,6 @@ def render_episode(scenario: str, policy: str, seed: int, out: str | Path, datas
         raise ConfigError(f"fps must be a positive number, got {fps!r}")
     # Frames are drawn off screen; without a display SDL would otherwise probe for one and complain on stderr.
     os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
-    (trace,) = trace_episodes(scenario, [policy], seed, dataset_dir, agents, duration, render=True,
+    (trace,) = rollout_policies(scenario, [policy], seed, dataset_dir, agents, duration, render=True,
                               progress=progress)
     return write_video(annotated_frames(trace), path, fps=fps), trace
