@@ -1,5 +1,6 @@
 """Shared fixtures: the real INTERACTION folders (skip without HCTRL_INTERACTION_DIR, HCTRL_INTERACTION_SR_DIR);
-every command's JSON output checked with a strict parser (no NaN or Infinity)."""
+every command's JSON output checked with a strict parser (no NaN or Infinity); the tally of generated bad inputs
+printed at the end of every run that generated some."""
 
 from __future__ import annotations
 
@@ -13,6 +14,12 @@ from typing import Any
 
 import pytest
 from _pytest.capture import CaptureFixture
+
+from strategies import TallyReport
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.pluginmanager.register(TallyReport(), "bad-input-tally")
 
 
 def _folder_of(variable: str, what: str) -> Path:

@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pytest
 from hypothesis import strategies as st
 
 from hctrl_sumo.dataset.bounds import (
@@ -130,8 +129,8 @@ def tally(component: str, test: str) -> Iterator[None]:
     counts[1] += 1
 
 
-class _TallyReport:
-    """Prints the tally in pytest's terminal summary (registered once by :func:`report_tally`)."""
+class TallyReport:
+    """Prints the tally in pytest's terminal summary (``conftest.py`` registers it for every run)."""
 
     def pytest_terminal_summary(self, terminalreporter: Any) -> None:
         if not _TALLY:
@@ -144,13 +143,6 @@ class _TallyReport:
             per_component[component][1] += passed
         for component, (tried, passed) in sorted(per_component.items()):
             terminalreporter.write_line(f"{component:8s} {'(all)':55s} {tried:6d} tried {passed:6d} passed")
-
-
-@pytest.fixture(scope="session", autouse=False)
-def report_tally(pytestconfig: pytest.Config) -> None:
-    """Use (autouse in a module) to have the tally printed at the end of the run."""
-    if not pytestconfig.pluginmanager.has_plugin("bad-input-tally"):
-        pytestconfig.pluginmanager.register(_TallyReport(), "bad-input-tally")
 
 
 # --- INTERACTION track files ---------------------------------------------------------------------------------

@@ -28,18 +28,12 @@ from strategies import (  # noqa: F401
     assert_one_line,
     chain_map,
     deadline,
-    report_tally,
     tally,
     tree_snapshot,
 )
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 CONVERT = settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _report(report_tally: None) -> None:  # noqa: F811
-    """Print how many generated maps were tried and passed."""
 
 
 @st.composite

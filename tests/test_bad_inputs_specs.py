@@ -26,14 +26,9 @@ from hctrl_sumo.errors import HctrlError, ScenarioError, SpecError
 from hctrl_sumo.paths import CONTROLLERS_DIR, SCENARIOS_DIR
 from hctrl_sumo.planning.bank import BankSpec, load_spec_file
 from hctrl_sumo.spec import read_toml
-from strategies import Hang, assert_one_line, deadline, report_tally, tally, toml_dumps  # noqa: F401
+from strategies import Hang, assert_one_line, deadline, tally, toml_dumps  # noqa: F401
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _report(report_tally: None) -> None:  # noqa: F811
-    """Print how many generated specs were tried and passed."""
 
 
 @dataclass(frozen=True)

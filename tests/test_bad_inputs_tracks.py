@@ -34,7 +34,6 @@ from strategies import (  # noqa: F401
     physical_values,
     recordings,
     size_bounds,
-    report_tally,
     tally,
     tree_snapshot,
 )
@@ -44,11 +43,6 @@ NAME = "vehicle_tracks_000.csv"
 HEADER = ",".join(VEHICLE_COLUMNS)
 NUMERIC = [c for c in VEHICLE_COLUMNS if c != "agent_type"]
 FLOATS = list(TRACK_FLOATS)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _report(report_tally: None) -> None:  # noqa: F811
-    """Print how many generated track files were tried and passed."""
 
 
 def _file(lines: list[str] | bytes, newline: str = "\n") -> bytes:

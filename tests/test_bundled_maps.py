@@ -14,6 +14,7 @@ import pytest
 from hctrl_sumo.maps.lanelet_map import LaneletMap, load_map
 from hctrl_sumo.maps.routes import entry_lanelets, exit_lanelets
 from hctrl_sumo.paths import MAPS_DIR, ROOT
+from helpers import distance_to_polyline
 
 MAPS = {"hctrl_intersection.osm": 50.0, "hctrl_roundabout.osm": 30.0}  # map -> speed limit, km/h
 LANE_WIDTH = 3.5
@@ -44,14 +45,6 @@ def _self_intersections(poly: np.ndarray) -> int:
     return int(np.sum((s1[i, j] < -1e-9) & (s2[i, j] < -1e-9) & keep))
 
 
-def _distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
-    """Distance of each point to the polyline ``line``, metres."""
-    a, d = line[:-1], np.diff(line, axis=0)
-    t = np.clip(np.einsum("psk,sk->ps", points[:, None] - a[None], d) / np.einsum("sk,sk->s", d, d), 0.0, 1.0)
-    foot = a[None] + t[..., None] * d[None]
-    return np.linalg.norm(points[:, None] - foot, axis=2).min(axis=1)
-
-
 def test_loads_with_interaction_tagging_and_projection(bundled: LaneletMap) -> None:
     lm = bundled.lanelet_map
     assert len(lm.laneletLayer) >= 20
@@ -80,7 +73,7 @@ def test_lanelets_are_clean(bundled: LaneletMap) -> None:
         # Left bound, then right bound backwards, runs clockwise when the left bound is on the left.
         area = 0.5 * np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
         assert area < 0.0, f"lanelet {ll.id}: boundaries on the wrong sides"
-        width = _distance_to_polyline(left, right)
+        width = distance_to_polyline(left, right)
         assert np.allclose(width, LANE_WIDTH, atol=0.05), f"lanelet {ll.id}: width {width.min()}..{width.max()}"
         gaps = np.linalg.norm(np.diff(_xy(ll.centerline), axis=0), axis=1)
         curved = np.ptp(np.unwrap(np.arctan2(*np.diff(left, axis=0).T[::-1]))) > 1e-6

@@ -24,6 +24,7 @@ from hctrl_sumo.maps.routes import (
     task_routes,
 )
 from hctrl_sumo.paths import MAPS_DIR
+from helpers import distance_to_polyline
 
 MAP_FILES = {
     "intersection": "hctrl_intersection.osm",
@@ -31,15 +32,6 @@ MAP_FILES = {
     "SR": "DR_USA_Roundabout_SR.osm",
     "VA": "TC_BGR_Intersection_VA.osm",
 }
-
-
-def _distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
-    """Distance of each point to the polyline ``line``, metres."""
-    keep = np.concatenate([[True], np.hypot(*np.diff(line, axis=0).T) > 1e-9])
-    line = line[keep]
-    a, d = line[:-1], np.diff(line, axis=0)
-    t = np.clip(np.einsum("psk,sk->ps", points[:, None] - a[None], d) / np.einsum("sk,sk->s", d, d), 0.0, 1.0)
-    return np.linalg.norm(points[:, None] - (a[None] + t[..., None] * d[None]), axis=2).min(axis=1)
 
 
 @pytest.fixture(scope="module", params=sorted(MAP_FILES))
@@ -95,7 +87,7 @@ def test_centerlines_are_continuous_and_smooth(mapped) -> None:
         assert np.max(np.abs(np.diff(route.heading)) / steps) < 0.35
         # Smoothing keeps the route on the lanelets' own centrelines.
         raw = np.vstack([[(p.x, p.y) for p in layer[i].centerline] for i in route.lanelet_ids])
-        assert _distance_to_polyline(route.centerline, raw).max() < 0.35
+        assert distance_to_polyline(route.centerline, raw).max() < 0.35
 
 
 def test_project_round_trips_point_at(mapped) -> None:

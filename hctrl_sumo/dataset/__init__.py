@@ -1,1 +1,4 @@
-"""dataset stage."""
+"""INTERACTION track files and scenario specs: reading, validation, and writing recordings in the same format.
+
+May import: ``errors``, ``fileio``, ``paths``, ``spec``; no other stage.
+"""

@@ -1,7 +1,10 @@
-"""The coordinator environment and its gymnasium registration.
+"""The coordinator environment (highway-env style, over SUMO), its config and its gymnasium registration.
 
 Importing this package registers ``hctrl/Intersection-v0`` and ``hctrl/Roundabout-v0`` (bundled data) and
 ``hctrl/INTERACTION-v0`` (``dataset_dir`` and ``scenario`` from the config).
+
+May import: ``planning``, ``sim``, ``maps``, ``dataset``, ``vehicle``, and ``errors``, ``fileio``, ``paths``,
+``spec``; not ``agents`` or ``eval``.
 """
 
 from gymnasium.envs.registration import register, registry

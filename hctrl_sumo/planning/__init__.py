@@ -1,1 +1,4 @@
-"""planning stage."""
+"""The low-level controllers: reference paths, obstacle prediction, CILQR (numba kernels) and the controller bank.
+
+May import: ``sim``, ``maps``, ``dataset``, ``vehicle``, and ``errors``, ``fileio``, ``paths``, ``spec``.
+"""
