@@ -87,6 +87,7 @@ def test_same_seed_same_episode_bit_for_bit(interaction_dir, agents):
     assert len(first) > 2
 
 
+@pytest.mark.slow
 def test_hundred_episodes_start_clear_end_with_a_reason_and_replay_stays_faithful(interaction_dir):
     env = CoordinatorEnv(sr_config(interaction_dir, duration=6.0))
     reasons = set()
