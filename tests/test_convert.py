@@ -21,7 +21,7 @@ from hctrl_sumo.maps.lanelet_map import load_map
 from hctrl_sumo.maps.sumo_topology import build_topology
 from hctrl_sumo.paths import MAPS_DIR
 from map_strategies import MapSpec, intersections, ramps, roundabouts
-from strategies import report_tally, tally  # noqa: F401
+from strategies import tally
 
 REAL_MAPS = ["DR_USA_Roundabout_SR.osm", "TC_BGR_Intersection_VA.osm", "DR_USA_Roundabout_FT.osm"]
 BUNDLED_MAPS = ["hctrl_intersection.osm", "hctrl_roundabout.osm"]
@@ -402,21 +402,21 @@ def _converts_completely(spec: MapSpec, test: str) -> None:
 @pytest.mark.slow
 @settings(GENERATED, max_examples=14)
 @given(spec=roundabouts())
-def test_generated_roundabouts_convert_completely(spec: MapSpec, report_tally: None) -> None:  # noqa: F811
+def test_generated_roundabouts_convert_completely(spec: MapSpec) -> None:
     _converts_completely(spec, "roundabouts: 1-3 ring lanes, short ring pieces")
 
 
 @pytest.mark.slow
 @settings(GENERATED, max_examples=8)
 @given(spec=intersections())
-def test_generated_intersections_convert_completely(spec: MapSpec, report_tally: None) -> None:  # noqa: F811
+def test_generated_intersections_convert_completely(spec: MapSpec) -> None:
     _converts_completely(spec, "intersections: turns crossing twice")
 
 
 @pytest.mark.slow
 @settings(GENERATED, max_examples=12)
 @given(spec=ramps())
-def test_generated_ramps_convert_completely(spec: MapSpec, report_tally: None) -> None:  # noqa: F811
+def test_generated_ramps_convert_completely(spec: MapSpec) -> None:
     _converts_completely(spec, "ramps: merges and diverges a few metres apart")
 
 

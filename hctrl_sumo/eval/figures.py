@@ -9,9 +9,9 @@
 - :func:`plot_training`: mean return, completion and collision rate of the evaluation during training against
   training steps, from a run folder's ``evaluations.csv``.
 
-Episodes are run once with :func:`trace_episodes` into :class:`EpisodeRecord` records, which the figures (and the
-video in :mod:`hctrl_sumo.eval.video`) draw from. Figures are written atomically; bad input raises an
-:class:`~hctrl_sumo.errors.HctrlError` before anything is written.
+The figures only read :class:`~hctrl_sumo.eval.rollout.EpisodeRecord` records (the episodes are run by
+:mod:`hctrl_sumo.eval.rollout`), as the video in :mod:`hctrl_sumo.eval.video` does. Figures are written
+atomically; bad input raises an :class:`~hctrl_sumo.errors.HctrlError` before anything is written.
 """
 
 from __future__ import annotations
