@@ -26,7 +26,8 @@ from hctrl_sumo.agents.runspec import RunSpec
 from hctrl_sumo.agents.train import train
 from hctrl_sumo.cli import main
 from hctrl_sumo.errors import ConfigError
-from hctrl_sumo.eval.evaluate import evaluate, journal_path
+from hctrl_sumo.eval.evaluate import evaluate
+from hctrl_sumo.eval.journal import journal_path
 from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, episode_metrics, failed_episode, wilson_interval
 from hctrl_sumo.eval.table import console_table, print_results, write_results
 
