@@ -143,8 +143,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from hctrl_sumo.agents.env_factory import env_config_for, env_id_for
-    from hctrl_sumo.envs.config import load_env_config
+    from hctrl_sumo.agents.env_factory import env_config_for, env_id_for, load_env_config
     from hctrl_sumo.agents.runspec import load_run_spec
     from hctrl_sumo.eval.sweep import run_sweep
 

@@ -82,7 +82,7 @@ def test_plans_key_is_checked_like_the_other_observation_features(tmp_path):
     assert load_env_config(good) == {"observation": {"plans": True}}
     bad = tmp_path / "bad.toml"
     bad.write_text("[observation]\nplans = 1\n")
-    with pytest.raises(ConfigError, match=r"bad.toml: config: 'observation.plans' must be true or false, got 1"):
+    with pytest.raises(ConfigError, match=r"bad.toml: config.observation.plans: expected true or false, got 1"):
         load_env_config(bad)
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parent.parent / "hctrl_sumo"
 STAGES = {
     "": 0, "errors": 0,
-    "fileio": 1, "paths": 1, "spec": 1,
+    "fileio": 1, "paths": 1, "spec": 1, "cluster": 1,
     "maps": 2, "dataset": 2, "vehicle": 2,
     "sim": 3,
     "planning": 4,

@@ -18,6 +18,7 @@ import cloudpickle
 import gymnasium as gym
 
 from hctrl_sumo.dataset.scenario import dataset_spec_names, load_scenario
+from hctrl_sumo.envs.config import load_env_config  # noqa: F401  (the commands read --env-config from here)
 from hctrl_sumo.errors import ConfigError, EnvironmentCrash, HctrlError, ScenarioError, SimulationError
 
 BUNDLED_ENV_IDS = {"intersection": "hctrl/Intersection-v0", "roundabout": "hctrl/Roundabout-v0"}

@@ -32,29 +32,13 @@ from hctrl_sumo.errors import ConfigError, PolicyError, SimulationError
 from hctrl_sumo.eval.journal import JOURNAL_DIR, Journal
 from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, failed_episode
 from hctrl_sumo.eval.paired import default_reference, paired_comparison
-from hctrl_sumo.eval.rollout import Stopped, rollout
+from hctrl_sumo.eval.rollout import Stopped, close_quietly, run_episode
 from hctrl_sumo.eval.schedule import Scheduler
 from hctrl_sumo.eval.table import print_results, write_results
 from hctrl_sumo.fileio import check_folder
 
 SPLITS = ("test", "train")
 """Splits ``evaluate_scenario`` runs: test (reported), train (episodes of the training recordings, for choosing)."""
-
-
-def run_episode(env: gym.Env, policy: Policy, episode: int, seed: int, scheduler: Scheduler | None = None) -> EpisodeMetrics:
-    """The metrics of one episode of ``policy`` reset with ``seed``; a :class:`SimulationError` makes it a failed
-    episode.
-
-    :param episode: its index (recorded).
-    :param scheduler: when it is stopping, the episode is abandoned before its next step (:class:`Stopped`).
-    """
-    steps = [0]
-    try:
-        record = rollout(env, policy, seed, on_step=lambda k: steps.__setitem__(0, k),
-                         stop=None if scheduler is None else scheduler.stop)
-    except SimulationError as exc:
-        return failed_episode(episode, seed, f"simulation error: {exc}", steps[0])
-    return record.metrics(episode)
 
 
 class _Worker:
@@ -84,7 +68,7 @@ class _Worker:
                 try:
                     if env is None:
                         env = self.make_env(dict(policy.env_config))
-                    record = run_episode(env, policy, i, seed, self.scheduler)
+                    record = run_episode(env, policy, i, seed, self.scheduler.stop)
                 except SimulationError as exc:  # the simulator did not start
                     record = failed_episode(i, seed, f"simulation error: {exc}")
                 except Stopped:
@@ -224,14 +208,6 @@ def _run_side_by_side(worker: Callable[[], None], jobs: int, scheduler: Schedule
             for future in futures:
                 future.cancel()
             raise
-
-
-def close_quietly(env: gym.Env) -> None:
-    """Close ``env``, ignoring an error of its failed simulator."""
-    try:
-        env.close()
-    except Exception:  # a failed simulator may fail again on close; the episode is already recorded
-        pass
 
 
 def evaluate_scenario(

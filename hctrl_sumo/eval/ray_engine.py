@@ -19,7 +19,7 @@ import gymnasium as gym
 from hctrl_sumo.agents.policies import Policy
 from hctrl_sumo.cluster import cluster_cpus, import_ray
 from hctrl_sumo.errors import HctrlError, SimulationError
-from hctrl_sumo.eval.evaluate import close_quietly, run_episode
+from hctrl_sumo.eval.rollout import close_quietly, run_episode
 from hctrl_sumo.eval.metrics import EpisodeMetrics, failed_episode
 
 RESTARTS = 3

@@ -25,7 +25,8 @@ from rich.progress import Progress, TextColumn
 from hctrl_sumo.agents.env_factory import controller_v_refs, env_config_for, env_id_for, make_env
 from hctrl_sumo.agents.policies import Policy, make_policy, split_policy_names
 from hctrl_sumo.dataset.scenario import load_scenario
-from hctrl_sumo.eval.metrics import EpisodeMetrics, episode_metrics
+from hctrl_sumo.errors import SimulationError
+from hctrl_sumo.eval.metrics import EpisodeMetrics, episode_metrics, failed_episode
 from hctrl_sumo.maps.routes import TaskRoute
 
 SUBSTEPS = ("t", "x", "y", "v", "psi", "accel", "steer", "ttc")
@@ -202,6 +203,30 @@ def rollout(env: gym.Env, policy: Policy, seed: int, name: str = "", render: boo
         if on_step is not None:
             on_step(record.steps)
     return record
+
+
+def run_episode(env: gym.Env, policy: Policy, episode: int, seed: int,
+                stop: threading.Event | None = None) -> EpisodeMetrics:
+    """The metrics of one episode of ``policy`` reset with ``seed``; a :class:`SimulationError` makes it a failed
+    episode.
+
+    :param episode: its index (recorded).
+    :param stop: when set, the episode is abandoned before its next step (:class:`Stopped`).
+    """
+    steps = [0]
+    try:
+        record = rollout(env, policy, seed, on_step=lambda k: steps.__setitem__(0, k), stop=stop)
+    except SimulationError as exc:
+        return failed_episode(episode, seed, f"simulation error: {exc}", steps[0])
+    return record.metrics(episode)
+
+
+def close_quietly(env: gym.Env) -> None:
+    """Close ``env``, ignoring an error of its failed simulator."""
+    try:
+        env.close()
+    except Exception:  # a failed simulator may fail again on close; the episode is already recorded
+        pass
 
 
 def episode_config(scenario: str, dataset_dir: str | Path | None = None, agents: str | None = None,
