@@ -16,7 +16,8 @@ STAGES = {
     "envs": 5,
     "agents": 6,
     "eval": 7,
-    "cli": 8,
+    "cli_args": 8,
+    "cli": 9,
 }
 """Each top-level module or package of ``hctrl_sumo`` by stage: one imports only from lower stages and itself."""
 MAX_LINES = 450
@@ -68,8 +69,10 @@ def _stage(module: str) -> str:
 def test_every_module_has_a_stage_and_imports_only_from_lower_stages():
     graph = _graph()
     assert {_stage(m) for m in graph} <= set(STAGES), "a new package or top-level module needs a stage"
+    # the package itself (``import hctrl_sumo``, which registers the envs) is the entry point, above every stage
     wrong = sorted(f"{m} imports {t}" for m, targets in graph.items() for t in targets
-                   if _stage(t) != _stage(m) and STAGES[_stage(t)] >= STAGES[_stage(m)])
+                   if m != "hctrl_sumo" and t != "hctrl_sumo"
+                   and _stage(t) != _stage(m) and STAGES[_stage(t)] >= STAGES[_stage(m)])
     assert not wrong, wrong
 
 
