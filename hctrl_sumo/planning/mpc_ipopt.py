@@ -40,9 +40,12 @@ def _step(x: ca.SX, u: ca.SX, wheelbase: float, lr: float, h: float) -> ca.SX:
     return ca.vertcat(x[0] + chord * ca.cos(th), x[1] + chord * ca.sin(th), x[2] + u[0] * h, x[3] + 2 * phi)
 
 
-def _nearest(px: ca.SX, py: ca.SX, poly: ca.SX, n: int) -> tuple[ca.SX, ca.SX]:
-    """Squared distance to a polyline (n points, ends extended) and the nearest segment's cross product
-    (same conventions as the compiled solver)."""
+def _nearest_function(n: int) -> ca.Function:
+    """Squared distance from a point to a polyline of ``n`` points (ends extended) and the nearest segment's cross
+    product (same conventions as the compiled solver), as one casadi function: built once per ``n`` and inlined
+    at every call, so that the unrolled graph is made in C++ rather than op by op in Python."""
+    px, py = ca.SX.sym("px"), ca.SX.sym("py")
+    poly = ca.SX.sym("poly", n, 2)
     best = None
     best_cross = None
     for i in range(n - 1):
@@ -61,7 +64,7 @@ def _nearest(px: ca.SX, py: ca.SX, poly: ca.SX, n: int) -> tuple[ca.SX, ca.SX]:
             closer = d2 < best
             best_cross = ca.if_else(closer, cross, best_cross)
             best = ca.fmin(best, d2)
-    return best, best_cross
+    return ca.Function("nearest", [px, py, poly], [best, best_cross])
 
 
 class _OptiProblem:
@@ -77,8 +80,9 @@ class _OptiProblem:
         path = ca.SX.sym("path", P, 2)
         w = ca.SX.sym("w", 6)
         cost = 0
+        near_path = _nearest_function(P)
         for k in range(1, H + 1):
-            d2, _ = _nearest(Xs[0, k], Xs[1, k], path, P)
+            d2, _ = near_path(Xs[0, k], Xs[1, k], path)
             cost += w[0] * d2 + w[1] * (Xs[2, k] - vref) ** 2
         prev = up
         for k in range(H):
@@ -114,9 +118,10 @@ class _OptiProblem:
         for poly, n, side in ((left, Kl, -1.0), (right, Kr, 1.0)):
             if n < 2:
                 continue
+            near_edge = _nearest_function(n)
             for cx, cy in circles:
                 for k in range(H):
-                    d2, cross = _nearest(cx[k], cy[k], poly, n)
+                    d2, cross = near_edge(cx[k], cy[k], poly)
                     sd = ca.sqrt(d2 + 1e-12) * ca.if_else(side * cross >= 0, 1.0, -1.0)
                     g_road.append(need - sd)
         f_road = ca.Function("road", [Xs, off, left, right], [ca.vertcat(*g_road) if g_road else ca.SX(0, 1)])
