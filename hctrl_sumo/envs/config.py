@@ -103,7 +103,7 @@ class EnvConfig:
     start_clearance_s: float = field(default=3.0, metadata={"non_negative": True, "doc": "s the start is kept clear"})
     default_start_speed: float = field(default=5.0, metadata={
         "non_negative": True, "doc": "m/s where no recorded car entered on the route"})
-    sumo_seed: int = field(default=0, metadata={"non_negative": True, "doc": "SUMO's --seed"})
+    sumo_seed: int = field(default=0, metadata={"non_negative": True, "doc": "added to each episode's --seed for SUMO, drawn from the episode's seed"})
     other_vehicles_type: str = "highway_env.vehicle.behavior.IDMVehicle"
     screen_width: int = field(default=600, metadata={"positive": True, "doc": "px"})
     screen_height: int = field(default=600, metadata={"positive": True, "doc": "px"})

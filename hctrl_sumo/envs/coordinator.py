@@ -42,6 +42,7 @@ from hctrl_sumo.envs.world import World, load_world, world_key
 from hctrl_sumo.errors import SimulationError
 from hctrl_sumo.maps.routes import TaskRoute
 from hctrl_sumo.planning.bank import ControllerBank
+from hctrl_sumo.sim.session import SUMO_SEED_LIMIT
 
 
 class CoordinatorEnv(AbstractEnv):
@@ -83,11 +84,11 @@ class CoordinatorEnv(AbstractEnv):
 
     def _ensure_world(self) -> World:
         c = self.settings
-        key = world_key(c.scenario, c.dataset_dir, c.fold, c.controllers, c.sumo_seed)
+        key = world_key(c.scenario, c.dataset_dir, c.fold, c.controllers)
         if self._world is not None and self._world.key == key:
             return self._world
         self._close_world()
-        self._world = load_world(c.scenario, c.dataset_dir, c.fold, c.controllers, c.sumo_seed,
+        self._world = load_world(c.scenario, c.dataset_dir, c.fold, c.controllers,
                                  step_length=1.0 / c.simulation_frequency)
         return self._world
 
@@ -140,6 +141,9 @@ class CoordinatorEnv(AbstractEnv):
                                    int(round(c.start_clearance_s * freq)))
         session = world.session
         session.close()
+        # SUMO's own randomness (driver imperfection) differs between episodes and repeats with the episode's seed;
+        # drawn last, so the episode's other draws do not move
+        session.seed = (c.sumo_seed + int(rng.integers(SUMO_SEED_LIMIT))) % SUMO_SEED_LIMIT
         session.begin = (episode.start_frame - 1) / freq
         session.start()
         self.traffic = TrafficAroundEgo(

@@ -121,21 +121,21 @@ class World:
         self.session.close()
 
 
-def world_key(scenario: str, dataset_dir: str | Path | None, fold: int | None, controllers: str | Path,
-              sumo_seed: int) -> tuple[Any, ...]:
+def world_key(scenario: str, dataset_dir: str | Path | None, fold: int | None,
+              controllers: str | Path) -> tuple[Any, ...]:
     """What a world is built from: another key needs another world (:func:`load_world`'s arguments)."""
-    return (scenario, str(dataset_dir), fold, str(controllers), int(sumo_seed))
+    return (scenario, str(dataset_dir), fold, str(controllers))
 
 
 def load_world(scenario: str, dataset_dir: str | Path | None, fold: int | None, controllers: str | Path,
-               sumo_seed: int, step_length: float) -> World:
-    """Load a scenario's map, routes, network and controller bank, and make its SUMO session (not started).
+               step_length: float) -> World:
+    """Load a scenario's map, routes, network and controller bank, and make its SUMO session (not started; each
+    episode sets its ``--seed`` and starts it).
 
     :param scenario: a bundled scenario name or one of ``dataset_dir``.
     :param dataset_dir: an INTERACTION folder, or None for the bundled data.
     :param fold: None, or leave-one-recording-out: this track-file number is the test split, the others train.
     :param controllers: a controller-bank spec (path or bundled name).
-    :param sumo_seed: SUMO's ``--seed``.
     :param step_length: SUMO's step (s).
     """
     spec = load_scenario(scenario, dataset_dir)
@@ -145,9 +145,9 @@ def load_world(scenario: str, dataset_dir: str | Path | None, fold: int | None, 
     network = network_for(spec.map_path)
     lanes = network.lanelet_lanes()
     bank = load_bank(controllers)
-    session = SumoSession(network.net, seed=int(sumo_seed), step_length=step_length)
+    session = SumoSession(network.net, step_length=step_length)
     return World(
-        key=world_key(scenario, dataset_dir, fold, controllers, sumo_seed), name=scenario, scenario=spec, routes=routes,
+        key=world_key(scenario, dataset_dir, fold, controllers), name=scenario, scenario=spec, routes=routes,
         paths=[ReferencePath(r.centerline, r.s) for r in routes], route_edges=[route_edges(r, lanes) for r in routes],
         network=network, road_network=road_network_from_net(network.net), bank=bank, session=session,
     )

@@ -34,6 +34,8 @@ from hctrl_sumo.errors import SimulationError
 
 STEP_LENGTH_S = 0.1
 """Simulation step (s): the INTERACTION frame period."""
+SUMO_SEED_LIMIT = 2**31
+"""SUMO's ``--seed`` is a signed 32-bit integer: seeds are drawn from ``[0, SUMO_SEED_LIMIT)``."""
 
 _lock = threading.Lock()
 _libsumo_owner: SumoSession | None = None
