@@ -10,7 +10,7 @@ import pytest
 
 import hctrl_sumo.envs  # noqa: F401  (registers the env ids)
 from hctrl_sumo.envs.config import load_env_config
-from hctrl_sumo.envs.plans import CLEARANCE_SCALE, PLAN_FEATURES, ROAD_SCALE, BankPlans, plan_features
+from hctrl_sumo.envs.plans import CLEARANCE_SCALE, PLAN_FEATURES, ROAD_SCALE, BankPlans, feasible, plan_features
 from hctrl_sumo.errors import ConfigError
 from hctrl_sumo.planning.bank import load_bank
 from hctrl_sumo.planning.scene import ControlOutput, ReferencePath, Scene
@@ -90,10 +90,10 @@ def test_plans_key_is_checked_like_the_other_observation_features(tmp_path):
 def test_fixed_controller_drives_the_same_with_plans_observed():
     """A fixed controller's episode is the same bit for bit whether or not every member plans beside it; the
     observation grows by five numbers per controller."""
-    runs = {}
-    for plans in (False, True):
+    runs, masks = {}, []
+    for plans, mask in ((False, "none"), (True, "none"), (False, "plan")):
         env = gym.make("hctrl/Intersection-v0", config={"split": "train", "duration": 6.0,
-                                                          "observation": {"plans": plans}})
+                                                          "observation": {"plans": plans}, "action": {"mask": mask}})
         try:
             obs, info = env.reset(seed=4)
             observations, infos = [obs], []
@@ -102,11 +102,18 @@ def test_fixed_controller_drives_the_same_with_plans_observed():
                 obs, reward, terminated, truncated, info = env.step(8)
                 observations.append(obs)
                 infos.append((reward, info["substeps"]))
+                if mask != "none":
+                    masks.append((info["action_mask"], env.unwrapped.action_masks()))
                 done = terminated or truncated
-            runs[plans] = (observations, infos, env.observation_space.shape[0])
+            runs[plans, mask] = (observations, infos, env.observation_space.shape[0])
         finally:
             env.close()
-    (obs_off, infos_off, n_off), (obs_on, infos_on, n_on) = runs[False], runs[True]
+    (obs_off, infos_off, n_off), (obs_on, infos_on, n_on) = runs[False, "none"], runs[True, "none"]
+    # the action mask alone: every member plans, the observation and the episode stay the paper's
+    obs_mask, infos_mask, n_mask = runs[False, "plan"]
+    assert n_mask == n_off and all(np.array_equal(a, b) for a, b in zip(obs_off, obs_mask))
+    assert [r for r, _ in infos_mask] == [r for r, _ in infos_off]
+    assert len(masks) == 6 and all(m.shape == (9,) and m.dtype == bool and np.array_equal(m, n) for m, n in masks)
     assert n_on == n_off + 9 * len(PLAN_FEATURES)
     assert len(infos_on) == len(infos_off) == 6
     for (r_off, s_off), (r_on, s_on) in zip(infos_off, infos_on):
@@ -115,3 +122,32 @@ def test_fixed_controller_drives_the_same_with_plans_observed():
         assert np.array_equal(a, b[:n_off])  # the paper's observation, then the plans
         features = b[n_off:].reshape(9, len(PLAN_FEATURES))
         assert np.all(np.isfinite(features)) and np.all(np.abs(features) <= 1.5)
+
+
+def test_masks_rule_out_failing_and_colliding_plans_and_never_every_controller():
+    scene = _scene([[20.0, 0.0, 0.0, 0.0, 4.5, 1.8]])  # a car standing 20 m ahead
+    # members: standing still, 9 m/s into the car (its gap closes at step 17 of 40), and a plan that fails
+    f = plan_features([_straight(0.0), _straight(9.0), _straight(9.0, ok=False)], scene, BANK)
+    assert feasible(f, "none").tolist() == [True, True, True]
+    assert feasible(f, "failure").tolist() == [True, True, False]
+    assert feasible(f, "plan").tolist() == [True, False, False]
+    # every plan runs into the car: the plan mask leaves what the failure mask leaves
+    into = plan_features([_straight(9.0), _straight(8.0), _straight(9.0, ok=False)], scene, BANK)
+    assert feasible(into, "plan").tolist() == [True, True, False]
+    # every plan fails: nothing is ruled out (the coordinator still chooses; the env ends the episode)
+    failing = plan_features([_straight(0.0, ok=False), _straight(9.0, ok=False)], scene, BANK)
+    assert feasible(failing, "plan").tolist() == feasible(failing, "failure").tolist() == [True, True]
+    # a plan beyond the road edge (the ego 3 m to the left of a 3.5 m half-width road) is ruled out by the plan mask
+    off = _straight(4.0)
+    off.plan[:, 1] = 3.0
+    assert feasible(plan_features([off, _straight(4.0)], _scene([]), BANK), "plan").tolist() == [False, True]
+    with pytest.raises(ValueError, match="unknown action mask 'safe'"):
+        feasible(f, "safe")
+
+
+def test_mask_key_is_checked(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[action]\nmask = "safe"\n')
+    with pytest.raises(ConfigError, match=r"bad.toml: config.action.mask: expected one of none, failure, plan, "
+                                          r"got 'safe'"):
+        load_env_config(bad)

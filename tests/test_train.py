@@ -252,6 +252,15 @@ def test_model_policy_acts_greedily(tmp_path, dueling):
     obs = np.array([0.1, 0.5, 0.2, 0.5], dtype=np.float32)
     q = model.q_net(model.policy.obs_to_tensor(obs)[0]).detach().numpy()[0]
     assert policy.predict(obs, {}) == int(np.argmax(q))
+    # with an action mask: the best Q-value among the controllers the mask leaves, whichever it leaves
+    masked = make_policies(f"hctrl+failure:{out / 'model.zip'}", obs_space, act_space, BANK)
+    (name, policy), = masked.items()
+    assert name == f"hctrl+failure:{out / 'model.zip'}" and policy.env_config == {"action": {"mask": "failure"}}
+    assert policy.predict(obs, {"action_mask": np.ones(3, dtype=bool)}) == int(np.argmax(q))
+    best = int(np.argmax(q))
+    allowed = np.arange(3) != best
+    assert policy.predict(obs, {"action_mask": allowed}) == int(np.flatnonzero(allowed)[np.argmax(q[allowed])])
+    assert [policy.predict(obs, {"action_mask": np.arange(3) == k}) for k in range(3)] == [0, 1, 2]
 
 
 @pytest.mark.parametrize(
@@ -259,10 +268,14 @@ def test_model_policy_acts_greedily(tmp_path, dueling):
     [
         ("cilqr:5", "policy 'cilqr:5': no controller with v_ref 5 m/s in the bank (0, 2, 4)"),
         ("cilqr:fast", "policy 'cilqr:fast': expected cilqr:<reference speed in m/s>"),
-        ("greedy", "unknown policy 'greedy' (expected hctrl:PATH, cilqr:K, cilqr:all, random or sumo)"),
+        ("greedy", "unknown policy 'greedy' (expected hctrl:PATH, hctrl+MASK:PATH, cilqr:K, cilqr:all, random or sumo)"),
         ("random,random", "policy 'random' given twice"),
         (" , ", "no policies given"),
         ("hctrl:/nonexistent/model.zip", "/nonexistent/model.zip: model file not found"),
+        ("hctrl+safe:m.zip", "policy 'hctrl+safe:m.zip': unknown action mask 'safe' (expected hctrl+failure:PATH "
+                             "or hctrl+plan:PATH)"),
+        ("hctrl+none:m.zip", "policy 'hctrl+none:m.zip': unknown action mask 'none' (expected hctrl+failure:PATH "
+                             "or hctrl+plan:PATH)"),
     ],
 )
 def test_bad_policy_names(names, message):

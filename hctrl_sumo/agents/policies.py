@@ -3,6 +3,10 @@
 Policy names as written on the command line:
 
 - ``hctrl:PATH``  a trained stable-baselines3 model (``model.zip``), greedy;
+- ``hctrl+MASK:PATH``  the same model, greedy among the controllers the env's action mask ``MASK`` leaves
+                  (``failure`` or ``plan``, :data:`~hctrl_sumo.envs.plans.MASKS`): every controller plans from the
+                  current state at each coordinator step, and those whose plan fails (``failure``) or, as planned,
+                  closes its gap to an obstacle or leaves the road (``plan``) are not chosen;
 - ``cilqr:K``     the bank's controller with reference speed K m/s, alone;
 - ``cilqr:all``   every controller of the bank, each alone (``cilqr:K`` for each K of the bank, in bank order);
 - ``random``      a uniformly drawn controller at every coordinator step;
@@ -22,9 +26,11 @@ from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from hctrl_sumo.agents.ddqn import DoubleDQN
+from hctrl_sumo.envs.plans import MASKS
 from hctrl_sumo.errors import PolicyError
 
 
@@ -105,6 +111,8 @@ class ModelPolicy:
     :param observation_space: the env's; the model's must equal it.
     :param action_space: the env's; the model's must equal it.
     :param device: torch device for inference.
+    :param mask: an action mask of the env (:data:`~hctrl_sumo.envs.plans.MASKS`): the argmax of the Q-values
+        is taken among the controllers ``info["action_mask"]`` leaves; ``none``: over all of them.
 
     ``identity`` is the file's SHA-256, so that episodes journaled for another model under the same path are
     not taken for this one's.
@@ -112,10 +120,10 @@ class ModelPolicy:
     :raises PolicyError: a missing or unreadable file, or spaces that do not match (one line).
     """
 
-    env_config: Mapping[str, Any] = {}
-
     def __init__(self, path: str | Path, observation_space: gym.Space, action_space: gym.Space,
-                 device: str = "cpu") -> None:
+                 device: str = "cpu", mask: str = "none") -> None:
+        self.mask = mask
+        self.env_config: Mapping[str, Any] = {} if mask == "none" else {"action": {"mask": mask}}
         self.path = Path(path)
         if not self.path.is_file():
             raise PolicyError(f"{self.path}: model file not found")
@@ -138,8 +146,17 @@ class ModelPolicy:
         pass
 
     def predict(self, obs: Any, info: Mapping[str, Any]) -> int:
-        action, _ = self.model.predict(obs, deterministic=True)
-        return int(action)
+        if self.mask == "none":
+            action, _ = self.model.predict(obs, deterministic=True)
+            return int(action)
+        return int(np.argmax(np.where(info["action_mask"], self.q_values(obs), -np.inf)))
+
+    def q_values(self, obs: Any) -> np.ndarray:
+        """The model's Q-values of every controller at observation ``obs``, (n,)."""
+        policy = self.model.policy
+        tensor, _ = policy.obs_to_tensor(obs)
+        with th.no_grad():
+            return policy.q_net(tensor)[0].cpu().numpy()
 
 
 SUMO_DRIVER_CONFIG: Mapping[str, Any] = {"ego_driver": "sumo"}
@@ -153,7 +170,11 @@ def check_policy_name(name: str) -> None:
     :raises PolicyError: an unknown name, a malformed ``cilqr:K``, a missing model file.
     """
     kind, _, arg = name.partition(":")
-    if kind == "hctrl" and arg:
+    model, _, mask = kind.partition("+")
+    if model == "hctrl" and arg:
+        if mask and (mask not in MASKS or mask == "none"):
+            raise PolicyError(f"policy '{name}': unknown action mask '{mask}' (expected hctrl+failure:PATH or "
+                              f"hctrl+plan:PATH)")
         if not Path(arg).is_file():
             raise PolicyError(f"{arg}: model file not found")
     elif name == ALL_FIXED:
@@ -164,7 +185,8 @@ def check_policy_name(name: str) -> None:
         except ValueError:
             raise PolicyError(f"policy '{name}': expected cilqr:<reference speed in m/s>") from None
     elif name not in ("random", "sumo"):
-        raise PolicyError(f"unknown policy '{name}' (expected hctrl:PATH, cilqr:K, cilqr:all, random or sumo)")
+        raise PolicyError(f"unknown policy '{name}' (expected hctrl:PATH, hctrl+MASK:PATH, cilqr:K, cilqr:all, "
+                          "random or sumo)")
 
 
 def split_policy_names(names: str) -> list[str]:
@@ -191,7 +213,8 @@ def make_policy(
 ) -> FixedPolicy | RandomPolicy | EnvDriverPolicy | ModelPolicy:
     """The policy a command-line name stands for (see the module docstring).
 
-    :param name: ``hctrl:PATH``, ``cilqr:K``, ``random`` or ``sumo`` (not ``cilqr:all``: see :func:`make_policies`).
+    :param name: ``hctrl:PATH``, ``hctrl+MASK:PATH``, ``cilqr:K``, ``random`` or ``sumo`` (not ``cilqr:all``: see
+        :func:`make_policies`).
     :param observation_space: the env's observation space (a model is checked against it).
     :param action_space: the env's action space, ``Discrete(n)`` over the controller bank.
     :param controller_index: the bank's reference speed (m/s) -> action index.
@@ -201,8 +224,8 @@ def make_policy(
     if name == ALL_FIXED:
         raise PolicyError(f"policy '{ALL_FIXED}' stands for every controller of the bank; here name one, cilqr:K")
     kind, _, arg = name.partition(":")
-    if kind == "hctrl":
-        return ModelPolicy(arg, observation_space, action_space, device=device)
+    if kind.partition("+")[0] == "hctrl":
+        return ModelPolicy(arg, observation_space, action_space, device=device, mask=kind.partition("+")[2] or "none")
     if kind == "cilqr":
         v_ref = float(arg)
         if v_ref not in controller_index:

@@ -48,6 +48,9 @@ class ActionConfig:
     """The coordinator's action: the index of a controller of the bank."""
 
     type: str = field(default="ControllerBank", metadata={"choices": ("ControllerBank",)})
+    mask: str = field(default="none", metadata={
+        "choices": ("none", "failure", "plan"),
+        "doc": "which controllers action_masks() and info['action_mask'] rule out (envs/plans.py's MASKS)"})
 
 
 @dataclass(frozen=True)

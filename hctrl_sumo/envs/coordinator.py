@@ -35,7 +35,7 @@ from hctrl_sumo.envs.config import COORDINATOR, EnvConfig, as_dict, env_config
 from hctrl_sumo.envs.driver import EGO_ID, EGO_ROUTE, EgoDriver, make_driver
 from hctrl_sumo.envs.episode import SUBSTEP_KEYS, EpisodeState
 from hctrl_sumo.envs.observation import CoordinatorObservation
-from hctrl_sumo.envs.plans import BankPlans
+from hctrl_sumo.envs.plans import BankPlans, feasible
 from hctrl_sumo.envs.start import draw_recording, episode_start
 from hctrl_sumo.envs.traffic import TrafficAroundEgo, clearance_box, start_clearance
 from hctrl_sumo.envs.world import World, load_world, world_key
@@ -59,7 +59,8 @@ class CoordinatorEnv(AbstractEnv):
         self.traffic: TrafficAroundEgo | None = None
         self.driver: EgoDriver | None = None
         self.plans: BankPlans | None = None
-        """Every controller's plan from the current state, for the observation's ``plans`` (None without)."""
+        """Every controller's plan from the current state, for the observation's ``plans`` and the action mask
+        (None without either)."""
         super().__init__(config, render_mode)
         self.update_metadata()  # before a RecordVideo wrapper reads it
 
@@ -150,7 +151,8 @@ class CoordinatorEnv(AbstractEnv):
             world, recording, episode.start_frame, c.agents, excluded, c.start_clearance,
             release_followers=c.reactive_followers,
             yaw_rates=world.bank.spec.solver.predictor == "constant_turn", dt=1.0 / freq)
-        wants_plans = self.config["observation"].get("type") == COORDINATOR and c.observation.plans
+        observed = self.config["observation"].get("type") == COORDINATOR and c.observation.plans
+        wants_plans = observed or c.action.mask != "none"
         self.plans = BankPlans(world.bank) if wants_plans and c.ego_driver == "cilqr" else None
         self.driver = make_driver(c.ego_driver, world.bank, c.planner_obstacles, self.plans)
         edges = world.route_edges[episode.route_index]
@@ -163,6 +165,19 @@ class CoordinatorEnv(AbstractEnv):
         episode.locate()
         self.episode = episode
         self._build_road()
+        self._plan()
+
+    def _plan(self) -> None:
+        """Every controller plans from the state reached, for the observation and the action mask."""
+        if self.plans is not None:
+            self.plans.plan(self.driver.scene(self.episode))
+
+    def action_masks(self) -> np.ndarray:
+        """The controllers ``[action] mask`` leaves to choose from now (sb3-contrib's ``action_masks()``
+        convention; :func:`~hctrl_sumo.envs.plans.feasible`): every one where the mask is ``none``."""
+        if self.plans is None:
+            return np.ones(len(self.bank), dtype=bool)
+        return feasible(self.plans.features, self.settings.action.mask)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         obs, info = super().reset(seed=seed, options=options)
@@ -222,6 +237,7 @@ class CoordinatorEnv(AbstractEnv):
         episode.substeps = {k: np.array([r[i] for r in rows]) for i, k in enumerate(SUBSTEP_KEYS)}
         episode.decisions += 1
         self._sync_road()
+        self._plan()
 
     def _reward(self, action: int | np.integer | np.ndarray | None) -> float:
         return float(sum(self.episode.pay(self.settings.reward, self.settings.completion_distance).values()))
@@ -253,6 +269,7 @@ class CoordinatorEnv(AbstractEnv):
             "start_frame": episode.start_frame,
             "frame": episode.frame,
             "ego": episode.ego.copy(),
+            "action_mask": self.action_masks(),
         }
 
     # -- highway-env road and rendering -------------------------------------------------------------------

@@ -119,6 +119,6 @@ class CoordinatorObservation(ObservationType):
             parts.append(np.array([episode.time / env.settings.duration]))
         if self.plans:
             driving = env.plans
-            parts.append(driving.plan(env.driver.scene(episode)).ravel() if driving is not None
+            parts.append(driving.features.ravel() if driving is not None
                          else np.zeros(len(env.bank) * len(PLAN_FEATURES)))
         return np.concatenate(parts).astype(np.float32)

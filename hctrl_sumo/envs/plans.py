@@ -16,6 +16,10 @@ Per plan (:data:`PLAN_FEATURES`, each scaled to about [-1, 1]):
 
 The env keeps the plans (:class:`BankPlans`) so that the chosen controller's plan drives its first sub-step
 instead of being solved again.
+
+The same plans make the env's action mask (``[action] mask``, :func:`feasible`; ``env.action_masks()``, the
+convention of sb3-contrib's maskable algorithms, and ``info["action_mask"]``): the controllers a coordinator may
+choose without ending the episode by its own choice.
 """
 
 from __future__ import annotations
@@ -34,6 +38,10 @@ CLEARANCE_SCALE = 10.0
 """Gaps to obstacles beyond this (m) count as this: the observation cares about near misses."""
 ROAD_SCALE = 3.0
 """Road margins beyond this (m) count as this."""
+MASKS = ("none", "failure", "plan")
+"""What an action mask rules out (:func:`feasible`): nothing; plans that fail at their first step (choosing one
+ends the episode at once); those and plans that, as planned, close their gap to an obstacle or leave the road
+within the horizon."""
 
 
 def plan_features(outputs: list[ControlOutput], scene: Scene, bank: ControllerBank) -> np.ndarray:
@@ -73,6 +81,29 @@ def plan_features(outputs: list[ControlOutput], scene: Scene, bank: ControllerBa
         np.array([0.0 if out.ok else 1.0 for out in outputs]),
         np.clip(covered / fastest, -1.0, 1.5),
     ])
+
+
+def feasible(features: np.ndarray, mask: str) -> np.ndarray:
+    """Which controllers the mask ``mask`` (:data:`MASKS`) leaves to choose from, given their plans' features.
+
+    A stricter rule that leaves none falls back to the looser one before it (``plan`` to ``failure`` to every
+    controller): a mask never leaves the coordinator without a choice.
+
+    :param features: (n, 5) as :func:`plan_features` makes them.
+    :param mask: ``none``, ``failure`` or ``plan``.
+    :return: (n,) booleans, True where the controller may be chosen.
+    :raises ValueError: an unknown mask.
+    """
+    if mask not in MASKS:
+        raise ValueError(f"unknown action mask {mask!r} (expected one of {', '.join(MASKS)})")
+    col = {name: features[:, k] for k, name in enumerate(PLAN_FEATURES)}
+    allowed = np.ones(len(features), dtype=bool)
+    rules = {"failure": col["failed"] == 0.0,
+             "plan": (col["failed"] == 0.0) & (col["ttc"] >= 1.0) & (col["road_margin"] >= 0.0)}
+    for name in MASKS[1:MASKS.index(mask) + 1]:
+        if rules[name].any():
+            allowed = rules[name]
+    return allowed
 
 
 class BankPlans:
