@@ -256,6 +256,8 @@ def test_model_policy_acts_greedily(tmp_path, dueling):
     masked = make_policies(f"hctrl+failure:{out / 'model.zip'}", obs_space, act_space, BANK)
     (name, policy), = masked.items()
     assert name == f"hctrl+failure:{out / 'model.zip'}" and policy.env_config == {"action": {"mask": "failure"}}
+    fallback = make_policies(f"hctrl+fallback:{out / 'model.zip'}", obs_space, act_space, BANK)
+    assert [p.env_config for p in fallback.values()] == [{"action": {"mask": "failure", "fallback": True}}]
     assert policy.predict(obs, {"action_mask": np.ones(3, dtype=bool)}) == int(np.argmax(q))
     best = int(np.argmax(q))
     allowed = np.arange(3) != best
@@ -268,14 +270,14 @@ def test_model_policy_acts_greedily(tmp_path, dueling):
     [
         ("cilqr:5", "policy 'cilqr:5': no controller with v_ref 5 m/s in the bank (0, 2, 4)"),
         ("cilqr:fast", "policy 'cilqr:fast': expected cilqr:<reference speed in m/s>"),
-        ("greedy", "unknown policy 'greedy' (expected hctrl:PATH, hctrl+MASK:PATH, cilqr:K, cilqr:all, random or sumo)"),
+        ("greedy", "unknown policy 'greedy' (expected hctrl:PATH, hctrl+MODE:PATH, cilqr:K, cilqr:all, random or sumo)"),
         ("random,random", "policy 'random' given twice"),
         (" , ", "no policies given"),
         ("hctrl:/nonexistent/model.zip", "/nonexistent/model.zip: model file not found"),
-        ("hctrl+safe:m.zip", "policy 'hctrl+safe:m.zip': unknown action mask 'safe' (expected hctrl+failure:PATH "
-                             "or hctrl+plan:PATH)"),
-        ("hctrl+none:m.zip", "policy 'hctrl+none:m.zip': unknown action mask 'none' (expected hctrl+failure:PATH "
-                             "or hctrl+plan:PATH)"),
+        ("hctrl+safe:m.zip", "policy 'hctrl+safe:m.zip': unknown action mask 'safe' (expected one of "
+                             "hctrl+failure:PATH, hctrl+plan:PATH, hctrl+fallback:PATH)"),
+        ("hctrl+:m.zip", "policy 'hctrl+:m.zip': unknown action mask '' (expected one of "
+                         "hctrl+failure:PATH, hctrl+plan:PATH, hctrl+fallback:PATH)"),
     ],
 )
 def test_bad_policy_names(names, message):

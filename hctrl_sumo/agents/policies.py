@@ -3,10 +3,11 @@
 Policy names as written on the command line:
 
 - ``hctrl:PATH``  a trained stable-baselines3 model (``model.zip``), greedy;
-- ``hctrl+MASK:PATH``  the same model, greedy among the controllers the env's action mask ``MASK`` leaves
-                  (``failure`` or ``plan``, :data:`~hctrl_sumo.envs.plans.MASKS`): every controller plans from the
-                  current state at each coordinator step, and those whose plan fails (``failure``) or, as planned,
-                  closes its gap to an obstacle or leaves the road (``plan``) are not chosen;
+- ``hctrl+MODE:PATH``  the same model, greedy among the controllers the env's action mask leaves (:data:`MODES`):
+                  every controller plans from the current state at each coordinator step, and those whose plan
+                  fails (``failure``) or, as planned, closes its gap to an obstacle or leaves the road (``plan``)
+                  are not chosen; ``fallback``: ``failure``, and a sub-step at which the chosen controller fails
+                  is driven by the member nearest in reference speed whose plan does not;
 - ``cilqr:K``     the bank's controller with reference speed K m/s, alone;
 - ``cilqr:all``   every controller of the bank, each alone (``cilqr:K`` for each K of the bank, in bank order);
 - ``random``      a uniformly drawn controller at every coordinator step;
@@ -30,7 +31,6 @@ import torch as th
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from hctrl_sumo.agents.ddqn import DoubleDQN
-from hctrl_sumo.envs.plans import MASKS
 from hctrl_sumo.errors import PolicyError
 
 
@@ -111,8 +111,8 @@ class ModelPolicy:
     :param observation_space: the env's; the model's must equal it.
     :param action_space: the env's; the model's must equal it.
     :param device: torch device for inference.
-    :param mask: an action mask of the env (:data:`~hctrl_sumo.envs.plans.MASKS`): the argmax of the Q-values
-        is taken among the controllers ``info["action_mask"]`` leaves; ``none``: over all of them.
+    :param action: the env's ``[action]`` keys the policy needs (:data:`MODES`); with a ``mask``, the argmax of
+        the Q-values is taken among the controllers ``info["action_mask"]`` leaves, else over all of them.
 
     ``identity`` is the file's SHA-256, so that episodes journaled for another model under the same path are
     not taken for this one's.
@@ -121,9 +121,9 @@ class ModelPolicy:
     """
 
     def __init__(self, path: str | Path, observation_space: gym.Space, action_space: gym.Space,
-                 device: str = "cpu", mask: str = "none") -> None:
-        self.mask = mask
-        self.env_config: Mapping[str, Any] = {} if mask == "none" else {"action": {"mask": mask}}
+                 device: str = "cpu", action: Mapping[str, Any] | None = None) -> None:
+        self.masked = bool(action) and action.get("mask", "none") != "none"
+        self.env_config: Mapping[str, Any] = {"action": dict(action)} if action else {}
         self.path = Path(path)
         if not self.path.is_file():
             raise PolicyError(f"{self.path}: model file not found")
@@ -146,7 +146,7 @@ class ModelPolicy:
         pass
 
     def predict(self, obs: Any, info: Mapping[str, Any]) -> int:
-        if self.mask == "none":
+        if not self.masked:
             action, _ = self.model.predict(obs, deterministic=True)
             return int(action)
         return int(np.argmax(np.where(info["action_mask"], self.q_values(obs), -np.inf)))
@@ -160,6 +160,12 @@ class ModelPolicy:
 
 
 SUMO_DRIVER_CONFIG: Mapping[str, Any] = {"ego_driver": "sumo"}
+MODES: Mapping[str, Mapping[str, Any]] = {
+    "failure": {"mask": "failure"},
+    "plan": {"mask": "plan"},
+    "fallback": {"mask": "failure", "fallback": True},
+}
+"""``hctrl+MODE:PATH``'s modes -> the env's ``[action]`` keys they set."""
 ALL_FIXED = "cilqr:all"
 """The policy name that stands for every fixed controller of the bank."""
 
@@ -170,11 +176,11 @@ def check_policy_name(name: str) -> None:
     :raises PolicyError: an unknown name, a malformed ``cilqr:K``, a missing model file.
     """
     kind, _, arg = name.partition(":")
-    model, _, mask = kind.partition("+")
+    model, plus, mask = kind.partition("+")
     if model == "hctrl" and arg:
-        if mask and (mask not in MASKS or mask == "none"):
-            raise PolicyError(f"policy '{name}': unknown action mask '{mask}' (expected hctrl+failure:PATH or "
-                              f"hctrl+plan:PATH)")
+        if plus and mask not in MODES:
+            raise PolicyError(f"policy '{name}': unknown action mask '{mask}' (expected one of "
+                              f"{', '.join(f'hctrl+{m}:PATH' for m in MODES)})")
         if not Path(arg).is_file():
             raise PolicyError(f"{arg}: model file not found")
     elif name == ALL_FIXED:
@@ -185,7 +191,7 @@ def check_policy_name(name: str) -> None:
         except ValueError:
             raise PolicyError(f"policy '{name}': expected cilqr:<reference speed in m/s>") from None
     elif name not in ("random", "sumo"):
-        raise PolicyError(f"unknown policy '{name}' (expected hctrl:PATH, hctrl+MASK:PATH, cilqr:K, cilqr:all, "
+        raise PolicyError(f"unknown policy '{name}' (expected hctrl:PATH, hctrl+MODE:PATH, cilqr:K, cilqr:all, "
                           "random or sumo)")
 
 
@@ -213,7 +219,7 @@ def make_policy(
 ) -> FixedPolicy | RandomPolicy | EnvDriverPolicy | ModelPolicy:
     """The policy a command-line name stands for (see the module docstring).
 
-    :param name: ``hctrl:PATH``, ``hctrl+MASK:PATH``, ``cilqr:K``, ``random`` or ``sumo`` (not ``cilqr:all``: see
+    :param name: ``hctrl:PATH``, ``hctrl+MODE:PATH``, ``cilqr:K``, ``random`` or ``sumo`` (not ``cilqr:all``: see
         :func:`make_policies`).
     :param observation_space: the env's observation space (a model is checked against it).
     :param action_space: the env's action space, ``Discrete(n)`` over the controller bank.
@@ -225,7 +231,8 @@ def make_policy(
         raise PolicyError(f"policy '{ALL_FIXED}' stands for every controller of the bank; here name one, cilqr:K")
     kind, _, arg = name.partition(":")
     if kind.partition("+")[0] == "hctrl":
-        return ModelPolicy(arg, observation_space, action_space, device=device, mask=kind.partition("+")[2] or "none")
+        mode = kind.partition("+")[2]
+        return ModelPolicy(arg, observation_space, action_space, device=device, action=MODES[mode] if mode else None)
     if kind == "cilqr":
         v_ref = float(arg)
         if v_ref not in controller_index:
