@@ -62,12 +62,13 @@ def test_features_of_hand_made_plans_by_hand():
 
 
 def test_planning_every_member_leaves_the_driven_one_as_acting_would():
-    # a car 25 m ahead, slower than the ego: the members' plans differ
-    scenes = [_scene([[25.0 + 0.3 * k, 0.0, 3.0, 0.0, 4.5, 1.8]]) for k in range(4)]
+    # a car ahead, slower than the ego and closing in: the members' plans differ, and the fast ones' barriers
+    # escalate; the driving member changes on the way (a coordinator's switches)
+    scenes = [_scene([[14.0 - 0.8 * k, 0.0, 3.0, 0.0, 4.5, 1.8]]) for k in range(8)]
     alone, side_by_side = load_bank("cilqr9"), load_bank("cilqr9")
     plans = BankPlans(side_by_side)
-    driven = 8
     for k, scene in enumerate(scenes):
+        driven = (8, 8, 3, 3, 8, 8, 1, 1)[k]
         expected = alone.act(driven, scene)
         if k % 2 == 0:  # every member plans first (a coordinator step), the chosen one's plan drives
             features = plans.plan(scene)
@@ -151,3 +152,4 @@ def test_mask_key_is_checked(tmp_path):
     with pytest.raises(ConfigError, match=r"bad.toml: config.action.mask: expected one of none, failure, plan, "
                                           r"got 'safe'"):
         load_env_config(bad)
+

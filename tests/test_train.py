@@ -256,8 +256,8 @@ def test_model_policy_acts_greedily(tmp_path, dueling):
     masked = make_policies(f"hctrl+failure:{out / 'model.zip'}", obs_space, act_space, BANK)
     (name, policy), = masked.items()
     assert name == f"hctrl+failure:{out / 'model.zip'}" and policy.env_config == {"action": {"mask": "failure"}}
-    fallback = make_policies(f"hctrl+fallback:{out / 'model.zip'}", obs_space, act_space, BANK)
-    assert [p.env_config for p in fallback.values()] == [{"action": {"mask": "failure", "fallback": True}}]
+    planned = make_policies(f"hctrl+plan:{out / 'model.zip'}", obs_space, act_space, BANK)
+    assert [p.env_config for p in planned.values()] == [{"action": {"mask": "plan"}}]
     assert policy.predict(obs, {"action_mask": np.ones(3, dtype=bool)}) == int(np.argmax(q))
     best = int(np.argmax(q))
     allowed = np.arange(3) != best
@@ -275,9 +275,9 @@ def test_model_policy_acts_greedily(tmp_path, dueling):
         (" , ", "no policies given"),
         ("hctrl:/nonexistent/model.zip", "/nonexistent/model.zip: model file not found"),
         ("hctrl+safe:m.zip", "policy 'hctrl+safe:m.zip': unknown action mask 'safe' (expected one of "
-                             "hctrl+failure:PATH, hctrl+plan:PATH, hctrl+fallback:PATH)"),
+                             "hctrl+failure:PATH, hctrl+plan:PATH)"),
         ("hctrl+:m.zip", "policy 'hctrl+:m.zip': unknown action mask '' (expected one of "
-                         "hctrl+failure:PATH, hctrl+plan:PATH, hctrl+fallback:PATH)"),
+                         "hctrl+failure:PATH, hctrl+plan:PATH)"),
     ],
 )
 def test_bad_policy_names(names, message):

@@ -6,8 +6,7 @@ Policy names as written on the command line:
 - ``hctrl+MODE:PATH``  the same model, greedy among the controllers the env's action mask leaves (:data:`MODES`):
                   every controller plans from the current state at each coordinator step, and those whose plan
                   fails (``failure``) or, as planned, closes its gap to an obstacle or leaves the road (``plan``)
-                  are not chosen; ``fallback``: ``failure``, and a sub-step at which the chosen controller fails
-                  is driven by the member nearest in reference speed whose plan does not;
+                  are not chosen;
 - ``cilqr:K``     the bank's controller with reference speed K m/s, alone;
 - ``cilqr:all``   every controller of the bank, each alone (``cilqr:K`` for each K of the bank, in bank order);
 - ``random``      a uniformly drawn controller at every coordinator step;
@@ -163,7 +162,6 @@ SUMO_DRIVER_CONFIG: Mapping[str, Any] = {"ego_driver": "sumo"}
 MODES: Mapping[str, Mapping[str, Any]] = {
     "failure": {"mask": "failure"},
     "plan": {"mask": "plan"},
-    "fallback": {"mask": "failure", "fallback": True},
 }
 """``hctrl+MODE:PATH``'s modes -> the env's ``[action]`` keys they set."""
 ALL_FIXED = "cilqr:all"

@@ -51,9 +51,6 @@ class ActionConfig:
     mask: str = field(default="none", metadata={
         "choices": ("none", "failure", "plan"),
         "doc": "which controllers action_masks() and info['action_mask'] rule out (envs/plans.py's MASKS)"})
-    fallback: bool = field(default=False, metadata={
-        "doc": "a sub-step whose driving controller fails is driven by the member nearest in reference speed "
-               "whose plan does not; the episode ends only when every member fails"})
 
 
 @dataclass(frozen=True)

@@ -154,7 +154,7 @@ class CoordinatorEnv(AbstractEnv):
         observed = self.config["observation"].get("type") == COORDINATOR and c.observation.plans
         wants_plans = observed or c.action.mask != "none"
         self.plans = BankPlans(world.bank) if wants_plans and c.ego_driver == "cilqr" else None
-        self.driver = make_driver(c.ego_driver, world.bank, c.planner_obstacles, self.plans, c.action.fallback)
+        self.driver = make_driver(c.ego_driver, world.bank, c.planner_obstacles, self.plans)
         edges = world.route_edges[episode.route_index]
         session.add_route(EGO_ROUTE, edges)
         self.driver.add(session, episode, edges)
@@ -270,7 +270,6 @@ class CoordinatorEnv(AbstractEnv):
             "frame": episode.frame,
             "ego": episode.ego.copy(),
             "action_mask": self.action_masks(),
-            "fallbacks": self.driver.fallbacks,
         }
 
     # -- highway-env road and rendering -------------------------------------------------------------------

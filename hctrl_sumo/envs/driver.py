@@ -15,7 +15,7 @@ import numpy as np
 from hctrl_sumo.envs.episode import EpisodeState
 from hctrl_sumo.envs.plans import BankPlans
 from hctrl_sumo.planning.bank import ControllerBank
-from hctrl_sumo.planning.scene import ControlOutput, Scene
+from hctrl_sumo.planning.scene import Scene
 from hctrl_sumo.sim.coords import centre_to_front, front_to_centre, psi_to_sumo_angle, sumo_angle_to_psi
 from hctrl_sumo.sim.session import SumoSession
 from hctrl_sumo.vehicle.bicycle import step as bicycle_step
@@ -31,8 +31,6 @@ class EgoDriver(Protocol):
 
     chooses: bool
     """Whether the coordinator's choice drives (and a change of choice is a switch)."""
-    fallbacks: int
-    """Sub-steps of the episode driven by another member than the chosen one, because the chosen one failed."""
 
     def controller_name(self, index: int) -> str:
         """The name of what drives when the coordinator chose ``index``."""
@@ -65,21 +63,14 @@ class BankDriver:
     :param bank: the controller bank. :param obstacles: nearest vehicles given to the controller.
     :param plans: the bank's plans from the current state when the observation has them (the chosen one's plan
         is then reused for its first sub-step), else None.
-    :param fallback: when the chosen controller's plan fails, the other members plan from the same state, nearest
-        reference speed first (the slower of two as near), and the first whose plan does not fail drives the
-        sub-step; the coordinator's choice stays for the next one.
     """
 
     chooses = True
 
-    def __init__(self, bank: ControllerBank, obstacles: int, plans: BankPlans | None = None,
-                 fallback: bool = False) -> None:
+    def __init__(self, bank: ControllerBank, obstacles: int, plans: BankPlans | None = None) -> None:
         self.bank = bank
         self.obstacles = int(obstacles)
         self.plans = plans
-        self.fallback = fallback
-        self.fallbacks = 0
-        """Sub-steps driven by a fallback member since the driver was made (one episode)."""
 
     def controller_name(self, index: int) -> str:
         return self.bank.names[index]
@@ -110,26 +101,11 @@ class BankDriver:
                      left_bound=route.left_bound, right_bound=route.right_bound)
 
     def act(self, index: int, episode: EpisodeState, dt: float) -> np.ndarray | str:
-        scene = self.scene(episode)
-        out = (self.plans or self.bank).act(index, scene)
-        if not out.ok and self.fallback:
-            out = self._fall_back(index, scene, out)
+        out = (self.plans or self.bank).act(index, self.scene(episode))
         if not out.ok:
             return str(out.failure)
         episode.ego = bicycle_step(episode.ego, out.action, self.bank.vehicle, dt)
         return out.action
-
-    def _fall_back(self, index: int, scene: Scene, failed: ControlOutput) -> ControlOutput:
-        v_refs = self.bank.spec.v_refs
-        order = sorted((k for k in range(len(self.bank)) if k != index),
-                       key=lambda k: (abs(v_refs[k] - v_refs[index]), v_refs[k]))
-        for k in order:
-            out = self.bank.plan(k, scene)
-            if out.ok:
-                self.bank.commit(k, out)
-                self.fallbacks += 1
-                return out
-        return failed
 
     def sync(self, session: SumoSession, episode: EpisodeState) -> None:
         x, y, v, h = episode.ego
@@ -146,7 +122,6 @@ class SumoDriver:
     acceleration are read back from SUMO after every step (its steering is not known: 0)."""
 
     chooses = False
-    fallbacks = 0
 
     def controller_name(self, index: int) -> str:
         return "sumo"
@@ -173,8 +148,6 @@ class SumoDriver:
         return np.array([(episode.ego[2] - prev_v) / dt, 0.0]), present
 
 
-def make_driver(name: str, bank: ControllerBank, obstacles: int, plans: BankPlans | None = None,
-                fallback: bool = False) -> EgoDriver:
-    """The driver of ``ego_driver`` ``name``: ``cilqr`` (the bank, through ``plans`` when given, with the
-    ``fallback`` of :class:`BankDriver`) or ``sumo``."""
-    return BankDriver(bank, obstacles, plans, fallback) if name == "cilqr" else SumoDriver()
+def make_driver(name: str, bank: ControllerBank, obstacles: int, plans: BankPlans | None = None) -> EgoDriver:
+    """The driver of ``ego_driver`` ``name``: ``cilqr`` (the bank, through ``plans`` when given) or ``sumo``."""
+    return BankDriver(bank, obstacles, plans) if name == "cilqr" else SumoDriver()

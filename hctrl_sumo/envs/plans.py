@@ -115,11 +115,20 @@ class BankPlans:
     def __init__(self, bank: ControllerBank) -> None:
         self.bank = bank
         self._outputs: list[ControlOutput] | None = None
+        self._after: list = []
         self.features = np.zeros((len(bank), len(PLAN_FEATURES)), dtype=np.float32)
 
     def plan(self, scene: Scene) -> np.ndarray:
-        """Let every member plan from ``scene`` (warm-started, none taken as driven) and return their features."""
+        """Let every member plan from ``scene`` (warm-started, none taken as driven) and return their features.
+
+        Looking leaves no trace: each member goes back to what it carried before (its own last plan and barrier
+        scales), so that the ego drives exactly as it would without the plans; the one chosen next takes up the
+        state its plan left when that plan drives (:meth:`act`)."""
+        before = [member.memory() for member in self.bank]
         self._outputs = [self.bank.plan(k, scene) for k in range(len(self.bank))]
+        self._after = [member.memory() for member in self.bank]
+        for member, memory in zip(self.bank, before):
+            member.recall(memory)
         self.features = plan_features(self._outputs, scene, self.bank).astype(np.float32)
         return self.features
 
@@ -129,6 +138,7 @@ class BankPlans:
         outputs, self._outputs = self._outputs, None
         if outputs is None:
             return self.bank.act(index, scene)
+        self.bank[index].recall(self._after[index])
         out = outputs[index]
         self.bank.commit(index, out)
         return out

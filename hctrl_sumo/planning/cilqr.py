@@ -114,6 +114,15 @@ class CilqrController:
         self._u_prev = np.zeros(2)
         self._scale = np.ones(len(_BARRIER_SCALE))
 
+    def memory(self) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+        """What one replan leaves to the next: the last plan's controls, the last control, the barrier scales."""
+        return self._controls, self._u_prev.copy(), self._scale.copy()
+
+    def recall(self, memory: tuple[np.ndarray | None, np.ndarray, np.ndarray]) -> None:
+        """Go back to a :meth:`memory` (a plan made only to be looked at leaves no trace)."""
+        self._controls, u_prev, scale = memory
+        self._u_prev, self._scale = u_prev.copy(), scale.copy()
+
     def problem(self, scene: Scene, u_prev: np.ndarray | None = None) -> Problem:
         """The local problem this controller solves for ``scene``."""
         prev = self._u_prev if u_prev is None else np.asarray(u_prev, dtype=np.float64)

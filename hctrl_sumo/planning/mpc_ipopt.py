@@ -229,6 +229,15 @@ class IpoptController:
         self._controls = None
         self._u_prev = np.zeros(2)
 
+    def memory(self) -> tuple[np.ndarray | None, np.ndarray]:
+        """What one replan leaves to the next: the last plan's controls and the last control."""
+        return self._controls, self._u_prev.copy()
+
+    def recall(self, memory: tuple[np.ndarray | None, np.ndarray]) -> None:
+        """Go back to a :meth:`memory`."""
+        self._controls, u_prev = memory
+        self._u_prev = u_prev.copy()
+
     def act(self, scene: Scene, warm_start: np.ndarray | None = None,
             u_prev: np.ndarray | None = None) -> ControlOutput:
         """As :meth:`CilqrController.act`, solved by IPOPT; a solve IPOPT does not finish is a failure."""

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numba
 import numpy as np
@@ -233,6 +233,12 @@ class Controller(Protocol):
 
     def reset(self) -> None:
         """Forget the previous plan and control (a new episode)."""
+
+    def memory(self) -> Any:
+        """What the controller carries from one replan to the next, for :meth:`recall`."""
+
+    def recall(self, memory: Any) -> None:
+        """Go back to a :meth:`memory`: a plan made between the two leaves no trace."""
 
     def act(self, scene: Scene, warm_start: np.ndarray | None = None) -> ControlOutput:
         """Plan from ``scene`` and return the action to apply now.
