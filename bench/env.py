@@ -29,22 +29,22 @@ import highway_env  # noqa: F401  (registers highway-env's ids)
 import numpy as np
 
 import hctrl_sumo.envs  # noqa: F401
-from hctrl_sumo.envs.coordinator import CoordinatorEnv
+from hctrl_sumo.envs.driver import BankDriver, SumoDriver
+from hctrl_sumo.envs.episode import EpisodeState
 from hctrl_sumo.envs.observation import CoordinatorObservation
+from hctrl_sumo.envs.traffic import TrafficAroundEgo
 from hctrl_sumo.fileio import json_text
 from hctrl_sumo.planning.bank import ControllerBank
-from hctrl_sumo.sim.reactive import ReactiveTraffic
-from hctrl_sumo.sim.replay import ReplayTraffic
 from hctrl_sumo.sim.session import SumoSession
 
 PARTS = {
     "planning": [(ControllerBank, "act")],
-    "sumo": [(CoordinatorEnv, "_mirror_ego"), (SumoSession, "step")],
-    "replay": [(ReplayTraffic, "apply"), (ReactiveTraffic, "apply"), (CoordinatorEnv, "_exclude_entering"),
-               (CoordinatorEnv, "_release_followers")],
-    "observation": [(CoordinatorEnv, "_read_others"), (CoordinatorObservation, "observe")],
-    "checks": [(CoordinatorEnv, "_check_step")],
+    "sumo": [(BankDriver, "sync"), (SumoDriver, "sync"), (SumoSession, "step")],
+    "replay": [(TrafficAroundEgo, "apply"), (TrafficAroundEgo, "hand_off_followers")],
+    "observation": [(TrafficAroundEgo, "observe"), (CoordinatorObservation, "observe")],
+    "checks": [(EpisodeState, "check")],
 }
+"""Each part: the methods whose wall time it sums. None of them calls another of the list, so nothing counts twice."""
 
 
 def steps_per_s(env: gym.Env, steps: int, seed: int) -> float:
