@@ -7,7 +7,8 @@ whose track begins during the episode (it enters the recorded area, often at the
 that box is not replayed: it would be born overlapping the ego. A replayed vehicle cannot see the ego: one that
 closes in on it from behind in its lane would drive into it, so (``reactive_followers``) such a follower is handed
 to SUMO's car-following model on its matched route from then on, as log-replay simulators hand followers to a
-car-following model.
+car-following model, with the driver calibrated on its own track (:mod:`hctrl_sumo.sim.drivers`), as in reactive
+mode.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from hctrl_sumo.dataset.tracks import Tracks
 from hctrl_sumo.envs.world import World
 from hctrl_sumo.sim.collision import overlaps
 from hctrl_sumo.sim.coords import front_to_centre, sumo_angle_to_psi
-from hctrl_sumo.sim.reactive import ReactiveTraffic
+from hctrl_sumo.sim.drivers import Driver
+from hctrl_sumo.sim.reactive import ReactiveTraffic, drivers_for
 from hctrl_sumo.sim.replay import VEHICLE_PREFIX, ReplayTraffic
 
 START_HEADWAY_S = 1.0
@@ -94,10 +96,12 @@ class TrafficAroundEgo:
         self.recording = recording
         self.replay = agents == "replay"
         tracks = world.tracks(recording)
+        self.drivers: dict[int, Driver] = {}
         if self.replay:
             self.recorded: ReplayTraffic | ReactiveTraffic = ReplayTraffic(world.session, tracks, exclude=excluded)
-            if release_followers:  # matched now (or read from disk), so that no step waits for it
+            if release_followers:  # matched and calibrated now (or read from disk), so that no step waits for it
                 world.matched_routes(recording)
+                self.drivers = drivers_for(world.lane_index(), tracks)
         else:
             self.recorded = ReactiveTraffic(world.session, tracks, world.lane_index(), start_frame=start_frame,
                                            routes=world.matched_routes(recording), exclude=excluded)
@@ -210,4 +214,5 @@ class TrafficAroundEgo:
             tid = _track_id(ids[j])
             route = routes.get(tid)
             if route is not None and tid not in traffic.released:
-                traffic.release(tid, route.edges)
+                driver = self.drivers.get(tid)
+                traffic.release(tid, route.edges, None if driver is None else driver.params())

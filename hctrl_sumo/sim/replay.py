@@ -91,11 +91,15 @@ class ReplayTraffic:
         if vid is not None:
             self.session.remove_vehicle(vid, missing_ok=True)
 
-    def release(self, track_id: int, edges: tuple[str, ...] | list[str]) -> bool:
+    def release(self, track_id: int, edges: tuple[str, ...] | list[str],
+                driver: dict[str, float] | None = None) -> bool:
         """Hand a replayed vehicle to SUMO's driver models from now on, on the rest of ``edges`` (its matched route).
 
         It is no longer placed, and stays until SUMO has driven it to its route's end. Returns False (and changes
         nothing) while the vehicle is inside a junction or off ``edges``; try again at a later step.
+
+        :param driver: its model parameters from then on (:meth:`SumoSession.set_driver`; e.g. its calibrated
+            driver, :meth:`~hctrl_sumo.sim.drivers.Driver.params`); default its type's.
         """
         tid = int(track_id)
         vid = self._present.get(tid)
@@ -113,6 +117,8 @@ class ReplayTraffic:
         except self.session._errors():
             return False
         self.session.release_speed(vid)
+        if driver:
+            self.session.set_driver(vid, driver)
         self.released[tid] = self._present.pop(tid)
         return True
 

@@ -232,11 +232,18 @@ class SumoSession:
                 api.vehicle.setLength(veh_id, float(length))
             if width is not None:
                 api.vehicle.setWidth(veh_id, float(width))
-            for key, value in (driver or {}).items():
+        except self._errors() as exc:
+            raise SimulationError(f"vehicle {veh_id}: {exc}") from None
+        self.set_driver(veh_id, driver or {})
+
+    def set_driver(self, veh_id: str, driver: dict[str, float]) -> None:
+        """Set a vehicle's own model parameters (named as :meth:`add_vehicle`'s ``driver``; SimulationError if not)."""
+        try:
+            for key, value in driver.items():
                 setter = _DRIVER_SETTERS.get(key)
                 if setter is None:
                     raise SimulationError(f"vehicle {veh_id}: unknown driver parameter '{key}' (expected one of: {', '.join(_DRIVER_SETTERS)})")
-                getattr(api.vehicle, setter)(veh_id, float(value))
+                getattr(self.api.vehicle, setter)(veh_id, float(value))
         except self._errors() as exc:
             raise SimulationError(f"vehicle {veh_id}: {exc}") from None
 
