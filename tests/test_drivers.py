@@ -9,7 +9,7 @@ import sumolib
 from hctrl_sumo.dataset.tracks import FRAME_S
 from hctrl_sumo.dataset.writer import tracks_from_rows
 from hctrl_sumo.paths import MAPS_DIR
-from hctrl_sumo.sim.drivers import LIMITS, calibrate_drivers, free_flow
+from hctrl_sumo.sim.drivers import KRAUSS_ACCEL_SHARE, LIMITS, calibrate_drivers, free_flow
 from hctrl_sumo.sim.network import network_for
 
 
@@ -55,12 +55,39 @@ def test_a_free_driver_gets_its_own_speed_and_accelerations(net: sumolib.net.Net
     d = calibrate_drivers(tracks, net)
     assert d[1].estimated and d[1].max_speed == pytest.approx(7.0, abs=0.05)
     assert d[1].speed_factor == pytest.approx(7.0 / lane_speed, rel=0.02)
-    assert d[1].accel == pytest.approx(1.5, abs=0.2) and d[1].decel == pytest.approx(5.5, abs=0.3)
+    # Its recorded acceleration is what a dawdling Krauss driver reaches of a higher parameter.
+    assert d[1].accel == pytest.approx(1.5 / KRAUSS_ACCEL_SHARE, abs=0.2) and d[1].decel == pytest.approx(5.5, abs=0.3)
     # Car 2 never braked: its deceleration is SUMO's default, the least a calibrated driver plans with.
     assert d[2].decel == LIMITS["decel"][0]
     # Too little free driving: drawn from the recording's estimated drivers, never slower than it drove.
     assert not d[3].estimated and d[3].max_speed >= 3.0
     assert (d[3].max_speed, d[3].speed_factor) in {(d[k].max_speed, d[k].speed_factor) for k in (1, 2)}
+
+
+@pytest.mark.parametrize("accel", [1.5, 2.4])
+def test_a_sumo_driver_recorded_gets_its_own_acceleration_back(net: sumolib.net.Net, accel: float) -> None:
+    """A SUMO driver (Krauss, SUMO's default imperfection) recorded speeding up from a standstill is calibrated
+    with the acceleration it was given, so that SUMO drives the calibrated one as fast as it was recorded."""
+    from hctrl_sumo.sim.session import SumoSession
+
+    net_file = network_for(MAPS_DIR / "hctrl_intersection.osm").net
+    lane = max((ln for e in sumolib.net.readNet(str(net_file)).getEdges() for ln in e.getLanes()),
+               key=lambda ln: ln.getLength())
+    shape = np.array(lane.getShape())
+    u = (shape[-1] - shape[0]) / np.linalg.norm(shape[-1] - shape[0])
+    got = []
+    for seed in range(3):
+        with SumoSession(net_file, seed=seed) as sim:
+            sim.add_route("r", [lane.getEdge().getID()])
+            sim.add_vehicle("a", "r", depart_pos="0", depart_speed="0", driver={"accel": accel, "speedFactor": 1.0})
+            speeds = []
+            for _ in range(120):  # until it leaves the 70 m lane
+                sim.step()
+                if "a" in sim.vehicle_ids():
+                    speeds.append(sim.api.vehicle.getSpeed("a"))
+        drivers = calibrate_drivers(_platoon(shape[0], u, [np.array(speeds)], [0.0]), net)
+        got.append(drivers[1].accel)
+    assert np.median(got) == pytest.approx(accel, rel=0.06), got
 
 
 def test_calibrated_values_stay_within_their_limits(net: sumolib.net.Net) -> None:
@@ -71,3 +98,39 @@ def test_calibrated_values_stay_within_their_limits(net: sumolib.net.Net) -> Non
         for name, value in drv.params().items():
             lo, hi = LIMITS[name]
             assert lo <= value <= hi, (name, value)
+
+
+def test_a_replayed_follower_handed_to_sumo_drives_with_its_calibrated_driver() -> None:
+    """A recorded vehicle closing in on the ego from behind is handed to SUMO with the driver calibrated on its own
+    track, as reactive mode drives it, not with SUMO's default car."""
+    import gymnasium as gym
+
+    from hctrl_sumo.sim.reactive import drivers_for
+
+    env = gym.make("hctrl/Roundabout-v0", config={"agents": "replay", "reactive_followers": True})
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        traffic, episode = u.traffic, u.episode
+        world = traffic.world
+        api = world.session.api
+        drivers = drivers_for(world.lane_index(), traffic.tracks)
+        released = {}
+        for j, vid in enumerate(episode.others_ids):
+            x, y, v, h = episode.others[j, :4]
+            # The ego 8 m ahead of it, standing: it is a faster follower in the ego's lane.
+            ego = np.array([x + 8.0 * np.cos(h), y + 8.0 * np.sin(h), 0.0, h])
+            traffic.hand_off_followers(ego, (4.5, 1.8), [vid], episode.others[j:j + 1])
+            released = dict(traffic.recorded.released)
+            if released:
+                break
+        assert released, "no recorded vehicle could be handed to SUMO"
+        (tid, sumo_id), = released.items()
+        drv = drivers[tid]
+        got = (api.vehicle.getMaxSpeed(sumo_id), api.vehicle.getSpeedFactor(sumo_id), api.vehicle.getAccel(sumo_id),
+               api.vehicle.getDecel(sumo_id))
+        assert got == pytest.approx((drv.max_speed, drv.speed_factor, drv.accel, drv.decel))
+        env.step(0)  # and SUMO drives it on
+        assert sumo_id in api.vehicle.getIDList() or sumo_id in api.simulation.getArrivedIDList()
+    finally:
+        env.close()

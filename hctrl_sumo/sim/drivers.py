@@ -13,7 +13,8 @@ vehicle type from what it did itself:
   its own speed on the straight and its own speed on the ring or through a turn;
 - ``accel``: the :data:`ACCEL_PERCENTILE` th percentile of its recorded acceleration over the frames in which it
   sped up (faster than :data:`SPEEDING_UP_M_S2`; the recording's median where a track never did for
-  :data:`MIN_SPEEDING_UP_S`), ``decel`` that of its braking (speeds smoothed over :data:`SMOOTHING_S`);
+  :data:`MIN_SPEEDING_UP_S`), over the share of ``accel`` a dawdling Krauss driver reaches
+  (:data:`KRAUSS_ACCEL_SHARE`), ``decel`` the percentile of its braking (speeds smoothed over :data:`SMOOTHING_S`);
 
 Each is clipped to :data:`LIMITS`. A track with less than :data:`MIN_FREE_S` of free driving, or shorter than
 :data:`MIN_TRACK_S`, says too little about its driver: it gets the parameters of a vehicle drawn from the
@@ -48,6 +49,12 @@ ACCEL_PERCENTILE = 95.0
 SPEEDING_UP_M_S2 = 0.3
 """Frames accelerating faster than this (m/s^2) are the ones a driver's ``accel`` is measured on."""
 MIN_SPEEDING_UP_S = 1.0
+KRAUSS_ACCEL_SHARE = 0.85
+"""What Krauss with SUMO's default imperfection (sigma 0.5, which SUMO's drivers keep) reaches of its ``accel``,
+measured as a track's acceleration is (:data:`ACCEL_PERCENTILE` th percentile while speeding up): 0.84-0.86 for
+accel 1.5 and 2.4 m/s^2 from a standstill, three seeds each. A recording shows the acceleration its driver
+reached, so ``accel`` is the measured one over this share: otherwise SUMO's drivers speed up 15 % slower than
+they were recorded to."""
 SUMO_ACCEL_M_S2 = 2.6
 """SUMO's default passenger-car acceleration, for a recording in which no vehicle ever sped up."""
 SMOOTHING_S = 0.9
@@ -187,9 +194,9 @@ def calibrate_drivers(tracks: Tracks, net: Any, seed: int = 0) -> dict[int, Driv
     ratio[moving] = speed[moving] / lane_speeds(net, tracks.x[moving], tracks.y[moving], tracks.psi_rad[moving])
     window = max(int(round(SMOOTHING_S / FRAME_S)), 1)
     acc = {tid: _acceleration(speed[tracks.track_rows(tid)], window) for tid in tracks.track_ids.tolist()}
-    # Krauss accelerates at ``accel`` whenever it is slower than it wants: the recorded acceleration while the
-    # vehicle sped up, and for a track that never did (it cruised), the recording's typical one.
-    ups = {tid: float(np.percentile(a[a > SPEEDING_UP_M_S2], ACCEL_PERCENTILE))
+    # Krauss accelerates at ``accel`` (less its dawdling) whenever it is slower than it wants: the recorded
+    # acceleration while the vehicle sped up, and for a track that never did (it cruised), the recording's typical one.
+    ups = {tid: float(np.percentile(a[a > SPEEDING_UP_M_S2], ACCEL_PERCENTILE)) / KRAUSS_ACCEL_SHARE
            for tid, a in acc.items() if (a > SPEEDING_UP_M_S2).sum() * FRAME_S >= MIN_SPEEDING_UP_S}
     typical = float(np.median(list(ups.values()))) if ups else SUMO_ACCEL_M_S2
     own: dict[int, tuple[float, float, float]] = {}

@@ -101,7 +101,8 @@ def plan_departure(tracks: Tracks, index: LaneIndex, tid: int, route: MatchedRou
     decel, factor = (_DEFAULT_DECEL, 0.8) if driver is None else (driver.decel, driver.speed_factor)
     braking = _insertion_speed(_full_net(index), edges, lane, pos, decel, factor)
     top = first_edge.getLanes()[lane].getSpeed()
-    top = top if driver is None else min(top, driver.max_speed)
+    # SUMO refuses a departure faster than the vehicle's own top speed on its lane (speed factor times the lane's).
+    top = top if driver is None else min(factor * top, driver.max_speed)
     speed = min(float(np.hypot(t.vx[r0], t.vy[r0])), 0.95 * top, 0.95 * float(braking))
     arrival = route.arrival_pos if len(edges) > 1 else max(route.arrival_pos, pos)
     return Departure(int(tid), first, tuple(edges), lane, pos, speed, arrival, (last - first) * FRAME_S,
