@@ -138,6 +138,9 @@ def test_bundled_recordings_size_length_and_density() -> None:
         sc = load_scenario(name)
         summary = json.loads((sc.recordings_dir / "recordings.json").read_text())
         assert summary["command"].startswith(f"hctrl scenarios record --scenario {name} ")
+        # Recorded on the network's curve speeds, and the file says what changed since the first recordings.
+        assert summary["lane_speeds"] == sc.recording.lane_speeds == "curve"
+        assert list(sc.recording.changes) == summary["changes"] and summary["changes"]
         assert len(sc.recordings("all")) >= 4
         for path, info in zip(sc.recordings("all"), summary["recordings"]):
             tracks = load_tracks(path)
@@ -150,7 +153,7 @@ def test_bundled_recordings_size_length_and_density() -> None:
             # Busy: vehicles in the junction area in most frames.
             assert info["vehicles_in_junction_area_per_frame"]["share_of_frames_with_any"] >= 0.8
             assert info["vehicles_in_junction_area_per_frame"]["mean"] >= 2.0
-    assert total < 15e6
+    assert total < 18e6  # slower on curves, vehicles stay longer in the recorded area: 16.4 MB
 
 
 def test_recording_command_reproduces_a_bundled_file(tmp_path: Path) -> None:

@@ -111,9 +111,7 @@ def test_departures_of_a_later_start_leave_out_finished_tracks(roundabout: tuple
 def test_bundled_recordings_drive_without_collision_or_gridlock(scenario: str, number: int) -> None:
     sc = load_scenario(scenario)
     report = run_reactive(network_for(sc.map_path).net, load_tracks(sc.track_file(number))).as_dict()
-    # Their recorded drivers took curves at the map's limit (lane_speeds = "map"), which the calibrated drivers
-    # follow only up to SUMO's largest speed factor: a few turning at the intersection arrive late.
-    _check(report, on_time=0.9)
+    _check(report)
 
 
 def test_real_sr_recording_drives_without_collision_or_gridlock(interaction_dir: Path) -> None:

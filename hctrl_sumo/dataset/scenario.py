@@ -51,6 +51,8 @@ class RecordingSpec:
     lane_speeds: str = field(default="curve", metadata={
         "choices": ("curve", "map"), "doc": "lane speeds the recorded drivers follow: the network's (bounded on "
         "curves) or the map's limits everywhere (how recordings made before curve speeds were driven)"})
+    changes: tuple[str, ...] = field(default=(), metadata={
+        "doc": "how the recordings changed since they were first made, oldest first (copied into recordings.json)"})
 
 
 @dataclass(frozen=True)

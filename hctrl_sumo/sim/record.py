@@ -282,7 +282,7 @@ def record_scenario(
     command = f"hctrl scenarios record --scenario {sc.name} --seed {seed} --count {count} --duration {duration_s:g}"
     summary: dict[str, object] = {
         "scenario": sc.name, "command": command, "duration_s": duration_s, "warmup_s": rec.warmup_s,
-        "entry_flow_veh_h": list(rec.entry_flow_veh_h), "lane_speeds": rec.lane_speeds,
+        "entry_flow_veh_h": list(rec.entry_flow_veh_h), "lane_speeds": rec.lane_speeds, "changes": list(rec.changes),
         "junction_area": "within 20 m of a junction node where 3 or more edges meet", "recordings": files,
         "total_bytes": sum(int(f["bytes"]) for f in files),
     }
