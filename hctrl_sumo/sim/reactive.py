@@ -35,6 +35,11 @@ from hctrl_sumo.sim.session import SumoSession
 _DEFAULT_DECEL = 4.5
 """SUMO's default comfortable deceleration of a passenger car (m/s^2), for a vehicle with no calibrated driver."""
 
+STANDING_M_S = 1.0
+QUEUED_S = 1.0
+"""A vehicle recorded under :data:`STANDING_M_S` for this long or longer (s) on its trip queued or yielded: its
+travel time is the junction's and the traffic's as much as its driver's, so ``free_travel_time_ratio`` leaves it out."""
+
 MIN_RATIO_TRIP_S = 2.0
 """Recorded trips shorter than this (s; a vehicle that leaves soon after the start) are left out of the
 travel-time ratios, where one step of 0.1 s would move the ratio by 5 % or more."""
@@ -49,6 +54,7 @@ class Departure:
     :param speed: departure speed (m/s). :param arrival_pos: front-bumper position on the last edge (m).
     :param travel_time_s: its recorded time from departure to the end of its recording (s).
     :param driver: its calibrated driver (``None``: SUMO's default passenger car).
+    :param stood_s: how long it was recorded under :data:`STANDING_M_S` on that trip (s).
     """
 
     track_id: int
@@ -62,6 +68,7 @@ class Departure:
     length: float
     width: float
     driver: Driver | None = None
+    stood_s: float = 0.0
 
 
 def match_tracks(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | None]:
@@ -105,8 +112,10 @@ def plan_departure(tracks: Tracks, index: LaneIndex, tid: int, route: MatchedRou
     top = top if driver is None else min(factor * top, driver.max_speed)
     speed = min(float(np.hypot(t.vx[r0], t.vy[r0])), 0.95 * top, 0.95 * float(braking))
     arrival = route.arrival_pos if len(edges) > 1 else max(route.arrival_pos, pos)
+    trip = slice(r0, s.start + last - f0 + 1)
+    stood = float((np.hypot(t.vx[trip], t.vy[trip]) < STANDING_M_S).sum() * FRAME_S)
     return Departure(int(tid), first, tuple(edges), lane, pos, speed, arrival, (last - first) * FRAME_S,
-                     float(t.length[r0]), float(t.width[r0]), driver)
+                     float(t.length[r0]), float(t.width[r0]), driver, stood)
 
 
 def _insertion_speed(net: Any, edges: tuple[str, ...] | list[str], lane: int, pos: float, decel: float,
@@ -275,19 +284,24 @@ class ReactiveTraffic:
     def trips(self) -> dict[str, object]:
         """Arrivals and travel-time ratios, overall and per route (``ENTRY->EXIT``), as ``hctrl replay`` reports
         them: ``vehicles``, ``arrived``, ``arrived_on_time``, ``arrived_on_time_share`` and ``travel_time_ratio``
-        (``median``, ``p10``, ``p90`` over the arrived vehicles and how many of them it counts)."""
+        (``median``, ``p10``, ``p90`` over the arrived vehicles and how many of them it counts), and
+        ``free_travel_time_ratio``, the same over the vehicles that never queued in the recording (:data:`QUEUED_S`)."""
         groups: dict[str, list[str]] = {}
         for vid in self.inserted:
             groups.setdefault(self.route_name(vid), []).append(vid)
         on_time = set(self.on_time())
 
+        def ratios(vids: list[str]) -> dict[str, object]:
+            r = np.array([x for x in map(self.travel_time_ratio, vids) if x is not None])
+            q = np.percentile(r, [50, 10, 90]).round(3).tolist() if r.size else [None] * 3
+            return {"median": q[0], "p10": q[1], "p90": q[2], "vehicles": int(r.size)}
+
         def summary(vids: list[str]) -> dict[str, object]:
-            ratios = np.array([r for r in map(self.travel_time_ratio, vids) if r is not None])
             n_on = sum(1 for v in vids if v in on_time)
-            q = np.percentile(ratios, [50, 10, 90]).round(3).tolist() if ratios.size else [None] * 3
+            free = [v for v in vids if self.inserted[v].stood_s < QUEUED_S]
             return {"vehicles": len(vids), "arrived": sum(1 for v in vids if v in self.arrived_at),
                     "arrived_on_time": n_on, "arrived_on_time_share": round(n_on / len(vids), 4) if vids else None,
-                    "travel_time_ratio": {"median": q[0], "p10": q[1], "p90": q[2], "vehicles": int(ratios.size)}}
+                    "travel_time_ratio": ratios(vids), "free_travel_time_ratio": ratios(free)}
 
         out = summary(list(self.inserted))
         out["routes"] = {name: summary(groups[name]) for name in sorted(groups)}

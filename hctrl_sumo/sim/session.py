@@ -213,13 +213,11 @@ class SumoSession:
     ) -> None:
         """Add a vehicle on route ``route_id``.
 
-        :param depart: departure time (s) or ``"now"`` (default).
-        :param depart_lane: lane index or SUMO keyword (default ``"best"``).
+        :param depart: departure time (s) or ``"now"`` (default). :param depart_lane: lane index or keyword (``"best"``).
         :param depart_pos: front-bumper position on the first edge (m) or keyword (default ``"base"``).
         :param depart_speed: m/s or keyword (default ``"0"``).
         :param arrival_pos: front-bumper position on the last edge where it arrives (m), default the edge's end.
-        :param length: vehicle length (m); default the type's.
-        :param width: vehicle width (m); default the type's.
+        :param length: vehicle length (m); default the type's. :param width: vehicle width (m); default the type's.
         :param driver: per-vehicle model parameters among ``sigma``, ``tau`` (s), ``accel``, ``decel`` (m/s^2),
             ``speedFactor``, ``maxSpeed`` (m/s), ``minGap`` (m).
         """
