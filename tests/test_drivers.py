@@ -64,6 +64,18 @@ def test_a_free_driver_gets_its_own_speed_and_accelerations(net: sumolib.net.Net
     assert (d[3].max_speed, d[3].speed_factor) in {(d[k].max_speed, d[k].speed_factor) for k in (1, 2)}
 
 
+def test_a_track_too_short_to_estimate_is_never_slower_than_it_drove(net: sumolib.net.Net) -> None:
+    start, u, lane_speed = _approach(net)
+    # Car 1 cruises at 4 m/s for 6 s; car 2, 40 m ahead, is seen for 1.5 s only, at 8 m/s.
+    tracks = _platoon(start, u, [np.full(60, 4.0), np.full(15, 8.0)], [0.0, 40.0])
+    d = calibrate_drivers(tracks, net)
+    assert d[1].estimated and not d[2].estimated
+    # Drawn from car 1, its wish raised to its own top speed on the straight and over the lane's speed.
+    assert d[2].max_speed >= 8.0
+    assert d[2].speed_factor == pytest.approx(8.0 / lane_speed, rel=0.02)
+    assert d[2].speed_factor > d[1].speed_factor
+
+
 @pytest.mark.parametrize("accel", [1.5, 2.4])
 def test_a_sumo_driver_recorded_gets_its_own_acceleration_back(net: sumolib.net.Net, accel: float) -> None:
     """A SUMO driver (Krauss, SUMO's default imperfection) recorded speeding up from a standstill is calibrated

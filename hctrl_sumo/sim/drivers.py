@@ -18,8 +18,9 @@ vehicle type from what it did itself:
 
 Each is clipped to :data:`LIMITS`. A track with less than :data:`MIN_FREE_S` of free driving, or shorter than
 :data:`MIN_TRACK_S`, says too little about its driver: it gets the parameters of a vehicle drawn from the
-recording's estimated ones (seeded, so the same recording gives the same drivers), its desired speed,
-acceleration and deceleration raised to what it was itself recorded doing (its top speed, its own percentiles).
+recording's estimated ones (seeded, so the same recording gives the same drivers), its desired speed, speed
+factor, acceleration and deceleration raised to what it was itself recorded doing (its top speed, its top speed
+over the lane's, its own percentiles).
 """
 
 from __future__ import annotations
@@ -199,15 +200,15 @@ def calibrate_drivers(tracks: Tracks, net: Any, seed: int = 0) -> dict[int, Driv
     ups = {tid: float(np.percentile(a[a > SPEEDING_UP_M_S2], ACCEL_PERCENTILE)) / KRAUSS_ACCEL_SHARE
            for tid, a in acc.items() if (a > SPEEDING_UP_M_S2).sum() * FRAME_S >= MIN_SPEEDING_UP_S}
     typical = float(np.median(list(ups.values()))) if ups else SUMO_ACCEL_M_S2
-    own: dict[int, tuple[float, float, float]] = {}
+    own: dict[int, tuple[float, float, float, float]] = {}
     out: dict[int, Driver] = {}
     for tid in tracks.track_ids.tolist():
         s = tracks.track_rows(tid)
         v = speed[s]
         up = ups.get(tid, typical)
         down = float(np.percentile(np.maximum(-acc[tid], 0.0), ACCEL_PERCENTILE))
-        own[tid] = (float(v.max()), up, down)
         r, f = ratio[s], free[s]
+        own[tid] = (float(v.max()), float(np.nanmax(r)) if np.isfinite(r).any() else 0.0, up, down)
         r_free = r[f & np.isfinite(r)]
         if r_free.shape[0] * FRAME_S < MIN_FREE_S or v.shape[0] * FRAME_S < MIN_TRACK_S:
             continue
@@ -220,8 +221,9 @@ def calibrate_drivers(tracks: Tracks, net: Any, seed: int = 0) -> dict[int, Driv
     pool = [out[t] for t in sorted(out)]
     rng = np.random.default_rng(seed)
     for tid in sorted(set(own) - set(out)):
-        vmax, up, down = own[tid]
+        vmax, rmax, up, down = own[tid]
         like = pool[int(rng.integers(len(pool)))] if pool else Driver(vmax, 1.0, up, down, False)
-        out[tid] = Driver(_clip("maxSpeed", max(like.max_speed, vmax)), like.speed_factor,
+        out[tid] = Driver(_clip("maxSpeed", max(like.max_speed, vmax)),
+                          _clip("speedFactor", max(like.speed_factor, rmax)),
                           _clip("accel", max(like.accel, up)), _clip("decel", max(like.decel, down)), False)
     return out
