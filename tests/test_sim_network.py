@@ -32,6 +32,27 @@ def test_network_is_converted_once_and_keyed_by_the_map(tmp_path: Path, monkeypa
         network_for(tmp_path / "none.osm")
 
 
+def test_a_network_that_misses_a_conversion_guarantee_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    """A network whose conversion report has problems is never used: one line naming the map and the first
+    problem, exit 2, on the first conversion and from the cache alike."""
+    from hctrl_sumo.maps import convert as convert_module
+
+    monkeypatch.setenv("HCTRL_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(convert_module, "MAX_CENTERLINE_DEVIATION_M", 0.0)
+    argv = ["replay", "--scenario", "intersection", "--track-file", "0", "--frames", "1:3", "--json"]
+    for attempt in ("converted", "cached"):
+        assert main(argv) == 2, attempt
+        captured = capsys.readouterr()
+        assert captured.out == "" and captured.err.count("\n") == 1, (attempt, captured.err)
+        assert str(MAPS_DIR / "hctrl_intersection.osm") in captured.err and "from its SUMO lanes" in captured.err
+    # The cached report is judged by today's guarantees: the same network, within the real bound, is used.
+    monkeypatch.undo()
+    monkeypatch.setenv("HCTRL_CACHE_DIR", str(tmp_path / "cache"))
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out)["vehicles"] > 0
+
+
 def test_cli_record_writes_recordings_and_summary(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "rec"
     code = main(["scenarios", "record", "--scenario", "intersection", "--seed", "7", "--count", "2",

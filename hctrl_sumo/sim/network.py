@@ -12,11 +12,12 @@ import hashlib
 import json
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
 
 from hctrl_sumo.errors import MapError
+from hctrl_sumo.fileio import atomic_write_json
 
 
 @dataclass(frozen=True)
@@ -80,18 +81,33 @@ def network_key(osm_path: str | os.PathLike[str]) -> str:
 
 
 def network_for(osm_path: str | os.PathLike[str]) -> NetworkFiles:
-    """The SUMO network of a Lanelet2 map, converted on first use and cached.
+    """The SUMO network of a Lanelet2 map, converted on first use and cached with its conversion report
+    (``<stem>.report.json``).
 
     :param osm_path: the Lanelet2 ``.osm`` map.
-    :raises MapError: the map is missing or cannot be converted.
+    :raises MapError: the map is missing or cannot be converted, or its conversion misses one of the converter's
+        guarantees (:attr:`~hctrl_sumo.maps.convert.ConversionReport.problems`: the map and the first one named).
     """
-    from hctrl_sumo.maps.convert import convert_map
+    from hctrl_sumo.maps.convert import ConversionReport, convert_map
 
     osm = Path(osm_path)
     stem = osm.stem.lstrip(".") or "map"
     folder = cache_root() / f"{stem}-{network_key(osm)}"
     files = NetworkFiles(folder / f"{stem}.net.xml", folder / f"{stem}.lanes.json", osm)
-    if not (files.net.is_file() and files.lanes.is_file()):
+    saved = folder / f"{stem}.report.json"
+    report = None
+    if files.net.is_file() and files.lanes.is_file() and saved.is_file():
+        try:
+            data = json.loads(saved.read_text(encoding="utf-8"))
+            report = ConversionReport(**{**data, "structure_warnings": tuple(data["structure_warnings"])})
+        except (ValueError, TypeError, KeyError):  # unreadable: converted again
+            report = None
+    if report is None:
         report = convert_map(osm, folder)
+        atomic_write_json(saved, asdict(report))
         files = NetworkFiles(Path(report.net), Path(report.lanes), osm)
+    problems = report.problems
+    if problems:
+        more = f" (and {len(problems) - 1} more; `hctrl convert {osm}` lists them)" if len(problems) > 1 else ""
+        raise MapError(f"{osm}: its SUMO network misses a guarantee of the conversion: {problems[0]}{more}")
     return files
