@@ -13,7 +13,6 @@ fails. Prints one JSON object on its last line; medians over ``--repeats`` pairs
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import tempfile
@@ -23,6 +22,7 @@ from pathlib import Path
 from hctrl_sumo.cluster import ray_session
 from hctrl_sumo.eval.demo import BASELINES, shipped_model
 from hctrl_sumo.eval.evaluate import evaluate_scenario
+from hctrl_sumo.fileio import json_text
 
 
 def timed(args: argparse.Namespace, policies: str, engine: str, workers: int, out: Path) -> float:
@@ -66,7 +66,7 @@ def main() -> None:
     result = {"scenario": args.scenario, "policies": policies, "episodes_per_policy": args.episodes,
               "duration_s": args.duration, "repeats": args.repeats, "ray_start_s": round(ray_start_s, 1),
               "workers": rows}
-    print(json.dumps(result) if args.json else json.dumps(result, indent=2))
+    print(json_text(result) if args.json else json_text(result, indent=2))
 
 
 if __name__ == "__main__":

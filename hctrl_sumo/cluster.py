@@ -1,9 +1,10 @@
 """Ray, the optional engine for work past one machine: importing it, starting or joining a cluster.
 
 Ray is an extra (``pip install "hctrl-sumo[ray]"``) and is imported only by the commands that ask for it
-(``--engine ray``). Without ``--address`` a local Ray instance is started for the command and stopped after it;
-``--address auto`` joins the cluster this machine is part of (``ray start``), ``HOST:PORT`` a cluster's head and
-``ray://HOST:PORT`` a head through the Ray client.
+(``--engine ray``). Without ``--address`` a local Ray instance is started for the command and stopped after it
+(even where ``RAY_ADDRESS`` is set); ``--address auto`` joins the cluster named by ``RAY_ADDRESS``, else the one
+this machine joined with ``ray start``; ``HOST:PORT`` a cluster's head and ``ray://HOST:PORT`` a head through the
+Ray client (``ray start --head --ray-client-server-port PORT``).
 """
 
 from __future__ import annotations
@@ -33,11 +34,23 @@ class EngineError(ConfigError):
     """The engine asked for cannot run: Ray is not installed, or its cluster cannot be reached."""
 
 
+RAY_SETTINGS = {
+    # Ray's usage reporting would try to reach the network from every node; nothing here needs it.
+    "RAY_USAGE_STATS_ENABLED": "0",
+    # Ray prints a line on the driver's stdout for every task it is about to retry; the engines count retried
+    # episodes once and say nothing of them, and stdout is kept for --json.
+    "RAY_enable_output_error_log_if_still_retry": "0",
+}
+"""Ray settings of this process, where the environment does not set them (read by Ray when it loads)."""
+
+
 def import_ray() -> ModuleType:
     """The ``ray`` module.
 
     :raises EngineError: Ray is not installed, naming the command that installs it.
     """
+    for key, value in RAY_SETTINGS.items():
+        os.environ.setdefault(key, value)
     try:
         import ray
     except ImportError:
@@ -58,17 +71,21 @@ def check_engine(engine: str, address: str | None) -> None:
             raise EngineError("--address is for --engine ray")
         return
     import_ray()
-    if address is None or address == "auto":
+    named = f"--address {address}"
+    if address == "auto" and os.environ.get("RAY_ADDRESS"):
+        address = os.environ["RAY_ADDRESS"]
+        named = f"--address auto (RAY_ADDRESS={address})"
+    if address is None or address == "auto":  # Ray finds the cluster this machine joined, or says there is none
         return
     match = _HOST_PORT.match(address)
     if match is None:
-        raise EngineError(f"--address {address!r}: expected auto, HOST:PORT or ray://HOST:PORT")
+        raise EngineError(f"{named}: expected auto, HOST:PORT or ray://HOST:PORT")
     host, port = match.group(1).strip("[]"), int(match.group(2))
     try:
         socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S).close()
     except OSError as exc:
         why = exc.strerror or str(exc) or type(exc).__name__
-        raise EngineError(f"--address {address}: no Ray cluster answers there ({why}); start one with "
+        raise EngineError(f"{named}: no Ray cluster answers there ({why}); start one with "
                           f"`ray start --head` or leave --address out for a local one") from None
 
 
@@ -87,13 +104,11 @@ def ray_session(address: str | None, num_cpus: int | None = None) -> Iterator[An
         yield ray
         return
     check_engine("ray", address)
-    # Ray's usage reporting would try to reach the network from every node; nothing here needs it.
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": True, "logging_level": "ERROR"}
     if address is None:
         kwargs.update(num_cpus=num_cpus, include_dashboard=False)
     try:
-        ray.init(address=address, **kwargs)
+        ray.init(address="local" if address is None else address, **kwargs)
     except ConnectionError as exc:
         raise EngineError(f"--address {address}: {' '.join(str(exc).split())}") from None
     try:

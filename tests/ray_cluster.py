@@ -57,14 +57,20 @@ def _descendants(pids: list[int]) -> list[int]:
 
 
 class LoopbackCluster:
-    """Head on 127.0.0.2:port with one CPU, a second node with one CPU; ``address`` is the head's."""
+    """Head on 127.0.0.2:port with one CPU, a second node on 127.0.0.3 with one CPU; ``address`` is the head's,
+    ``client_address`` its Ray client server's."""
 
     def __init__(self, cpus_per_node: int = 1) -> None:
         self.temp = Path(tempfile.mkdtemp(prefix="hr", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
         self.port = free_port()
         self.address = f"{HEAD_IP}:{self.port}"
+        self.client_port = free_port()
+        self.client_address = f"ray://{HEAD_IP}:{self.client_port}"
+        """The head through the Ray client server."""
         self.cpus = cpus_per_node
         self.procs: list[subprocess.Popen] = []
+        self.nodes: list[subprocess.Popen] = []
+        """The `ray start` process of each node that started: the head, then the second node."""
 
     def _start(self, ip: str, *args: str) -> None:
         cmd = [sys.executable, "-m", "ray.scripts.scripts", "start", "--block", "--node-ip-address", ip,
@@ -76,23 +82,38 @@ class LoopbackCluster:
 
     def start(self, timeout: float = 180.0) -> LoopbackCluster:
         """Start both nodes; a node that gives up starting (Ray waits 30 s for its raylet, which a loaded machine
-        can exceed) is started again."""
+        can exceed) is started again. The second node is started as soon as the head's port answers."""
         head = (HEAD_IP, "--head", "--port", str(self.port), "--include-dashboard", "false",
-                "--ray-client-server-port", str(free_port()))
+                "--ray-client-server-port", str(self.client_port))
         for args, ready, what in ((head, lambda: _accepts(HEAD_IP, self.port), "the head"),
                                   ((NODE_IP, "--address", self.address), self._two_nodes, "the second node")):
             for attempt in range(3):
                 self._start(*args)
                 if self._wait(ready, timeout):
+                    self.nodes.append(self.procs[-1])
                     break
             else:
                 raise RuntimeError(f"{what} of the test Ray cluster did not start: {self.logs()}")
         return self
 
-    def _two_nodes(self) -> bool:
-        code = ("import ray; ray.init(address=%r, log_to_driver=False, logging_level='ERROR');"
-                "import sys; sys.exit(0 if sum(n['Alive'] for n in ray.nodes()) >= 2 else 1)" % self.address)
-        return subprocess.run([sys.executable, "-c", code], env=child_env(), capture_output=True).returncode == 0
+    def _two_nodes(self, timeout: float = 180.0) -> bool:
+        """Whether the cluster has two live nodes within ``timeout`` s, asked by one driver that waits for them (a
+        driver is slow to start)."""
+        code = ("import time, ray; ray.init(address=%r, log_to_driver=False, logging_level='ERROR')\n"
+                "while sum(n['Alive'] for n in ray.nodes()) < 2: time.sleep(0.5)" % self.address)
+        probe = subprocess.Popen([sys.executable, "-c", code], env=child_env(), stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + timeout
+        try:
+            while probe.poll() is None:
+                if self.procs[-1].poll() is not None or time.monotonic() > deadline:
+                    return False
+                time.sleep(0.2)
+            return probe.returncode == 0
+        finally:
+            if probe.poll() is None:
+                probe.kill()
+                probe.wait()
 
     def _wait(self, ready, timeout: float) -> bool:
         """Whether ``ready()`` came true before the last node started exited or ``timeout`` s passed."""
@@ -100,8 +121,12 @@ class LoopbackCluster:
         while time.monotonic() < deadline and self.procs[-1].poll() is None:
             if ready():
                 return True
-            time.sleep(1.0)
+            time.sleep(0.2)
         return False
+
+    def nodes_of(self, pids: list[int]) -> set[int]:
+        """The nodes (0: the head, 1: the second) that started any of the processes ``pids``."""
+        return {k for k, node in enumerate(self.nodes) if set(pids) & set(_descendants([node.pid]))}
 
     def logs(self) -> str:
         return " | ".join(p.read_text(errors="replace")[-500:] for p in sorted(self.temp.glob("node*.log")))

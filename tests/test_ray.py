@@ -1,10 +1,13 @@
 """Evaluations and sweeps on a real Ray: a two-node cluster on loopback (tests/ray_cluster.py), started once.
 
-The same bytes as the local engine, a worker killed mid-episode, a sweep killed and resumed, and bad input.
+The bundled roundabout evaluated across both nodes writes the local engine's bytes after Ctrl-C, a rerun and a
+worker killed mid-episode; a sweep killed and resumed; bad input. The cluster is joined in each of the three ways:
+``--address auto`` (RAY_ADDRESS), ``HOST:PORT`` and ``ray://`` (the Ray client).
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import signal
@@ -46,72 +49,122 @@ def _journal_episodes(out: Path) -> dict[str, list[int]]:
     return found
 
 
+def _journaled(out: Path) -> int:
+    return sum(map(len, _journal_episodes(out).values())) if (out / "episodes").is_dir() else 0
+
+
 def _python(code: str, *args: str, **kwargs) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-c", code, *args], env=child_env(), cwd=REPO,
+    return subprocess.Popen([sys.executable, "-c", code, *args], env=kwargs.pop("env", child_env()), cwd=REPO,
                             start_new_session=True, **kwargs)
 
 
-# 3 policies x 4 episodes of the tiny env, 2 at once; an env step takes 50 ms, so an episode lasts about 1 s.
-TINY_EVALUATION = """
-import functools, sys
-from hctrl_sumo.agents.env_factory import SubprocessEnv, make_env
-from hctrl_sumo.agents.policies import make_policies
-from hctrl_sumo.eval.evaluate import evaluate
+# `hctrl` as a user runs it, in a session of its own; SIGINT as in a terminal, even where this test runs with it
+# ignored (a background job inherits that, and Python would keep ignoring it)
+HCTRL = "import sys; from hctrl_sumo.cli import main; sys.exit(main(sys.argv[1:]))"
+SIGINT_AS_IN_A_TERMINAL = functools.partial(signal.signal, signal.SIGINT, signal.SIG_DFL)
 
-def remote(cfg):
-    return SubprocessEnv(functools.partial(make_env, "tiny_env:Crossing-v0", {"duration": 20.0, "split": "test",
-                                                                          "step_seconds": 0.05, **cfg}))
 
-if __name__ == "__main__":
-    out, engine, address = sys.argv[1], sys.argv[2], (sys.argv[3] if len(sys.argv) > 3 else None)
-    probe = remote({})
-    policies = make_policies("cilqr:0,cilqr:4,random", probe.observation_space, probe.action_space,
-                             {0.0: 0, 2.0: 1, 4.0: 2})
-    probe.close()
-    evaluate(remote, policies, 4, 30, out, progress=False, jobs=2, engine=engine, address=address)
-"""
+def _hctrl(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen:
+    return _python(HCTRL, *args, env=env or child_env(), preexec_fn=SIGINT_AS_IN_A_TERMINAL,
+                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+POLICIES = ("cilqr:3", "random")
+
+
+def _evaluation(out: Path, config: Path) -> list[str]:
+    """The bundled roundabout with SUMO and the real planners: 2 policies x 2 episodes of 5 simulated seconds."""
+    return ["evaluate", "--scenario", "roundabout", "--policies", ",".join(POLICIES), "--episodes", "2",
+            "--env-config", str(config), "--no-progress", "--out", str(out)]
 
 
 @pytest.fixture(scope="module")
-def local_run(tmp_path_factory):
-    """The tiny evaluation with the local engine, the reference for the Ray runs."""
+def short_episodes(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("config") / "short.toml"
+    path.write_text("duration = 5.0\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def local_run(short_episodes, tmp_path_factory) -> dict[str, bytes]:
+    """The evaluation with the local engine (2 threads): the files every Ray run must write byte for byte."""
     out = tmp_path_factory.mktemp("local") / "out"
-    plain = _python(TINY_EVALUATION, str(out), "local", stderr=subprocess.PIPE, text=True)
-    assert plain.wait(timeout=240) == 0, plain.stderr.read()
-    return out
+    assert main([*_evaluation(out, short_episodes), "--jobs", "2"]) == 0
+    tree = _tree(out)
+    assert set(tree) == {*RESULTS, *(f"episodes/{p.name}" for p in (out / "episodes").iterdir())}
+    return tree
 
 
-def test_evaluation_across_two_nodes_writes_the_bytes_of_the_local_engine(cluster, local_run, tmp_path):
-    out = tmp_path / "ray"
-    run = _python(TINY_EVALUATION, str(out), "ray", cluster.address, stderr=subprocess.PIPE, text=True)
-    assert run.wait(timeout=240) == 0, run.stderr.read()
-    assert _journal_episodes(out) == {name: [0, 1, 2, 3] for name in ("cilqr:0", "cilqr:4", "random")}
-    assert set(_tree(out)) == {*RESULTS, *(f"episodes/{p.name}" for p in (out / "episodes").iterdir())}
-    assert _tree(out) == _tree(local_run)
+def _follow(proc: subprocess.Popen, cluster: LoopbackCluster, act=None, timeout: float = 300) -> set[int]:
+    """Wait for ``proc``, calling ``act()`` every 50 ms until it returns True; the nodes seen running episodes."""
+    nodes: set[int] = set()
+    deadline = time.monotonic() + timeout
+    while proc.poll() is None and time.monotonic() < deadline:
+        nodes |= cluster.nodes_of(actor_pids("ray::EpisodeRunner"))
+        if act is not None and act():
+            act = None
+        time.sleep(0.05)
+    return nodes
 
 
-def test_a_worker_killed_mid_episode_runs_its_episode_again_once(cluster, local_run, tmp_path):
-    killed_out = tmp_path / "killed"
-    proc = _python(TINY_EVALUATION, str(killed_out), "ray", cluster.address, stderr=subprocess.PIPE, text=True)
-    killed = None
-    deadline = time.monotonic() + 180
+def _finish(proc: subprocess.Popen, timeout: float = 60) -> tuple[str, str]:
     try:
-        while time.monotonic() < deadline and proc.poll() is None and killed is None:
-            journaled = sum(map(len, _journal_episodes(killed_out).values())) if killed_out.is_dir() else 0
-            running = actor_pids("ray::EpisodeRunner.run")
-            if journaled >= 1 and running:
-                killed = running[0]
-                os.kill(killed, signal.SIGKILL)
-            time.sleep(0.05)
-        _, err = proc.communicate(timeout=240)
+        return proc.communicate(timeout=timeout)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert killed is not None, "no episode was running to kill"
-    assert proc.returncode == 0, err
-    assert not Path(f"/proc/{killed}").exists() or _state(killed) == "Z"
-    assert _journal_episodes(killed_out) == {name: [0, 1, 2, 3] for name in ("cilqr:0", "cilqr:4", "random")}
-    assert _tree(killed_out) == _tree(local_run)
+            proc.wait()
+
+
+def test_ctrl_c_keeps_the_finished_episodes_and_the_same_command_resumes_across_two_nodes(
+        cluster, local_run, short_episodes, tmp_path):
+    """``--address auto`` joins the cluster RAY_ADDRESS names. Ctrl-C ends the run as it ends a local one; the same
+    command goes on, on both nodes, through an actor SIGKILLed by its pid mid-episode, to the local engine's bytes."""
+    out = tmp_path / "ray"
+    command = [*_evaluation(out, short_episodes), "--engine", "ray", "--address", "auto"]
+    env = {**child_env(), "RAY_ADDRESS": cluster.address}
+    proc = _hctrl(*command, env=env)
+    interrupted_at: list[float] = []
+
+    def interrupt() -> bool:
+        if _journaled(out) < 1:
+            return False
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
+        interrupted_at.append(time.monotonic())
+        return True
+
+    _follow(proc, cluster, interrupt)
+    stdout, stderr = _finish(proc)
+    assert interrupted_at, f"no episode was journaled: {stderr}"
+    assert time.monotonic() - interrupted_at[0] < 20
+    assert (proc.returncode, stdout, stderr) == (130, "", "hctrl: interrupted\n")
+    assert not any((out / f).exists() for f in RESULTS)
+    kept = []
+    for path in (out / "episodes").iterdir():  # whole lines only, and only episodes that ran to their end
+        assert path.read_text().endswith("\n")
+        kept += [json.loads(ln) for ln in path.read_text().splitlines()[1:]]
+    assert 1 <= len(kept) < 2 * len(POLICIES) and not any(r["failed"] for r in kept)
+
+    again = _hctrl(*command, "--json", env=env)
+    killed: list[int] = []
+
+    def kill() -> bool:
+        running = actor_pids("ray::EpisodeRunner.run")
+        if not running:
+            return False
+        os.kill(running[0], signal.SIGKILL)
+        killed.append(running[0])
+        return True
+
+    nodes = _follow(again, cluster, kill)
+    stdout, stderr = _finish(again)
+    assert again.returncode == 0, stderr
+    assert killed, "no episode was running to kill"
+    assert not Path(f"/proc/{killed[0]}").exists() or _state(killed[0]) == "Z"
+    assert nodes == {0, 1}  # the simulators ran on both nodes
+    assert json.loads(stdout)["episodes"] == 2  # stdout is the results object alone (no word of Ray's retry)
+    assert _journal_episodes(out) == {name: [0, 1] for name in POLICIES}  # every episode once
+    assert _tree(out) == local_run
 
 
 def _state(pid: int) -> str:
@@ -155,7 +208,8 @@ def test_a_killed_sweep_resumes_without_running_a_trial_again(cluster, tmp_path)
             os.killpg(proc.pid, signal.SIGKILL)
     assert finished and partial, "the sweep was not caught with one trial finished and one half way"
     assert not (out / "sweep.json").exists()
-    resumed = _python(code, str(out), cluster.address, stderr=subprocess.PIPE, text=True)
+    # resumed from outside the cluster, through the Ray client
+    resumed = _python(code, str(out), cluster.client_address, stderr=subprocess.PIPE, text=True)
     assert resumed.wait(timeout=300) == 0, resumed.stderr.read()
     summary = json.loads((out / "sweep.json").read_text())
     assert len(summary["trials"]) == 4 and {t["seed"] for t in summary["trials"]} == {0, 1}
@@ -186,15 +240,19 @@ def _one_line_exit_2(capsys, argv, out, message):
     assert not out.exists()
 
 
-def test_unreachable_address_is_one_line(tmp_path, capsys):
+def test_unreachable_address_is_one_line(tmp_path, capsys, monkeypatch):
     port = free_port()
     out = tmp_path / "e"
-    _one_line_exit_2(capsys, ["evaluate", "--scenario", "intersection", "--policies", "random", "--out", str(out),
-                              "--engine", "ray", "--address", f"127.0.0.1:{port}"], out,
+    evaluation = ["evaluate", "--scenario", "intersection", "--policies", "random", "--out", str(out),
+                  "--engine", "ray", "--address"]
+    _one_line_exit_2(capsys, [*evaluation, f"127.0.0.1:{port}"], out,
                      f"--address 127.0.0.1:{port}: no Ray cluster answers there")
     _one_line_exit_2(capsys, ["sweep", "--scenario", "intersection", "--grid", "gamma=0.9,0.95", "--seeds", "0-1",
                               "--timesteps", "100", "--out", str(out), "--engine", "ray",
                               "--address", f"ray://127.0.0.1:{port}"], out, "no Ray cluster answers there")
+    monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.1:{port}")
+    _one_line_exit_2(capsys, [*evaluation, "auto"], out,
+                     f"--address auto (RAY_ADDRESS=127.0.0.1:{port}): no Ray cluster answers there")
 
 
 @pytest.mark.parametrize(("grid", "seeds", "message"), [
@@ -211,19 +269,28 @@ def test_bad_sweep_input_is_one_line(tmp_path, capsys, grid, seeds, message):
                               "--timesteps", "100", "--out", str(out)], out, message)
 
 
-_WITHOUT_RAY = ("import sys; sys.modules['ray'] = None\n"  # as if Ray were not installed: `import ray` fails
-                "from hctrl_sumo.cli import main; sys.exit(main(sys.argv[1:]))")
+_WITHOUT_RAY = """
+import contextlib, io, json, sys
+sys.modules["ray"] = None  # as if Ray were not installed: `import ray` fails
+from hctrl_sumo.cli import main
+said = []
+for argv in json.loads(sys.argv[1]):
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        said.append([main(argv), err.getvalue()])
+print(json.dumps(said))
+"""
 
 
-@pytest.mark.parametrize("command", [
-    ["evaluate", "--scenario", "intersection", "--policies", "random"],
-    ["sweep", "--scenario", "intersection", "--grid", "gamma=0.9,0.95", "--seeds", "0-1", "--timesteps", "100"],
-])
-def test_engine_ray_without_ray_says_how_to_install_it(tmp_path, command):
+def test_engine_ray_without_ray_says_how_to_install_it(tmp_path):
     out = tmp_path / "o"
-    done = subprocess.run([sys.executable, "-c", _WITHOUT_RAY, *command, "--out", str(out), "--engine", "ray"],
+    commands = [["evaluate", "--scenario", "intersection", "--policies", "random"],
+                ["sweep", "--scenario", "intersection", "--grid", "gamma=0.9,0.95", "--seeds", "0-1", "--timesteps",
+                 "100"]]
+    done = subprocess.run([sys.executable, "-c", _WITHOUT_RAY,
+                           json.dumps([[*c, "--out", str(out), "--engine", "ray"] for c in commands])],
                           env=child_env(), capture_output=True, text=True, timeout=120)
-    assert done.returncode == 2
-    assert done.stderr == ('hctrl: error: --engine ray needs Ray, which is not installed: '
-                           'pip install "hctrl-sumo[ray]"\n')
+    assert done.returncode == 0, done.stderr
+    line = 'hctrl: error: --engine ray needs Ray, which is not installed: pip install "hctrl-sumo[ray]"\n'
+    assert json.loads(done.stdout) == [[2, line], [2, line]]
     assert not out.exists()

@@ -11,7 +11,9 @@ interrupted ones continue from their checkpoints. With the Ray engine, Ray Tune 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import itertools
 import json
 import sys
@@ -262,11 +264,14 @@ def run_tune(job: SweepJob, grid: Sequence[tuple[str, Sequence[Any]]], seeds: Se
     else:
         space = {k: tune.grid_search(list(values)) for k, values in grid}
         space["seed"] = tune.grid_search(list(seeds))
+        # reuse_actors: a trial's process goes on to the next trial, without importing the training stack again
         tuner = tune.Tuner(
-            trainable, param_space=space,
+            trainable, param_space=space, tune_config=tune.TuneConfig(reuse_actors=True),
             run_config=tune.RunConfig(name=TUNE_DIR, storage_path=str(path.parent), verbose=1 if progress else 0,
                                       failure_config=tune.FailureConfig(max_failures=2)))
-    results = tuner.fit()
+    # Tune prints its progress (and, even when silent, its experiment's table) on stdout, which is kept for --json
+    with contextlib.redirect_stdout(sys.stderr if progress else io.StringIO()):
+        results = tuner.fit()
     if results.errors:
         raise ConfigError(f"{len(results.errors)} trial(s) of the sweep failed (details in {path}): "
                           f"{' '.join(str(results.errors[0]).split())[:300]}")

@@ -2,10 +2,12 @@
 
 The driver (the ``hctrl evaluate`` process) keeps the journals: it hands out (policy, episode, seed) tasks through
 Ray's :class:`~ray.util.ActorPool` and journals every record as it comes back, so the journals, the resume and the
-table are the local engine's. An actor gets every policy once, at its start, and keeps its environment between
-episodes of the same env config. An actor whose process dies (a node lost, a kill) is restarted by Ray, which runs
-its unfinished episode again there: each episode's record comes back exactly once. Ctrl-C or an error stops the
-actors; the episodes journaled so far stay.
+table are the local engine's. An actor fetches the policies and the env builder once, at its first episode (they
+travel with each task as references, not as the actor's constructor arguments, which Ray could not restore when
+restarting the actor), and keeps its environment between episodes of the same env config. An actor whose process
+dies (a node lost, a kill) is restarted by Ray, which runs its unfinished episode again there: each episode's
+record comes back exactly once. Ctrl-C or an error stops the actors; the episodes journaled so far stay, and the
+running ones are left out, as with the local engine.
 """
 
 from __future__ import annotations
@@ -27,21 +29,23 @@ RESTARTS = 3
 
 
 class EpisodeRunner:
-    """A Ray actor's state: the policies and one environment, rebuilt only when the env config changes.
+    """A Ray actor's state: the policies and one environment, rebuilt only when the env config changes."""
 
-    :param make_env: builds an env from a policy's config overrides (as :func:`~hctrl_sumo.eval.evaluate.evaluate`
-        takes it).
-    :param policies: name -> policy; this actor's own copies.
-    """
-
-    def __init__(self, make_env: Callable[[Mapping[str, Any]], gym.Env], policies: Mapping[str, Policy]) -> None:
-        self.make_env, self.policies = make_env, policies
+    def __init__(self) -> None:
+        self.make_env: Callable[[Mapping[str, Any]], gym.Env] | None = None
+        self.policies: Mapping[str, Policy] = {}
         self.env: gym.Env | None = None
         self.env_key: str | None = None
 
-    def run(self, name: str, episode: int, seed: int) -> tuple[str, EpisodeMetrics]:
+    def run(self, shared: Sequence[Any], name: str, episode: int, seed: int) -> tuple[str, EpisodeMetrics]:
         """Episode ``episode`` of policy ``name``, reset with ``seed``, with the name; a simulator that fails makes
-        it a failed episode."""
+        it a failed episode.
+
+        :param shared: references to the env builder (as :func:`~hctrl_sumo.eval.evaluate.evaluate` takes it) and
+            to the policies (name -> policy), fetched at the actor's first episode: its own copies.
+        """
+        if self.make_env is None:
+            self.make_env, self.policies = import_ray().get(list(shared))
         policy = self.policies[name]
         key = json.dumps(dict(policy.env_config), sort_keys=True)
         if key != self.env_key and self.env is not None:
@@ -81,12 +85,13 @@ def run_on_ray(
 
     n = min(len(tasks), workers or cluster_cpus())
     actor_cls = ray.remote(num_cpus=1, max_restarts=RESTARTS, max_task_retries=RESTARTS)(EpisodeRunner)
-    env_ref, policies_ref = ray.put(make_env), ray.put(dict(policies))  # sent once, fetched by each actor
-    actors = [actor_cls.remote(env_ref, policies_ref) for _ in range(n)]
+    # put once; in a list, so that Ray hands the references over instead of fetching them for every task
+    shared = [ray.put(make_env), ray.put(dict(policies))]
+    actors = [actor_cls.remote() for _ in range(n)]
     pool = ActorPool(actors)
     try:
         for name, episode, seed in tasks:
-            pool.submit(lambda actor, task: actor.run.remote(*task), (name, episode, seed))
+            pool.submit(lambda actor, task: actor.run.remote(shared, *task), (name, episode, seed))
         while pool.has_next():
             try:
                 name, record = pool.get_next_unordered()

@@ -16,7 +16,6 @@ import contextlib
 import csv
 import functools
 import io
-import json
 import math
 import shutil
 import statistics
@@ -195,7 +194,7 @@ def run_sweep(
             run_local(job, trials, progress)
         summary = _select(job, trials, [k for k, _ in grid], episodes, seed, engine, progress, title)
     clean = _nan_to_none(summary)
-    atomic_write_text(job.out / "sweep.json", json.dumps(clean, indent=2, allow_nan=False) + "\n")
+    atomic_write_json(job.out / "sweep.json", clean)
     atomic_write_text(job.out / "sweep.csv", _csv(_with_points(summary)))
     atomic_write_text(job.out / "sweep.md", _markdown(summary, title or f"Sweep on {job.env_id}"))
     return clean
