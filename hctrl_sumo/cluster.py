@@ -13,6 +13,7 @@ import contextlib
 import os
 import re
 import socket
+import sys
 from collections.abc import Iterator
 from types import ModuleType
 from typing import Any
@@ -94,6 +95,7 @@ def ray_session(address: str | None, num_cpus: int | None = None) -> Iterator[An
     """Ray connected for the block: the cluster at ``address``, or a local instance started for it.
 
     A Ray already connected in this process (a caller's own ``ray.init``) is used as it is and left connected.
+    While this block connects, stdout is stderr (Ray prints the cluster's reports on it).
 
     :param address: ``None`` (start a local instance), ``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``.
     :param num_cpus: CPUs of a local instance (default: this machine's); ignored when joining a cluster.
@@ -107,14 +109,17 @@ def ray_session(address: str | None, num_cpus: int | None = None) -> Iterator[An
     kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": True, "logging_level": "ERROR"}
     if address is None:
         kwargs.update(num_cpus=num_cpus, include_dashboard=False)
-    try:
-        ray.init(address="local" if address is None else address, **kwargs)
-    except ConnectionError as exc:
-        raise EngineError(f"--address {address}: {' '.join(str(exc).split())}") from None
-    try:
-        yield ray
-    finally:
-        ray.shutdown()
+    # Ray prints what the cluster reports to this driver (a worker lost mid-task) on stdout, which is kept for
+    # the command's own output (--json): to stderr with it while connected
+    with contextlib.redirect_stdout(sys.stderr):
+        try:
+            ray.init(address="local" if address is None else address, **kwargs)
+        except ConnectionError as exc:
+            raise EngineError(f"--address {address}: {' '.join(str(exc).split())}") from None
+        try:
+            yield ray
+        finally:
+            ray.shutdown()
 
 
 def cluster_cpus() -> int:

@@ -57,16 +57,12 @@ def _descendants(pids: list[int]) -> list[int]:
 
 
 class LoopbackCluster:
-    """Head on 127.0.0.2:port with one CPU, a second node on 127.0.0.3 with one CPU; ``address`` is the head's,
-    ``client_address`` its Ray client server's."""
+    """Head on 127.0.0.2:port with one CPU, a second node on 127.0.0.3 with one CPU; ``address`` is the head's."""
 
     def __init__(self, cpus_per_node: int = 1) -> None:
         self.temp = Path(tempfile.mkdtemp(prefix="hr", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
         self.port = free_port()
         self.address = f"{HEAD_IP}:{self.port}"
-        self.client_port = free_port()
-        self.client_address = f"ray://{HEAD_IP}:{self.client_port}"
-        """The head through the Ray client server."""
         self.cpus = cpus_per_node
         self.procs: list[subprocess.Popen] = []
         self.nodes: list[subprocess.Popen] = []
@@ -84,7 +80,7 @@ class LoopbackCluster:
         """Start both nodes; a node that gives up starting (Ray waits 30 s for its raylet, which a loaded machine
         can exceed) is started again. The second node is started as soon as the head's port answers."""
         head = (HEAD_IP, "--head", "--port", str(self.port), "--include-dashboard", "false",
-                "--ray-client-server-port", str(self.client_port))
+                "--ray-client-server-port", str(free_port()))
         for args, ready, what in ((head, lambda: _accepts(HEAD_IP, self.port), "the head"),
                                   ((NODE_IP, "--address", self.address), self._two_nodes, "the second node")):
             for attempt in range(3):

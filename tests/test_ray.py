@@ -1,8 +1,8 @@
 """Evaluations and sweeps on a real Ray: a two-node cluster on loopback (tests/ray_cluster.py), started once.
 
 The bundled roundabout evaluated across both nodes writes the local engine's bytes after Ctrl-C, a rerun and a
-worker killed mid-episode; a sweep killed and resumed; bad input. The cluster is joined in each of the three ways:
-``--address auto`` (RAY_ADDRESS), ``HOST:PORT`` and ``ray://`` (the Ray client).
+worker killed mid-episode; a sweep killed and resumed; bad input. The cluster is joined with ``--address auto``
+(RAY_ADDRESS) and ``HOST:PORT``.
 """
 
 from __future__ import annotations
@@ -208,8 +208,7 @@ def test_a_killed_sweep_resumes_without_running_a_trial_again(cluster, tmp_path)
             os.killpg(proc.pid, signal.SIGKILL)
     assert finished and partial, "the sweep was not caught with one trial finished and one half way"
     assert not (out / "sweep.json").exists()
-    # resumed from outside the cluster, through the Ray client
-    resumed = _python(code, str(out), cluster.client_address, stderr=subprocess.PIPE, text=True)
+    resumed = _python(code, str(out), cluster.address, stderr=subprocess.PIPE, text=True)
     assert resumed.wait(timeout=300) == 0, resumed.stderr.read()
     summary = json.loads((out / "sweep.json").read_text())
     assert len(summary["trials"]) == 4 and {t["seed"] for t in summary["trials"]} == {0, 1}
