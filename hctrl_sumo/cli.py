@@ -13,6 +13,7 @@ from typing import Any
 
 from hctrl_sumo.cli_args import (ENV_CONFIG_HELP, FOLD_HELP, JOBS_HELP, Parser, add_command, device_arg, engine_args,
                                  fold_arg, frames_arg, jobs_arg, json_arg, one_line, positive_int, seed_arg)
+from hctrl_sumo.cluster import check_engine
 from hctrl_sumo.errors import EnvironmentCrash, HctrlError
 
 
@@ -129,6 +130,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    check_engine(args.engine, args.address)  # before the heavy imports: no Ray, or no cluster there, said at once
     from hctrl_sumo.envs.config import load_env_config
     from hctrl_sumo.eval.evaluate import evaluate_scenario
 
@@ -143,6 +145,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    check_engine(args.engine, args.address)
     from hctrl_sumo.agents.env_factory import env_config_for, env_id_for, load_env_config
     from hctrl_sumo.agents.runspec import load_run_spec
     from hctrl_sumo.eval.sweep import run_sweep

@@ -129,7 +129,7 @@ class LoopbackCluster:
 
     def stop(self) -> None:
         pids = _descendants([p.pid for p in self.procs])
-        for sig, wait in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
+        for sig, wait in ((signal.SIGTERM, 3.0), (signal.SIGKILL, 5.0)):  # a test cluster: no need to wait long
             for pid in pids:
                 try:
                     os.kill(pid, sig)
