@@ -14,6 +14,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -92,6 +93,27 @@ class LoopbackCluster:
                 raise RuntimeError(f"{what} of the test Ray cluster did not start: {self.logs()}")
         return self
 
+    def start_in_background(self) -> LoopbackCluster:
+        """Start both nodes in a thread of this process; :meth:`started` waits for them."""
+        self._failure: BaseException | None = None
+
+        def start() -> None:
+            try:
+                self.start()
+            except BaseException as exc:  # raised again by started()
+                self._failure = exc
+
+        self._starting = threading.Thread(target=start, name="ray-cluster-start", daemon=True)
+        self._starting.start()
+        return self
+
+    def started(self) -> LoopbackCluster:
+        """The cluster, once both nodes started in the background are up (their failure raised here)."""
+        self._starting.join()
+        if self._failure is not None:
+            raise self._failure
+        return self
+
     def _two_nodes(self, timeout: float = 180.0) -> bool:
         """Whether the cluster has two live nodes within ``timeout`` s, asked by one driver that waits for them (a
         driver is slow to start)."""
@@ -128,6 +150,8 @@ class LoopbackCluster:
         return " | ".join(p.read_text(errors="replace")[-500:] for p in sorted(self.temp.glob("node*.log")))
 
     def stop(self) -> None:
+        if getattr(self, "_starting", None) is not None:
+            self._starting.join()
         pids = _descendants([p.pid for p in self.procs])
         for sig, wait in ((signal.SIGTERM, 3.0), (signal.SIGKILL, 5.0)):  # a test cluster: no need to wait long
             for pid in pids:

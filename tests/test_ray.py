@@ -28,12 +28,17 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def cluster():
-    c = LoopbackCluster()
+def starting_cluster():
+    c = LoopbackCluster().start_in_background()
     try:
-        yield c.start()
+        yield c
     finally:
         c.stop()
+
+
+@pytest.fixture(scope="module")
+def cluster(starting_cluster):
+    return starting_cluster.started()
 
 
 def _tree(folder: Path) -> dict[str, bytes]:
@@ -73,7 +78,7 @@ POLICIES = ("cilqr:3", "random")
 
 
 def _evaluation(out: Path, config: Path) -> list[str]:
-    """The bundled roundabout with SUMO and the real planners: 2 policies x 2 episodes of 5 simulated seconds."""
+    """The bundled roundabout with SUMO and the real planners: 2 policies x 2 episodes of 3 simulated seconds."""
     return ["evaluate", "--scenario", "roundabout", "--policies", ",".join(POLICIES), "--episodes", "2",
             "--env-config", str(config), "--no-progress", "--out", str(out)]
 
@@ -81,13 +86,14 @@ def _evaluation(out: Path, config: Path) -> list[str]:
 @pytest.fixture(scope="module")
 def short_episodes(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("config") / "short.toml"
-    path.write_text("duration = 5.0\n")
+    path.write_text("duration = 3.0\n")
     return path
 
 
 @pytest.fixture(scope="module")
-def local_run(short_episodes, tmp_path_factory) -> dict[str, bytes]:
-    """The evaluation with the local engine (2 threads): the files every Ray run must write byte for byte."""
+def local_run(starting_cluster, short_episodes, tmp_path_factory) -> dict[str, bytes]:
+    """The evaluation with the local engine (2 threads): the files every Ray run must write byte for byte. It runs
+    while the cluster's nodes start."""
     out = tmp_path_factory.mktemp("local") / "out"
     assert main([*_evaluation(out, short_episodes), "--jobs", "2"]) == 0
     tree = _tree(out)
@@ -117,7 +123,7 @@ def _finish(proc: subprocess.Popen, timeout: float = 60) -> tuple[str, str]:
 
 
 def test_ctrl_c_keeps_the_finished_episodes_and_the_same_command_resumes_across_two_nodes(
-        cluster, local_run, short_episodes, tmp_path):
+        local_run, cluster, short_episodes, tmp_path):  # local_run first: it runs while the nodes start
     """``--address auto`` joins the cluster RAY_ADDRESS names. Ctrl-C ends the run as it ends a local one; the same
     command goes on, on both nodes, through an actor SIGKILLed by its pid mid-episode, to the local engine's bytes."""
     out = tmp_path / "ray"
