@@ -233,7 +233,7 @@ def test_a_recorded_car_entering_where_the_ego_is_is_not_replayed():
 
     env = gym.make("hctrl/Roundabout-v0", config={"split": "test"})
     try:
-        _, info = env.reset(seed=91)
+        _, info = env.reset(seed=134)
         u = env.unwrapped
         start, ego_at, seen = u.episode.start_frame, {}, set()
         done = False
@@ -245,7 +245,7 @@ def test_a_recorded_car_entering_where_the_ego_is_is_not_replayed():
                 ego_at[start + int(round(sub["t"][k] * 10))] = (sub["x"][k], sub["y"][k], sub["v"][k], sub["psi"][k])
             seen.update(u.episode.others_ids)
         tracks = u.traffic.tracks
-        assert u.traffic.entry_excluded, "episode 91 of the test split has a car entering onto the ego"
+        assert u.traffic.entry_excluded, "episode 134 of the test split has a car entering onto the ego"
         length, width = u.episode.ego_size
         pad = 2.0 * u.config["start_clearance"]
         at_start = u.traffic.recorded.excluded - set(u.traffic.entry_excluded)  # removed at the start (start box)
