@@ -10,14 +10,17 @@ from __future__ import annotations
 import json
 import math
 import sys
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from hctrl_sumo.agents.env_factory import env_id_for, make_env
+from hctrl_sumo.agents.env_factory import controller_v_refs, env_id_for, make_env
+from hctrl_sumo.agents.policies import make_policy
 from hctrl_sumo.cli import main
+from hctrl_sumo.eval.rollout import episode_config, rollout
 
 REPO = Path(__file__).resolve().parent.parent
 DATA = Path(__file__).resolve().parent / "data" / "reference"
@@ -40,6 +43,16 @@ TRAJECTORIES = {
     "intersection-replay": ("intersection", {}, (5,)),
 }
 """Name -> scenario, env config, seeds; each episode's actions are drawn from ``default_rng(seed)``."""
+
+ENDINGS = {
+    "roundabout-sumo-collision": ("roundabout", "sumo", 2, {"duration": 20.0}, "collision"),
+    # a start turned towards the road's edge (heading noise 0.6 rad): CILQR#9 cannot keep off it
+    "roundabout-cilqr9-failure": ("roundabout", "cilqr:9", 4, {"duration": 8.0, "ego_noise": {"heading_std": 0.6}},
+                                  "controller failure: infeasible: road edge at first step"),
+    "intersection-cilqr9-completed": ("intersection", "cilqr:9", 0, {"duration": 20.0}, "completed"),
+}
+"""Name -> scenario, policy, test-split seed, env config, and how the episode ends: one episode for each way an
+episode ends before its time limit (the evaluations and trajectories above all reach it)."""
 
 SUBSTEPS = ("t", "x", "y", "v", "psi", "accel", "steer", "ttc")
 
@@ -81,6 +94,26 @@ def run_trajectory(scenario: str, config: dict[str, Any], seed: int) -> dict[str
         env.close()
 
 
+def run_ending(scenario: str, policy: str, seed: int, config: dict[str, Any]) -> dict[str, Any]:
+    """One test-split episode of ``policy``, as evaluation runs it: its end (and SB3's ``is_success``), metrics,
+    rewards and sub-steps."""
+    env_id, base = episode_config(scenario)
+    env = make_env(env_id, {**base, **config})
+    try:
+        index = {v: i for i, v in enumerate(controller_v_refs(env))}
+        made = make_policy(policy, env.observation_space, env.action_space, index)
+        if made.env_config:  # the sumo ego: SUMO's driver drives
+            env.close()
+            env = make_env(env_id, {**base, **config, **made.env_config})
+        episode = rollout(env, made, seed, policy)
+    finally:
+        env.close()
+    metrics = {k: (_finite([v])[0] if isinstance(v, float) else v) for k, v in asdict(episode.metrics(0)).items()}
+    return {"end": episode.outcome, "is_success": bool(episode.infos[-1]["is_success"]), "metrics": metrics,
+            "rewards": _finite(episode.rewards), "controllers": episode.controllers.tolist(),
+            "ego": [_finite(e) for e in episode.ego], "substeps": {k: _finite(v) for k, v in episode.substeps.items()}}
+
+
 def _close(got: Any, want: Any, where: str) -> None:
     if isinstance(want, dict):
         assert sorted(got) == sorted(want), where
@@ -116,6 +149,18 @@ def test_trajectories_match_the_recorded_ones(name):
         _close(run_trajectory(scenario, config, seed), want[str(seed)], f"{name} seed {seed}")
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(ENDINGS))
+def test_episodes_ending_early_match_the_recorded_ones(name):
+    scenario, policy, seed, duration, end = ENDINGS[name]
+    want = json.loads((DATA / "endings.json").read_text())[name]
+    assert want["end"] == end, f"{name}: recorded as {want['end']}"
+    got = run_ending(scenario, policy, seed, duration)
+    assert got["end"] == end
+    assert got["is_success"] == (end == "completed")  # what SB3's success_rate counts
+    _close(got, want, name)
+
+
 def record() -> None:
     """Record every reference output into ``tests/data/reference/`` (run from anywhere)."""
     import os
@@ -133,6 +178,8 @@ def record() -> None:
     for name, (scenario, config, seeds) in TRAJECTORIES.items():
         out = {str(seed): run_trajectory(scenario, config, seed) for seed in seeds}
         (DATA / f"{name}.json").write_text(json.dumps(out, indent=None, separators=(",", ":")) + "\n")
+    endings = {name: run_ending(*case[:4]) for name, case in ENDINGS.items()}
+    (DATA / "endings.json").write_text(json.dumps(endings, indent=None, separators=(",", ":")) + "\n")
 
 
 if __name__ == "__main__":
