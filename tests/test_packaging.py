@@ -76,3 +76,12 @@ def test_every_imported_module_is_declared_and_starting_up_needs_no_extra():
     assert {"hctrl_sumo.agents.train", "hctrl_sumo.eval.evaluate", "hctrl_sumo.sim.session"} <= seen
     needs_extra = sorted(f"{m}: {name}" for m, name in at_start if not dists(name) & core)
     assert not needs_extra, f"imported on start-up but only in an extra: {needs_extra}"
+
+
+def test_sumo_packages_are_pinned_to_one_release():
+    # libsumo and traci speak the protocol of the sumo binary of their own release
+    deps = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["dependencies"]
+    pins = {_name(r): r.split("==", 1)[1].split(";")[0].strip() if "==" in r else None for r in deps
+            if _name(r) in ("eclipse-sumo", "libsumo", "sumolib", "traci")}
+    assert sorted(pins) == ["eclipse-sumo", "libsumo", "sumolib", "traci"]
+    assert None not in pins.values() and len(set(pins.values())) == 1, pins
