@@ -34,7 +34,7 @@ from hctrl_sumo.eval.video import TEXT_BAND_PX, annotated_frames, frame_caption,
 from helpers import distance_to_polyline
 
 POLICIES = ("random", "cilqr:0", "cilqr:9")
-SEED = 64  # test-split episode 64 of the bundled roundabout: cilqr:9 fails at the road edge within 12 s
+SEED = 34  # test-split episode 34 of the bundled roundabout: cilqr:9 collides within 12 s
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +64,7 @@ def test_traces_are_the_same_episode_for_every_policy(traces):
         assert len(t.t) == len(t.ego) == len(t.progress) == len(t.others) == t.steps + 1
         assert np.all(np.diff(t.substeps["t"]) > 0) and t.substeps["t"][-1] == pytest.approx(t.t[-1])
     assert set(traces[1].controllers.tolist()) == {0}  # cilqr:0 is the bank's first controller
-    assert traces[2].ended_early and traces[2].outcome.startswith("controller failure")
+    assert traces[2].ended_early and traces[2].outcome == "collision"
     assert not traces[1].ended_early  # cilqr:0 waits at the entry until the time limit
 
 
