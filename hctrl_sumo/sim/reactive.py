@@ -189,8 +189,8 @@ def _full_net(index: LaneIndex) -> Any:
     if index.net_file is None:
         return index.net
     if index.net_file not in _FULL_NET_CACHE:
-        _FULL_NET_CACHE[str(index.net_file)] = sumolib.net.readNet(str(index.net_file), withInternal=True)
-    return _FULL_NET_CACHE[str(index.net_file)]
+        _FULL_NET_CACHE[index.net_file] = sumolib.net.readNet(index.net_file, withInternal=True)
+    return _FULL_NET_CACHE[index.net_file]
 
 
 def drivers_for(index: LaneIndex, tracks: Tracks) -> dict[int, Driver]:
