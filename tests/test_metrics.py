@@ -359,12 +359,12 @@ def test_evaluate_cli_on_the_training_split(tmp_path, capsys):
 
 
 class Raises:
-    """A fixed controller whose ``predict`` raises at a given step of a given episode."""
+    """A fixed controller (bank index ``action``) whose ``predict`` raises at a given step of a given episode."""
 
     env_config: dict = {}
 
-    def __init__(self, seed, step):
-        self.raise_seed, self.raise_step = seed, step
+    def __init__(self, seed, step, action=2):
+        self.raise_seed, self.raise_step, self.action = seed, step, action
 
     def reset(self, seed):
         self.seed, self.steps = seed, 0
@@ -373,7 +373,7 @@ class Raises:
         self.steps += 1
         if self.seed == self.raise_seed and self.steps == self.raise_step:
             raise RuntimeError("policy broke")
-        return 1
+        return self.action
 
 
 def _complete_records(out, name):
@@ -441,13 +441,15 @@ def test_a_policy_that_breaks_stops_the_others_with_no_half_episode_journaled(tm
                                                                 "step_seconds": 0.01, **cfg}))
 
     out = tmp_path / "eval"
-    policies = {"cilqr:4": make_policies("cilqr:4", *_spaces(), BANK)["cilqr:4"], "broken": Raises(12, 3)}
+    # "broken" drives as cilqr:4 does (episodes as long) and breaks in its second episode, so that cilqr:4, run
+    # beside it, cannot have finished its six episodes by then, however the two workers are timed
+    policies = {"cilqr:4": make_policies("cilqr:4", *_spaces(), BANK)["cilqr:4"], "broken": Raises(11, 3)}
     with pytest.raises(RuntimeError, match="policy broke"):
         evaluate(remote, policies, 6, 10, out, progress=False, jobs=2)
     assert not any((out / f).exists() for f in ("results.md", "results.csv", "results.json"))
     kept = _complete_records(out, "cilqr:4")
     assert len(kept) < 6 and not any(r["failed"] for r in kept)  # stopped early, and only whole episodes kept
-    assert [r["episode"] for r in _complete_records(out, "broken")] == [0, 1]
+    assert [r["episode"] for r in _complete_records(out, "broken")] == [0]
     # the run resumes where each policy stopped and ends as a fresh run does
     fixed = {"cilqr:4": policies["cilqr:4"], "broken": Raises(-1, 0)}
     evaluate(remote, fixed, 6, 10, out, progress=False, jobs=2)
