@@ -9,7 +9,7 @@ import sumolib
 from hctrl_sumo.dataset.tracks import FRAME_S
 from hctrl_sumo.dataset.writer import tracks_from_rows
 from hctrl_sumo.paths import MAPS_DIR
-from hctrl_sumo.sim.drivers import KRAUSS_ACCEL_SHARE, LIMITS, calibrate_drivers, free_flow
+from hctrl_sumo.sim.drivers import KRAUSS_ACCEL_SHARE, LANE_MATCH_M, LIMITS, calibrate_drivers, free_flow, lane_speeds
 from hctrl_sumo.sim.network import network_for
 
 
@@ -146,3 +146,32 @@ def test_a_replayed_follower_handed_to_sumo_drives_with_its_calibrated_driver() 
         assert sumo_id in api.vehicle.getIDList() or sumo_id in api.simulation.getArrivedIDList()
     finally:
         env.close()
+
+
+def test_lane_speeds_are_those_of_the_nearest_lane_going_the_same_way(net: sumolib.net.Net) -> None:
+    """Every point against every lane segment of the network, the direct way: the nearest segment within 45 degrees
+    of the point's heading gives its lane's speed, NaN where none is within the match distance."""
+    shapes = [(np.array(ln.getShape())[:, :2], ln.getSpeed()) for e in net.getEdges(withInternal=True)
+              for ln in e.getLanes() if ln.allows("passenger")]
+    a = np.concatenate([s[:-1] for s, _ in shapes])
+    d = np.concatenate([np.diff(s, axis=0) for s, _ in shapes])
+    speed = np.concatenate([np.full(len(s) - 1, v) for s, v in shapes])
+    rng = np.random.default_rng(4)
+    # points near the lanes (on them, beside them, just past the match distance) and anywhere in the network's box
+    pick = rng.integers(len(a), size=3000)
+    along = a[pick] + rng.uniform(0.0, 1.0, (3000, 1)) * d[pick]
+    near = along + rng.normal(0.0, LANE_MATCH_M, (3000, 2))
+    box = rng.uniform(a.min(axis=0) - 20.0, a.max(axis=0) + 20.0, (1000, 2))
+    p = np.concatenate([near, box])
+    psi = np.concatenate([np.arctan2(d[pick, 1], d[pick, 0]) + rng.normal(0.0, 0.6, 3000),
+                          rng.uniform(-np.pi, np.pi, 1000)])
+    got = lane_speeds(net, p[:, 0], p[:, 1], psi)
+    rel = p[:, None, :] - a[None]
+    t = np.clip(np.einsum("kij,ij->ki", rel, d) / np.einsum("ij,ij->i", d, d), 0.0, 1.0)
+    dist = np.hypot(*np.moveaxis(rel - t[..., None] * d[None], -1, 0))
+    turn = np.abs((psi[:, None] - np.arctan2(d[:, 1], d[:, 0])[None] + np.pi) % (2 * np.pi) - np.pi)
+    dist[turn > np.pi / 4] = np.inf
+    best = np.argmin(dist, axis=1)
+    want = np.where(dist[np.arange(len(p)), best] <= LANE_MATCH_M, speed[best], np.nan)
+    assert np.isfinite(want).sum() > 1000 and np.isnan(want).sum() > 500  # both cases are exercised
+    np.testing.assert_array_equal(got, want)

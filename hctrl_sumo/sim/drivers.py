@@ -25,9 +25,11 @@ over the lane's, its own percentiles).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 
 from hctrl_sumo.dataset.tracks import FRAME_S, Tracks
@@ -130,8 +132,7 @@ def free_flow(tracks: Tracks) -> np.ndarray:
     return free
 
 
-def lane_speeds(net: Any, x: np.ndarray, y: np.ndarray, psi: np.ndarray, vclass: str = "passenger",
-                chunk: int = 2048) -> np.ndarray:
+def lane_speeds(net: Any, x: np.ndarray, y: np.ndarray, psi: np.ndarray, vclass: str = "passenger") -> np.ndarray:
     """The speed (m/s) of the nearest lane, junction-internal lanes included, whose direction is within 45 degrees
     of ``psi`` at each point (x, y); NaN where no lane is within :data:`LANE_MATCH_M`.
 
@@ -150,16 +151,57 @@ def lane_speeds(net: Any, x: np.ndarray, y: np.ndarray, psi: np.ndarray, vclass:
     a0, dd, sp = np.concatenate(a), np.concatenate(d), np.concatenate(speed)
     len2 = np.maximum(np.einsum("ij,ij->i", dd, dd), 1e-12)
     heading = np.arctan2(dd[:, 1], dd[:, 0])
-    out = np.full(np.shape(x), np.nan)
-    for k in range(0, len(out), chunk):  # points x segments at once, a chunk of points at a time
-        px, py = x[k:k + chunk, None] - a0[None, :, 0], y[k:k + chunk, None] - a0[None, :, 1]
-        t = np.clip((px * dd[:, 0] + py * dd[:, 1]) / len2, 0.0, 1.0)
-        dist = np.hypot(px - t * dd[:, 0], py - t * dd[:, 1])
-        dh = np.abs((psi[k:k + chunk, None] - heading[None, :] + np.pi) % (2.0 * np.pi) - np.pi)
-        dist[dh > np.pi / 4] = np.inf
-        best = np.argmin(dist, axis=1)
-        near = dist[np.arange(best.shape[0]), best] <= LANE_MATCH_M
-        out[k:k + chunk] = np.where(near, sp[best], np.nan)
+    # Only segments whose box, grown by the match distance, holds a point can be its match: a grid of such boxes
+    # leaves each point a few candidates instead of every segment of the network.
+    lo = np.minimum(a0, a0 + dd) - LANE_MATCH_M
+    hi = np.maximum(a0, a0 + dd) + LANE_MATCH_M
+    origin = lo.min(axis=0)
+    first = np.floor((lo - origin) / _CELL_M).astype(np.int64)
+    last = np.floor((hi - origin) / _CELL_M).astype(np.int64)
+    shape = last.max(axis=0) + 1
+    cells = [np.arange(f0, l0 + 1)[:, None] * shape[1] + np.arange(f1, l1 + 1)[None, :]
+             for f0, f1, l0, l1 in zip(first[:, 0].tolist(), first[:, 1].tolist(), last[:, 0].tolist(),
+                                       last[:, 1].tolist())]
+    cell = np.concatenate([c.ravel() for c in cells])
+    seg = np.repeat(np.arange(len(cells)), [c.size for c in cells])
+    order = np.lexsort((seg, cell))  # by cell, each cell's segments in ascending order (argmin's tie-break)
+    starts = np.searchsorted(cell[order], np.arange(int(shape[0] * shape[1]) + 1))
+    px = np.ascontiguousarray(x, dtype=np.float64).ravel()
+    py = np.ascontiguousarray(y, dtype=np.float64).ravel()
+    ph = np.ascontiguousarray(psi, dtype=np.float64).ravel()
+    out = _nearest_speeds(px, py, ph, a0, dd, len2, heading, sp, seg[order], starts, origin, shape, _CELL_M,
+                          LANE_MATCH_M)
+    return out.reshape(np.shape(x))
+
+
+_CELL_M = 10.0
+"""Side (m) of the grid cells :func:`lane_speeds` sorts the lane segments into."""
+
+
+@numba.njit(cache=True)
+def _nearest_speeds(x, y, psi, a0, dd, len2, heading, sp, items, starts, origin, shape, cell_m, reach):
+    out = np.full(x.shape[0], np.nan)
+    for p in range(x.shape[0]):
+        c0 = int(math.floor((x[p] - origin[0]) / cell_m))
+        c1 = int(math.floor((y[p] - origin[1]) / cell_m))
+        if c0 < 0 or c1 < 0 or c0 >= shape[0] or c1 >= shape[1]:
+            continue
+        c = c0 * shape[1] + c1
+        best = np.inf
+        speed = np.nan
+        for n in range(starts[c], starts[c + 1]):
+            i = items[n]
+            if abs((psi[p] - heading[i] + math.pi) % (2.0 * math.pi) - math.pi) > math.pi / 4:
+                continue
+            rx = x[p] - a0[i, 0]
+            ry = y[p] - a0[i, 1]
+            t = min(max((rx * dd[i, 0] + ry * dd[i, 1]) / len2[i], 0.0), 1.0)
+            dist = math.hypot(rx - t * dd[i, 0], ry - t * dd[i, 1])
+            if dist < best:
+                best = dist
+                speed = sp[i]
+        if best <= reach:
+            out[p] = speed
     return out
 
 
