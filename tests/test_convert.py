@@ -194,7 +194,9 @@ def test_tiny_devkit_scenario_converts(interaction_dir: Path, tmp_path: Path, ca
     report = json.loads(captured.out)
     assert report["lanelets"] == report["lanelets_mapped"] == 2
     assert report["netconvert_ok"] is True
-    assert (tmp_path / "out" / "TestScenarioForScripts.net.xml").is_file()
+    net = sumolib.net.readNet(str(tmp_path / "out" / "TestScenarioForScripts.net.xml"))
+    # its lanelets say location=city, which lanelet2's rules do not know (they give 0 km/h): the town default
+    assert [ln.getSpeed() * 3.6 for e in net.getEdges() for ln in e.getLanes()] == pytest.approx([50.0, 50.0], abs=0.02)
 
 
 # --- bad input -------------------------------------------------------------------------------------------------
@@ -226,6 +228,16 @@ def test_synthetic_lanelet_converts(tmp_path: Path) -> None:
     assert isinstance(report, ConversionReport)
     assert report.lanelets == report.lanelets_mapped == 1
     assert report.max_centerline_deviation_m <= 0.3
+
+
+@pytest.mark.parametrize(("location", "kmh"), [("urban", 50.0), ("nonurban", 100.0), ("city", 50.0), ("", 50.0)])
+def test_lanes_get_the_speed_limit_of_their_location_or_the_town_default(tmp_path: Path, location, kmh) -> None:
+    tag = f'<tag k="location" v="{location}"/>' if location else ""
+    osm = tmp_path / "one.osm"
+    osm.write_text(_osm(_NODES + _WAYS + _LANELET.format(left=11).replace('<tag k="location" v="urban"/>', tag)))
+    convert_map(osm, tmp_path / "out")
+    net = sumolib.net.readNet(str(tmp_path / "out" / "one.net.xml"))
+    assert [ln.getSpeed() * 3.6 for e in net.getEdges() for ln in e.getLanes()] == pytest.approx([kmh], abs=0.02)
 
 
 @pytest.mark.parametrize(

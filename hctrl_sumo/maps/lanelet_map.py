@@ -7,6 +7,7 @@ built from them.
 
 from __future__ import annotations
 
+import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,9 @@ from hctrl_sumo.errors import MapError
 
 MAX_LANELET_LENGTH_M = 10_000.0
 """Longest lanelet boundary accepted (m); longer ones come from misplaced nodes and would make conversion crawl."""
+
+DEFAULT_SPEED_LIMIT_KMH = 50.0
+"""Speed limit (km/h) of a lanelet that the map gives none: the German rules' limit in town (``location=urban``)."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,13 @@ class LaneletMap:
     projector: lanelet2.projection.UtmProjector
     traffic_rules: lanelet2.traffic_rules.TrafficRules
     routing_graph: lanelet2.routing.RoutingGraph
+
+    def speed_limit(self, lanelet: lanelet2.core.Lanelet) -> float:
+        """The speed limit (m/s) of ``lanelet``: its speed-limit element's, else the German rules' for its
+        ``location`` tag; :data:`DEFAULT_SPEED_LIMIT_KMH` where neither gives one (the rules answer 0 for a
+        location they do not know, such as ``city``, and a lane of speed 0 would hold SUMO's drivers still)."""
+        kmh = float(self.traffic_rules.speedLimit(lanelet).speedLimit)
+        return (kmh if 0.0 < kmh < math.inf else DEFAULT_SPEED_LIMIT_KMH) / 3.6
 
 
 def _first_error(errors: list[str]) -> str:

@@ -153,7 +153,7 @@ def _lanelet_geometries(lmap: LaneletMap) -> dict[int, LaneletGeometry]:
             left=left,
             right=right,
             length=float(geo.arc_lengths(centre)[-1]),
-            speed=float(lmap.traffic_rules.speedLimit(ll).speedLimit) / 3.6,
+            speed=lmap.speed_limit(ll),
             successors=sorted(s.id for s in graph.following(ll, False)),
             predecessors=sorted(p.id for p in graph.previous(ll, False)),
             right_neighbours=rights,
