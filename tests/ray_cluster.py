@@ -8,6 +8,7 @@ processes it started (by pid), so no other Ray on the machine is touched.
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -25,7 +26,10 @@ OBJECT_STORE_BYTES = 80 * 1024 * 1024
 # Ray replaces 127.0.0.1 (and localhost) by the machine's outward address, to be reachable from other machines;
 # the nodes take other loopback addresses, which it keeps, so that the whole cluster stays on loopback.
 HEAD_IP, NODE_IP = "127.0.0.2", "127.0.0.3"
-RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0"}
+# Ray with token authentication on by default (2.61 here) refuses `ray start --head` without a token (a bare
+# ray.init() makes one in ~/.ray/auth_token): the test cluster and its drivers share one of their own, whatever the
+# home folder holds.
+RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_TOKEN": secrets.token_hex(16)}
 
 
 def free_port() -> int:
