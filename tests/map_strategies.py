@@ -221,15 +221,14 @@ def build_roundabout(front: list[float], between: list[float], ring_lanes: int, 
 @st.composite
 def roundabouts(draw: st.DrawFn) -> MapSpec:
     """Roundabouts of 3-5 arms and 1-3 ring lanes, some ring pieces 1-4 m long (module docstring)."""
-    n = draw(st.integers(3, 5), label="arms")
-    front = draw(st.lists(st.floats(8.0, 14.0), min_size=n, max_size=n), label="front pieces")
-    between = draw(st.lists(st.one_of(st.floats(1.0, 4.0), st.floats(8.0, 30.0)), min_size=n, max_size=n),
-                   label="between pieces")
+    n = draw(st.integers(3, 5))
+    front = draw(st.lists(st.floats(8.0, 14.0), min_size=n, max_size=n))
+    between = draw(st.lists(st.one_of(st.floats(1.0, 4.0), st.floats(8.0, 30.0)), min_size=n, max_size=n))
     spec = MapSpec("roundabout", {
-        "front": front, "between": between, "ring_lanes": draw(st.integers(1, 3), label="ring lanes"),
-        "width": draw(st.floats(3.0, 4.0), label="width"), "yield_entries": draw(st.booleans(), label="yield"),
-        "bypass": draw(st.lists(st.booleans(), min_size=n, max_size=n), label="right-turn bypasses"),
-        "approach": draw(st.floats(4.0, 12.0), label="approach"),
+        "front": front, "between": between, "ring_lanes": draw(st.integers(1, 3)),
+        "width": draw(st.floats(3.0, 4.0)), "yield_entries": draw(st.booleans()),
+        "bypass": draw(st.lists(st.booleans(), min_size=n, max_size=n)),
+        "approach": draw(st.floats(4.0, 12.0)),
     })
     assume(well_formed(spec.build()))
     return spec
@@ -281,18 +280,18 @@ def build_intersection(angles: list[float], near: float, width: float,
 @st.composite
 def intersections(draw: st.DrawFn) -> MapSpec:
     """Intersections of 3-5 arms in which two turning lanelets cross each other at least twice."""
-    n = draw(st.integers(3, 5), label="arms")
+    n = draw(st.integers(3, 5))
     base = 2.0 * math.pi / n
-    angles = [k * base + draw(st.floats(-0.2, 0.2) if n < 5 else st.floats(-0.1, 0.1), label="jitter")
+    angles = [k * base + draw(st.floats(-0.2, 0.2) if n < 5 else st.floats(-0.1, 0.1))
               for k in range(n)]
-    width = draw(st.floats(3.0, 4.0), label="width")
-    near = draw(st.floats(9.0, 16.0), label="box")
+    width = draw(st.floats(3.0, 4.0))
+    near = draw(st.floats(9.0, 16.0))
     arm = st.floats(0.15, 1.1)
-    arms = {(i, j): (draw(arm, label="arm"), draw(arm, label="arm")) for i in range(n) for j in range(n) if i != j}
+    arms = {(i, j): (draw(arm), draw(arm)) for i in range(n) for j in range(n) if i != j}
     lines = turning_centrelines(angles, near, width, arms)
     keys = sorted(lines)
     assume(max(_crossings(lines[a], lines[c]) for a in keys for c in keys if a < c) >= 2)
-    major = draw(st.one_of(st.none(), st.just((0, n // 2))), label="major road")
+    major = draw(st.one_of(st.none(), st.just((0, n // 2))))
     spec = MapSpec("intersection", {"angles": angles, "near": near, "width": width, "arms": arms, "major": major})
     assume(well_formed(spec.build()))
     return spec
@@ -340,17 +339,17 @@ def build_ramps(heading: float, lanes: int, width: float, ramps: list[tuple[str,
 @st.composite
 def ramps(draw: st.DrawFn) -> MapSpec:
     """Roads of 1-2 lanes with 2-4 ramps, on and off in turn, 1-8 m apart."""
-    count = draw(st.integers(2, 4), label="ramps")
-    first = draw(st.sampled_from(["on", "off"]), label="first ramp")
+    count = draw(st.integers(2, 4))
+    first = draw(st.sampled_from(["on", "off"]))
     kinds = [first if k % 2 == 0 else ("off" if first == "on" else "on") for k in range(count)]
     specs = []
     for k, kind in enumerate(kinds):
-        gap = 30.0 if k == 0 else draw(st.floats(1.0, 8.0), label="gap")
-        specs.append((kind, gap, draw(st.floats(12.0, 25.0), label="length"), draw(st.floats(4.0, 8.0), label="side")))
+        gap = 30.0 if k == 0 else draw(st.floats(1.0, 8.0))
+        specs.append((kind, gap, draw(st.floats(12.0, 25.0)), draw(st.floats(4.0, 8.0))))
     spec = MapSpec("ramps", {
-        "heading": draw(st.floats(-math.pi, math.pi), label="heading"), "lanes": draw(st.integers(1, 2), label="lanes"),
-        "width": draw(st.floats(3.0, 4.0), label="width"), "ramps": specs,
-        "yield_ramps": draw(st.booleans(), label="yield"),
+        "heading": draw(st.floats(-math.pi, math.pi)), "lanes": draw(st.integers(1, 2)),
+        "width": draw(st.floats(3.0, 4.0)), "ramps": specs,
+        "yield_ramps": draw(st.booleans()),
     })
     assume(well_formed(spec.build()))
     return spec

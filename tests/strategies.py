@@ -223,21 +223,21 @@ def out_of_range(draw: st.DrawFn, row: Row, sized: bool = True) -> tuple[tuple[f
     named by, text naming the range)``; ``sized=False`` (a pedestrian file) draws position and speed only."""
     values = list(row.values)
     what = draw(st.sampled_from(["position", "speed", "psi_rad", "length", "width"] if sized else
-                                ["position", "speed"]), label="out of range")
+                                ["position", "speed"]))
     if what == "position":
-        k = draw(st.integers(0, 1), label="x or y")
-        values[k] = draw(_beyond(-MAX_ABS_POSITION_M, MAX_ABS_POSITION_M), label="position")
+        k = draw(st.integers(0, 1))
+        values[k] = draw(_beyond(-MAX_ABS_POSITION_M, MAX_ABS_POSITION_M))
         return tuple(values), (TRACK_FLOATS[k],), f"{-MAX_ABS_POSITION_M:g} to {MAX_ABS_POSITION_M:g} m"
     if what == "speed":
-        speed = draw(st.floats(MAX_SPEED_M_S * (1 + 1e-9), 1e300), label="speed")
-        heading = draw(st.floats(-math.pi, math.pi), label="direction")
+        speed = draw(st.floats(MAX_SPEED_M_S * (1 + 1e-9), 1e300))
+        heading = draw(st.floats(-math.pi, math.pi))
         values[2], values[3] = speed * math.cos(heading), speed * math.sin(heading)
         return tuple(values), ("vx", "vy"), f"above {MAX_SPEED_M_S:g} m/s"
     if what == "psi_rad":
-        values[4] = draw(_beyond(-MAX_ABS_PSI_RAD, MAX_ABS_PSI_RAD), label="psi_rad")
+        values[4] = draw(_beyond(-MAX_ABS_PSI_RAD, MAX_ABS_PSI_RAD))
         return tuple(values), ("psi_rad",), "-8 pi to 8 pi rad"
     lo, hi = size_bounds(row.agent_type)[what]
-    values[TRACK_FLOATS.index(what)] = draw(st.one_of(st.just(-4.8), st.just(0.0), _beyond(lo, hi)), label=what)
+    values[TRACK_FLOATS.index(what)] = draw(st.one_of(st.just(-4.8), st.just(0.0), _beyond(lo, hi)))
     return tuple(values), (what,), f"{lo:g} to {hi:g} m"
 
 

@@ -101,33 +101,33 @@ _word = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters
 def bad_command_lines(draw: st.DrawFn) -> list[str]:
     """A command line that argparse must refuse."""
     how = draw(st.sampled_from(["unknown command", "unknown option", "bad value", "missing required",
-                                "missing value", "extra argument"]), label="how")
+                                "missing value", "extra argument"]))
     if how == "unknown command":
-        path, names = draw(st.sampled_from(GROUPS), label="level")
-        name = draw(_word.filter(lambda w: w not in names and not w.startswith("-")), label="name")
+        path, names = draw(st.sampled_from(GROUPS))
+        name = draw(_word.filter(lambda w: w not in names and not w.startswith("-")))
         return [*path, name]
-    cmd = draw(st.sampled_from(COMMANDS), label="command")
+    cmd = draw(st.sampled_from(COMMANDS))
     if how == "unknown option":
         known = cmd.long_options
         opt = draw(st.from_regex(r"--[a-z][a-z-]{0,11}", fullmatch=True).filter(
-            lambda o: not any(k.startswith(o) for k in known)), label="option")
+            lambda o: not any(k.startswith(o) for k in known)))
         return [*cmd.path, *_required(cmd), opt]
     if how == "bad value":
         typed = [a for a in cmd.actions if a.option_strings and (a.choices or a.type is not None)]
         if not typed:
             return [*cmd.path, *_required(cmd), "--no-such-option"]
-        action = draw(st.sampled_from(typed), label="option")
+        action = draw(st.sampled_from(typed))
         value = draw(st.one_of(_word, st.sampled_from(["1.5", "1e3", "abc", "", "0x10", "nan", "1:", ":", "a:b"]))
-                     .filter(lambda v: _rejected_by(action, v)), label="value")
+                     .filter(lambda v: _rejected_by(action, v)))
         return [*cmd.path, *_required(cmd), f"{action.option_strings[0]}={value}"]
     if how == "missing required":
         required = [a for a in cmd.actions if a.required]
         if not required:
             return [*cmd.path, *_required(cmd), "--no-such-option"]
-        return [*cmd.path, *_required(cmd, leave_out=draw(st.sampled_from(required), label="left out"))]
+        return [*cmd.path, *_required(cmd, leave_out=draw(st.sampled_from(required)))]
     if how == "missing value":
         takes = [a for a in cmd.actions if a.option_strings and a.nargs is None]
-        action = draw(st.sampled_from(takes), label="option")
+        action = draw(st.sampled_from(takes))
         return [*cmd.path, *_required(cmd), action.option_strings[0]]
     return [*cmd.path, *_required(cmd), "surplus-argument"]
 
@@ -249,10 +249,10 @@ STAGES: dict[str, tuple[list[str], dict[str, st.SearchStrategy[str]]]] = {
 
 @st.composite
 def refused_by_the_stage(draw: st.DrawFn) -> list[str]:
-    name = draw(st.sampled_from(sorted(STAGES)), label="command")
+    name = draw(st.sampled_from(sorted(STAGES)))
     base, bad = STAGES[name]
-    option = draw(st.sampled_from(sorted(bad)), label="option")
-    return [*base, f"{option}={draw(bad[option], label='value')}"]  # the last occurrence of an option wins
+    option = draw(st.sampled_from(sorted(bad)))
+    return [*base, f"{option}={draw(bad[option])}"]  # the last occurrence of an option wins
 
 
 @SUBPROCESS

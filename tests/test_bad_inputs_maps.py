@@ -39,17 +39,17 @@ CONVERT = settings(max_examples=12, deadline=None, suppress_health_check=[Health
 @st.composite
 def chains(draw: st.DrawFn) -> OsmMap:
     """1-3 consecutive lanelets along a random smooth curve, 8-120 m long, 2.5-4.5 m wide."""
-    n = draw(st.integers(2, 8), label="vertices")
-    length = draw(st.floats(8.0, 120.0), label="length")
-    heading = draw(st.floats(-math.pi, math.pi), label="heading")
-    bend = draw(st.floats(-0.03, 0.03), label="curvature")
-    x0, y0 = draw(st.floats(-500, 500), label="x0"), draw(st.floats(-500, 500), label="y0")
+    n = draw(st.integers(2, 8))
+    length = draw(st.floats(8.0, 120.0))
+    heading = draw(st.floats(-math.pi, math.pi))
+    bend = draw(st.floats(-0.03, 0.03))
+    x0, y0 = draw(st.floats(-500, 500)), draw(st.floats(-500, 500))
     s = np.linspace(0.0, length, n)
     psi = heading + bend * s
     ds = np.diff(s, prepend=0.0)
     centre = np.column_stack((x0 + np.cumsum(ds * np.cos(psi)), y0 + np.cumsum(ds * np.sin(psi))))
-    widths = draw(st.lists(st.floats(2.5, 4.5), min_size=n, max_size=n), label="widths")
-    splits = draw(st.lists(st.integers(1, n - 2), max_size=2), label="splits") if n > 2 else []
+    widths = draw(st.lists(st.floats(2.5, 4.5), min_size=n, max_size=n))
+    splits = draw(st.lists(st.integers(1, n - 2), max_size=2)) if n > 2 else []
     return chain_map(centre.tolist(), widths, splits)
 
 
@@ -78,18 +78,18 @@ def _referenced_nodes(osm: OsmMap) -> list[int]:
 def test_missing_parts_are_named(osm: OsmMap, data: st.DataObject) -> None:
     how = data.draw(st.sampled_from(["node", "way", "role", "one point", "no lanelets", "regulatory ref"]))
     if how == "node":
-        del osm.nodes[data.draw(st.sampled_from(_referenced_nodes(osm)), label="node")]
+        del osm.nodes[data.draw(st.sampled_from(_referenced_nodes(osm)))]
         words: tuple[str, ...] = ("nonexisting points",)
     elif how == "way":
-        del osm.ways[data.draw(st.sampled_from(sorted(osm.ways)), label="way")]
+        del osm.ways[data.draw(st.sampled_from(sorted(osm.ways)))]
         words = ("nonexistent member",)
     elif how == "role":
-        rid = data.draw(st.sampled_from(osm.lanelets), label="lanelet")
-        role = data.draw(st.sampled_from(["left", "right"]), label="role")
+        rid = data.draw(st.sampled_from(osm.lanelets))
+        role = data.draw(st.sampled_from(["left", "right"]))
         osm.relations[rid][0][:] = [m for m in osm.relations[rid][0] if m[2] != role]
         words = (f"{role} border",)
     elif how == "one point":
-        wid = data.draw(st.sampled_from(sorted(osm.ways)), label="way")
+        wid = data.draw(st.sampled_from(sorted(osm.ways)))
         del osm.ways[wid][0][1:]
         words = ("fewer than 2 points",)
     elif how == "no lanelets":
@@ -119,20 +119,19 @@ def _is_number(text: str) -> bool:
 @SETTINGS
 @given(osm=chains(), data=st.data())
 def test_unusable_coordinates_are_named(osm: OsmMap, data: st.DataObject) -> None:
-    nid = data.draw(st.sampled_from(_referenced_nodes(osm)), label="node")
+    nid = data.draw(st.sampled_from(_referenced_nodes(osm)))
     lat, lon = osm.nodes[nid]
-    how = data.draw(st.sampled_from(["not a number", "latitude", "longitude", "far away"]), label="how")
+    how = data.draw(st.sampled_from(["not a number", "latitude", "longitude", "far away"]))
     if how == "not a number":
-        value = data.draw(_not_a_number, label="value")
-        osm.nodes[nid] = (value, lon) if data.draw(st.booleans(), label="lat") else (lat, value)
+        value = data.draw(_not_a_number)
+        osm.nodes[nid] = (value, lon) if data.draw(st.booleans()) else (lat, value)
     elif how == "latitude":
         osm.nodes[nid] = (data.draw(st.floats(90.0, 1e300, exclude_min=True) | st.floats(-1e300, -90.0,
-                                                                                        exclude_max=True),
-                                    label="lat"), lon)
+                                                                                        exclude_max=True)), lon)
     elif how == "longitude":  # UTM zone 31 of the origin reaches 60 degrees either side of 3 E
-        osm.nodes[nid] = (lat, data.draw(st.floats(63.5, 1e300) | st.floats(-1e300, -57.5), label="lon"))
+        osm.nodes[nid] = (lat, data.draw(st.floats(63.5, 1e300) | st.floats(-1e300, -57.5)))
     else:  # valid coordinates, but the boundary becomes longer than any lanelet
-        far = data.draw(st.floats(1.2 * MAX_LANELET_LENGTH_M, 3e5), label="metres") * DEG_PER_M
+        far = data.draw(st.floats(1.2 * MAX_LANELET_LENGTH_M, 3e5)) * DEG_PER_M
         osm.nodes[nid] = (lat + far, lon)
     _expect_map_error(f"coordinates: {how}", osm.text(), "km long" if how == "far away" else "")
 
@@ -141,13 +140,13 @@ def test_unusable_coordinates_are_named(osm: OsmMap, data: st.DataObject) -> Non
 @given(osm=chains(), data=st.data())
 def test_truncated_or_damaged_xml(osm: OsmMap, data: st.DataObject) -> None:
     text = osm.text()
-    how = data.draw(st.sampled_from(["truncate", "random bytes", "not xml", "empty", "wrong root"]), label="how")
+    how = data.draw(st.sampled_from(["truncate", "random bytes", "not xml", "empty", "wrong root"]))
     if how == "truncate":
-        raw: str | bytes = text[: data.draw(st.integers(0, text.rindex("</osm>")), label="cut")]
+        raw: str | bytes = text[: data.draw(st.integers(0, text.rindex("</osm>")))]
     elif how == "random bytes":
-        raw = data.draw(st.binary(min_size=0, max_size=500), label="bytes")
+        raw = data.draw(st.binary(min_size=0, max_size=500))
     elif how == "not xml":
-        raw = data.draw(st.text(max_size=80).filter(lambda s: "<" not in s), label="text")
+        raw = data.draw(st.text(max_size=80).filter(lambda s: "<" not in s))
     elif how == "empty":
         raw = data.draw(st.sampled_from(["", "\n", '<?xml version="1.0"?>\n', "<osm/>", "<osm></osm>"]))
     else:
@@ -162,7 +161,7 @@ def test_truncated_or_damaged_xml(osm: OsmMap, data: st.DataObject) -> None:
 def odd_maps(draw: st.DrawFn) -> OsmMap:
     osm = draw(chains())
     how = draw(st.sampled_from(["as is", "zero width", "reversed left", "swapped", "twin", "repeated node",
-                                "tiny", "crossing", "far east"]), label="oddity")
+                                "tiny", "crossing", "far east"]))
     first = osm.lanelets[0]
     (left_ref, right_ref) = (osm.relations[first][0][0][1], osm.relations[first][0][1][1])
     if how == "zero width":
@@ -178,7 +177,7 @@ def odd_maps(draw: st.DrawFn) -> OsmMap:
         nds = osm.ways[right_ref][0]
         nds.insert(1, nds[0])
     elif how == "tiny":
-        scale = draw(st.floats(1e-4, 1e-2), label="scale")
+        scale = draw(st.floats(1e-4, 1e-2))
         osm.nodes = {k: (lat * scale, lon * scale) for k, (lat, lon) in osm.nodes.items()}
     elif how == "crossing":
         other = draw(chains())
@@ -190,7 +189,7 @@ def odd_maps(draw: st.DrawFn) -> OsmMap:
         for rid, (members, tags) in other.relations.items():
             osm.relations[rid + offset] = ([(t, r + offset, role) for t, r, role in members], tags)
     elif how == "far east":
-        shift = draw(st.floats(-50.0, 50.0), label="degrees")
+        shift = draw(st.floats(-50.0, 50.0))
         osm.nodes = {k: (lat, lon + shift) for k, (lat, lon) in osm.nodes.items()}
     return osm
 
@@ -279,20 +278,20 @@ def test_distances_on_a_finely_drawn_line_use_bounded_memory() -> None:
 @st.composite
 def broken_map_texts(draw: st.DrawFn) -> str | bytes:
     osm = draw(chains())
-    how = draw(st.sampled_from(["node", "way", "lat", "far", "truncate", "bytes"]), label="how")
+    how = draw(st.sampled_from(["node", "way", "lat", "far", "truncate", "bytes"]))
     if how == "node":
-        del osm.nodes[draw(st.sampled_from(_referenced_nodes(osm)), label="node")]
+        del osm.nodes[draw(st.sampled_from(_referenced_nodes(osm)))]
     elif how == "way":
-        del osm.ways[draw(st.sampled_from(sorted(osm.ways)), label="way")]
+        del osm.ways[draw(st.sampled_from(sorted(osm.ways)))]
     elif how in ("lat", "far"):
-        nid = draw(st.sampled_from(_referenced_nodes(osm)), label="node")
+        nid = draw(st.sampled_from(_referenced_nodes(osm)))
         lat, lon = osm.nodes[nid]
-        osm.nodes[nid] = (draw(_not_a_number, label="lat") if how == "lat" else lat + 0.5, lon)
+        osm.nodes[nid] = (draw(_not_a_number) if how == "lat" else lat + 0.5, lon)
     elif how == "truncate":
         text = osm.text()
-        return text[: draw(st.integers(0, text.rindex("</osm>")), label="cut")]
+        return text[: draw(st.integers(0, text.rindex("</osm>")))]
     else:
-        return draw(st.binary(max_size=300), label="bytes")
+        return draw(st.binary(max_size=300))
     return osm.text()
 
 

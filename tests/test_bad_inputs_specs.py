@@ -226,8 +226,8 @@ def _tables(case: SpecCase) -> list[tuple[str, ...]]:
 @SETTINGS
 @given(data=st.data())
 def test_wrong_type_names_the_key(case: SpecCase, data: st.DataObject) -> None:
-    leaf = data.draw(st.sampled_from(case.leaves), label="key")
-    value = data.draw(_wrong_type(leaf.tp), label="value")
+    leaf = data.draw(st.sampled_from(case.leaves))
+    value = data.draw(_wrong_type(leaf.tp))
     spec = case.data
     _set(spec, leaf.path, value)
     _expect_error(case, "wrong type", toml_dumps(spec), leaf.dotted)
@@ -238,8 +238,8 @@ def test_wrong_type_names_the_key(case: SpecCase, data: st.DataObject) -> None:
 @given(data=st.data())
 def test_out_of_range_value_names_the_key(case: SpecCase, data: st.DataObject) -> None:
     choices = [x for x in case.leaves if _out_of_range(x) is not None]
-    leaf = data.draw(st.sampled_from(choices), label="key")
-    bad = data.draw(_out_of_range(leaf), label="value")
+    leaf = data.draw(st.sampled_from(choices))
+    bad = data.draw(_out_of_range(leaf))
     spec = case.data
     if isinstance(bad, _BadElement):
         bad = bad.array(_scalar_type(leaf.tp), _get(spec, leaf.path[:-1]).get(leaf.path[-1], []))
@@ -251,11 +251,11 @@ def test_out_of_range_value_names_the_key(case: SpecCase, data: st.DataObject) -
 @SETTINGS
 @given(data=st.data())
 def test_unknown_key_names_the_table_and_key(case: SpecCase, data: st.DataObject) -> None:
-    table = data.draw(st.sampled_from(_tables(case)), label="table")
+    table = data.draw(st.sampled_from(_tables(case)))
     known = _keys_of(case, table)
-    key = data.draw(st.text(min_size=1, max_size=12).filter(lambda k: k not in known), label="key")
+    key = data.draw(st.text(min_size=1, max_size=12).filter(lambda k: k not in known))
     spec = case.data
-    _set(spec, (*table, key), data.draw(_junk, label="value"))
+    _set(spec, (*table, key), data.draw(_junk))
     where = f"{'.'.join(table)}: " if table else ""
     _expect_error(case, "unknown key", toml_dumps(spec), f"{where}unknown key {key!r}")
 
@@ -266,7 +266,7 @@ def test_unknown_key_names_the_table_and_key(case: SpecCase, data: st.DataObject
 @given(data=st.data())
 def test_missing_required_key_names_it(case: SpecCase, data: st.DataObject) -> None:
     required = [x for x in case.leaves if x.required]
-    leaf = data.draw(st.sampled_from(required), label="key")
+    leaf = data.draw(st.sampled_from(required))
     spec = case.data
     _delete(spec, leaf.path)
     _expect_error(case, "missing key", toml_dumps(spec), leaf.dotted, "missing")
@@ -285,9 +285,9 @@ def test_raw_text_damage(case: SpecCase, data: st.DataObject) -> None:
     """Truncated text loads or fails with one line; random bytes, stray non-UTF-8 bytes, deep nesting and
     integers of thousands of digits always fail with one line naming the file."""
     text = case.base.read_bytes()
-    kind = data.draw(st.sampled_from(["truncate", "bytes", "non-utf8", "nesting", "digits", "empty"]), label="kind")
+    kind = data.draw(st.sampled_from(["truncate", "bytes", "non-utf8", "nesting", "digits", "empty"]))
     if kind == "truncate":
-        cut = data.draw(st.integers(0, len(text) - 1), label="cut")
+        cut = data.draw(st.integers(0, len(text) - 1))
         with tempfile.TemporaryDirectory() as d, tally(case.name, "truncated"):
             path = Path(d) / case.base.name
             path.write_bytes(text[:cut])
@@ -298,21 +298,21 @@ def test_raw_text_damage(case: SpecCase, data: st.DataObject) -> None:
                 assert_one_line(exc, path, kind=case.error)
         return
     if kind == "bytes":
-        bad = data.draw(st.binary(max_size=400), label="bytes")
+        bad = data.draw(st.binary(max_size=400))
     elif kind == "non-utf8":
-        at = data.draw(st.integers(0, len(text)), label="at")
-        junk = data.draw(st.sampled_from([b"\xff", b"\xc3\x28", b"\xe2\x82", b"\xf0\x9f\x98", b"\x80"]), label="junk")
+        at = data.draw(st.integers(0, len(text)))
+        junk = data.draw(st.sampled_from([b"\xff", b"\xc3\x28", b"\xe2\x82", b"\xf0\x9f\x98", b"\x80"]))
         bad = text[:at] + junk + text[at:]
     elif kind == "nesting":
-        depth = data.draw(st.integers(2_000, 50_000), label="depth")
-        opener = data.draw(st.sampled_from(["[", "{a = "]), label="opener")
+        depth = data.draw(st.integers(2_000, 50_000))
+        opener = data.draw(st.sampled_from(["[", "{a = "]))
         closer = "]" if opener == "[" else "}"
         bad = (f"[{case.table}]\nx = " + opener * depth + "1" + closer * depth + "\n").encode()
     elif kind == "digits":
-        n = data.draw(st.integers(400, 20_000), label="digits")
+        n = data.draw(st.integers(400, 20_000))
         bad = (f"[{case.table}]\nx = 1" + "0" * n + "\n").encode()
     else:
-        bad = data.draw(st.sampled_from([b"", b"\n", b"   \n\t\n", b"# only a comment\n"]), label="empty")
+        bad = data.draw(st.sampled_from([b"", b"\n", b"   \n\t\n", b"# only a comment\n"]))
     if kind == "bytes" and _is_valid_toml_with_table(bad, case.table):
         return
     _expect_error(case, f"raw {kind}", bad)
@@ -351,8 +351,8 @@ def _valid_number(leaf: Leaf) -> st.SearchStrategy[Any] | None:
 @given(data=st.data())
 def test_in_range_values_load_exactly(case: SpecCase, data: st.DataObject) -> None:
     choices = [x for x in case.leaves if x.path[-1] not in case.cross_field and _valid_number(x) is not None]
-    leaf = data.draw(st.sampled_from(choices), label="key")
-    value = data.draw(_valid_number(leaf), label="value")
+    leaf = data.draw(st.sampled_from(choices))
+    value = data.draw(_valid_number(leaf))
     spec = case.data
     _set(spec, leaf.path, value)
     loaded = _loads(case, "in range", spec)

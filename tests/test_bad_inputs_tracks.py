@@ -88,13 +88,13 @@ _junk = st.text(st.characters(blacklist_characters=',"\r\n', blacklist_categorie
 @SETTINGS
 @given(rows=recordings(), data=st.data())
 def test_one_bad_cell_names_its_line_and_column(rows: list[Row], data: st.DataObject) -> None:
-    r = data.draw(st.integers(0, len(rows) - 1), label="row")
-    column = data.draw(st.sampled_from(NUMERIC), label="column")
+    r = data.draw(st.integers(0, len(rows) - 1))
+    column = data.draw(st.sampled_from(NUMERIC))
     integer = column in ("track_id", "frame_id", "timestamp_ms")
     bad = data.draw(st.one_of(
         _na, _junk,
         st.sampled_from(["1.5", "-0.25", "1e20", "99999999999999999999999", "-1e300"]) if integer else _non_finite,
-    ), label="value")
+    ))
     cells = rows[r].cells()
     cells[VEHICLE_COLUMNS.index(column)] = bad
     lines = [HEADER, *[x.text() for x in rows]]
@@ -105,11 +105,11 @@ def test_one_bad_cell_names_its_line_and_column(rows: list[Row], data: st.DataOb
 @SETTINGS
 @given(rows=recordings(), data=st.data())
 def test_timestamp_that_disagrees_with_the_frame(rows: list[Row], data: st.DataObject) -> None:
-    r = data.draw(st.integers(0, len(rows) - 1), label="row")
-    column = data.draw(st.sampled_from(["frame_id", "timestamp_ms"]), label="column")
+    r = data.draw(st.integers(0, len(rows) - 1))
+    column = data.draw(st.sampled_from(["frame_id", "timestamp_ms"]))
     cells = rows[r].cells()
     i = VEHICLE_COLUMNS.index(column)
-    shift = data.draw(st.integers(-(10**6), 10**6).filter(lambda k: k != 0), label="shift")
+    shift = data.draw(st.integers(-(10**6), 10**6).filter(lambda k: k != 0))
     cells[i] = str(int(cells[i]) + shift)
     lines = [HEADER, *[x.text() for x in rows]]
     lines[r + 1] = ",".join(cells)
@@ -123,7 +123,7 @@ def test_timestamp_that_disagrees_with_the_frame(rows: list[Row], data: st.DataO
 @given(rows=recordings(), data=st.data())
 def test_value_out_of_physical_range_names_line_column_and_range(rows: list[Row], data: st.DataObject) -> None:
     """A negative length, a heading of 1e308 rad, a car at 1e300 km/h: one line naming the row, column and range."""
-    r = data.draw(st.integers(0, len(rows) - 1), label="row")
+    r = data.draw(st.integers(0, len(rows) - 1))
     rows[r].values, columns, bounds = data.draw(out_of_range(rows[r]))
     _expect("out of range", _file([HEADER, *[x.text() for x in rows]]), r + 2, columns, bounds)
 
@@ -137,15 +137,14 @@ _extents = st.tuples(st.floats(-1e5, 1e5), st.floats(-1e5, 1e5), st.floats(1.0, 
 def test_positions_stay_within_a_margin_of_the_map(extent: Extent, data: st.DataObject) -> None:
     """Where the map is known, a position up to POSITION_MARGIN_M outside its extent loads, one beyond is refused
     with the extent and the margin named."""
-    rows = data.draw(recordings(extent=extent), label="rows")
-    r = data.draw(st.integers(0, len(rows) - 1), label="row")
-    k = data.draw(st.integers(0, 1), label="x or y")
+    rows = data.draw(recordings(extent=extent))
+    r = data.draw(st.integers(0, len(rows) - 1))
+    k = data.draw(st.integers(0, 1))
     lo, hi = extent[k] - POSITION_MARGIN_M, extent[k + 2] + POSITION_MARGIN_M
     values = list(rows[r].values)
-    inside = data.draw(st.booleans(), label="inside the margin")
+    inside = data.draw(st.booleans())
     values[k] = data.draw(st.floats(lo, hi) if inside else st.one_of(
-        st.floats(-MAX_ABS_POSITION_M, lo, exclude_max=True), st.floats(hi, MAX_ABS_POSITION_M, exclude_min=True)),
-        label="position")
+        st.floats(-MAX_ABS_POSITION_M, lo, exclude_max=True), st.floats(hi, MAX_ABS_POSITION_M, exclude_min=True)))
     rows[r].values = tuple(values)
     content = _file([HEADER, *[x.text() for x in rows]])
     if not inside:
@@ -163,7 +162,7 @@ def test_positions_stay_within_a_margin_of_the_map(extent: Extent, data: st.Data
 @given(rows=recordings(), data=st.data())
 def test_headings_outside_pi_are_normalised(rows: list[Row], data: st.DataObject) -> None:
     """A heading within four turns of 0 but outside (-pi, pi] loads as the same direction inside it."""
-    turns = [data.draw(st.integers(-3, 3), label="turns") for _ in rows]
+    turns = [data.draw(st.integers(-3, 3)) for _ in rows]
     for x, k in zip(rows, turns):
         values = list(x.values)
         values[4] = values[4] + 2.0 * math.pi * k
@@ -191,10 +190,10 @@ def test_every_drawn_file_loads_physical_values_or_is_refused_in_one_line(rows: 
     """Cells replaced by anything at all: the file is refused with one line naming it, or what loads (what the
     simulation gets) is finite and inside every physical range."""
     lines = [x.cells() for x in rows]
-    for _ in range(data.draw(st.integers(1, 3), label="cells changed")):
-        r = data.draw(st.integers(0, len(rows) - 1), label="row")
-        c = data.draw(st.sampled_from(NUMERIC), label="column")
-        lines[r][VEHICLE_COLUMNS.index(c)] = data.draw(_any_cell(c), label="value")
+    for _ in range(data.draw(st.integers(1, 3))):
+        r = data.draw(st.integers(0, len(rows) - 1))
+        c = data.draw(st.sampled_from(NUMERIC))
+        lines[r][VEHICLE_COLUMNS.index(c)] = data.draw(_any_cell(c))
     with tempfile.TemporaryDirectory() as d, tally("tracks", "anything: loads physical or refused"):
         path = Path(d) / NAME
         path.write_bytes(_file([HEADER, *[",".join(cells) for cells in lines]]))
@@ -222,8 +221,8 @@ def test_pedestrian_files_load_and_refuse_unphysical_rows(rows: list[Row], data:
         x.agent_type = PEDESTRIAN_TYPE
     header = ",".join(PEDESTRIAN_COLUMNS)
     name = "pedestrian_tracks_000.csv"
-    if data.draw(st.booleans(), label="out of range"):
-        r = data.draw(st.integers(0, len(rows) - 1), label="row")
+    if data.draw(st.booleans()):
+        r = data.draw(st.integers(0, len(rows) - 1))
         rows[r].values, columns, bounds = data.draw(out_of_range(rows[r], sized=False))
         _expect("pedestrian out of range", _file([header, *[x.text(True) for x in rows]]), r + 2, columns, bounds,
                 name=name)
@@ -246,7 +245,7 @@ def test_truncated_last_row(rows: list[Row], data: st.DataObject) -> None:
     """Cut anywhere before the last row's last comma: that line is named, with the column whose text was cut
     into something that is no number, else the first column it lost."""
     last = rows[-1].text()
-    cut = data.draw(st.integers(1, last.rindex(",")), label="cut")
+    cut = data.draw(st.integers(1, last.rindex(",")))
     part = last[:cut]
     fields = part.split(",")
     k, partial = len(fields) - 1, fields[-1]
@@ -262,20 +261,20 @@ def test_truncated_last_row(rows: list[Row], data: st.DataObject) -> None:
 @given(rows=recordings(), data=st.data())
 def test_wrong_header_is_line_1(rows: list[Row], data: st.DataObject) -> None:
     cols = list(VEHICLE_COLUMNS)
-    how = data.draw(st.sampled_from(["drop", "rename", "swap", "duplicate", "extra", "upper"]), label="how")
-    i = data.draw(st.integers(0, len(cols) - 1), label="at")
+    how = data.draw(st.sampled_from(["drop", "rename", "swap", "duplicate", "extra", "upper"]))
+    i = data.draw(st.integers(0, len(cols) - 1))
     if how == "drop":
         del cols[i]
     elif how == "rename":
         cols[i] = data.draw(st.text(st.characters(blacklist_characters=',\r\n', blacklist_categories=("Cs",)),
-                                    max_size=10).filter(lambda s: s.strip() != cols[i]), label="name")
+                                    max_size=10).filter(lambda s: s.strip() != cols[i]))
     elif how == "swap":
-        j = data.draw(st.integers(0, len(cols) - 1).filter(lambda j: j != i), label="with")
+        j = data.draw(st.integers(0, len(cols) - 1).filter(lambda j: j != i))
         cols[i], cols[j] = cols[j], cols[i]
     elif how == "duplicate":
         cols.insert(i, cols[i])
     elif how == "extra":
-        cols.insert(i, data.draw(st.sampled_from(["id", "ele", "speed", "a"]), label="extra"))
+        cols.insert(i, data.draw(st.sampled_from(["id", "ele", "speed", "a"])))
     else:
         cols[i] = cols[i].upper()
     _expect("header", _file([",".join(cols), *[x.text() for x in rows]]), 1, None)
@@ -285,8 +284,8 @@ def test_wrong_header_is_line_1(rows: list[Row], data: st.DataObject) -> None:
 @given(rows=recordings(), data=st.data())
 def test_non_utf8_bytes_name_their_line(rows: list[Row], data: st.DataObject) -> None:
     lines = [HEADER, *[x.text() for x in rows]]
-    k = data.draw(st.integers(0, len(lines) - 1), label="line index")
-    at = data.draw(st.integers(0, len(lines[k])), label="at")
+    k = data.draw(st.integers(0, len(lines) - 1))
+    at = data.draw(st.integers(0, len(lines[k])))
     junk = data.draw(st.sampled_from([b"\xff", b"\xc3\x28", b"\xe2\x82", b"\xf0\x9f\x98", b"\x80", b"\xed\xa0\x80"]))
     raw = [x.encode() for x in lines]
     raw[k] = raw[k][:at] + junk + raw[k][at:]
@@ -305,13 +304,13 @@ def test_non_utf8_far_down_a_long_file() -> None:
 def test_frame_gap_and_duplicate_row(rows: list[Row], data: st.DataObject) -> None:
     lines = [x.text() for x in rows]
     multi = [i for i in range(1, len(rows) - 1) if rows[i - 1].track_id == rows[i].track_id == rows[i + 1].track_id]
-    if multi and data.draw(st.booleans(), label="gap"):
-        i = data.draw(st.sampled_from(multi), label="removed")
+    if multi and data.draw(st.booleans()):
+        i = data.draw(st.sampled_from(multi))
         del lines[i]
         _expect("frame gap", _file([HEADER, *lines]), i + 2, "frame_id", "gap")
         return
-    r = data.draw(st.integers(0, len(rows) - 1), label="duplicated")
-    q = data.draw(st.integers(0, len(rows)), label="inserted at")
+    r = data.draw(st.integers(0, len(rows) - 1))
+    q = data.draw(st.integers(0, len(rows)))
     lines.insert(q, lines[r])
     later = r + 1 if q <= r else q
     _expect("duplicate row", _file([HEADER, *lines]), later + 2, "frame_id", "repeats")
@@ -321,10 +320,10 @@ def test_frame_gap_and_duplicate_row(rows: list[Row], data: st.DataObject) -> No
 @given(rows=recordings(), data=st.data())
 def test_extra_or_blank_or_quoted(rows: list[Row], data: st.DataObject) -> None:
     lines = [x.text() for x in rows]
-    how = data.draw(st.sampled_from(["extra field", "blank line", "quote"]), label="how")
-    r = data.draw(st.integers(0, len(rows) - 1), label="row")
+    how = data.draw(st.sampled_from(["extra field", "blank line", "quote"]))
+    r = data.draw(st.integers(0, len(rows) - 1))
     if how == "extra field":
-        lines[r] += "," + data.draw(st.sampled_from(["", "1", "x", "1.0,2.0"]), label="extra")
+        lines[r] += "," + data.draw(st.sampled_from(["", "1", "x", "1.0,2.0"]))
         _expect("extra field", _file([HEADER, *lines]), r + 2, None, "fields")
     elif how == "blank line":
         lines.insert(r, "")
@@ -339,18 +338,18 @@ def test_extra_or_blank_or_quoted(rows: list[Row], data: st.DataObject) -> None:
 @SETTINGS
 @given(rows=recordings(min_tracks=2), data=st.data())
 def test_extreme_ids_and_frame_spans(rows: list[Row], data: st.DataObject) -> None:
-    how = data.draw(st.sampled_from(["huge id", "span"]), label="how")
-    r = data.draw(st.integers(0, len(rows) - 1), label="row")
+    how = data.draw(st.sampled_from(["huge id", "span"]))
+    r = data.draw(st.integers(0, len(rows) - 1))
     tid = rows[r].track_id
     if how == "huge id":
-        big = data.draw(st.sampled_from([2**53 + 2, 2**63, 10**20, -(2**60)]), label="id")
+        big = data.draw(st.sampled_from([2**53 + 2, 2**63, 10**20, -(2**60)]))
         for x in rows:
             if x.track_id == tid:
                 x.track_id = big
         first = next(i for i, x in enumerate(rows) if x.track_id == big)
         _expect("huge id", _file([HEADER, *[x.text() for x in rows]]), first + 2, "track_id", "out of range")
         return
-    shift = data.draw(st.integers(MAX_FRAMES + 2 * 10**6, 2**40), label="shift")
+    shift = data.draw(st.integers(MAX_FRAMES + 2 * 10**6, 2**40))
     for x in rows:
         if x.track_id == tid:
             x.frame_id += shift
@@ -428,23 +427,23 @@ def test_written_tracks_read_back(rows: list[Row], decimals: int | None) -> None
 @SETTINGS
 @given(rows=recordings(), data=st.data())
 def test_write_refuses_what_would_not_read_back(rows: list[Row], data: st.DataObject) -> None:
-    how = data.draw(st.sampled_from(["non-finite", "out of range", "agent", "repeat", "empty"]), label="how")
-    r = data.draw(st.integers(0, len(rows) - 1), label="row")
+    how = data.draw(st.sampled_from(["non-finite", "out of range", "agent", "repeat", "empty"]))
+    r = data.draw(st.integers(0, len(rows) - 1))
     words: tuple[str, ...] = ()
     if how == "out of range":
         rows[r].values, _, bounds = data.draw(out_of_range(rows[r]))
         words = (bounds,)
     elif how == "non-finite":
-        j = data.draw(st.integers(0, len(FLOATS) - 1), label="column")
+        j = data.draw(st.integers(0, len(FLOATS) - 1))
         values = list(rows[r].values)
-        values[j] = data.draw(st.sampled_from([math.nan, math.inf, -math.inf]), label="value")
+        values[j] = data.draw(st.sampled_from([math.nan, math.inf, -math.inf]))
         rows[r].values = tuple(values)
     elif how == "agent":
         rows[r].agent_type = data.draw(st.one_of(
             # (an embedded NUL: numpy's str arrays drop trailing ones, so a Tracks never holds those)
             st.sampled_from(["", "nan", "NA", "null", "a,b", 'say "hi"', "two\nlines", "cr\r", "nu\x00l", "\ud800"]),
             st.text(max_size=3).map(lambda s: s + ","),
-        ), label="agent")
+        ))
         for x in rows:
             if x.track_id == rows[r].track_id:
                 x.agent_type = rows[r].agent_type
@@ -453,7 +452,7 @@ def test_write_refuses_what_would_not_read_back(rows: list[Row], data: st.DataOb
     with tempfile.TemporaryDirectory() as d, tally("tracks", "write refuses"):
         folder = Path(d)
         path = folder / NAME
-        keep = data.draw(st.booleans(), label="existing file")
+        keep = data.draw(st.booleans())
         if keep:
             path.write_text("old contents\n")
         before = tree_snapshot(folder)
