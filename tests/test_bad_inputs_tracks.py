@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from hctrl_sumo.dataset.bounds import (
@@ -398,6 +398,8 @@ def _tracks(rows: list[Row], path: Path):
 
 @SETTINGS
 @given(rows=recordings(), decimals=st.sampled_from([None, 0, 3, 6]))
+# a tie at the last decimal, far from 0: half a unit of the decimal, plus the read-back float's own rounding
+@example(rows=[Row(0, 0, "car", (0.0, 2097152.0546875, 0.0, 0.0, 0.0, 1.0, 1.0))], decimals=6)
 def test_written_tracks_read_back(rows: list[Row], decimals: int | None) -> None:
     """Written exactly, the file reads back bit for bit; rounded, within half a unit of the last decimal (headings
     as directions), or, where rounding would carry a value out of its range, the write is refused."""
@@ -421,7 +423,7 @@ def test_written_tracks_read_back(rows: list[Row], decimals: int | None) -> None
             if decimals is None:
                 assert b.tolist() == a.tolist(), name
             else:
-                assert np.all(np.abs(b - a) <= np.maximum(0.5 * 10.0**-decimals, np.abs(a) * 1e-15) + 1e-12), name
+                assert np.all(np.abs(b - a) <= 0.5 * 10.0**-decimals + np.abs(a) * 1e-15 + 1e-12), name
 
 
 @SETTINGS
