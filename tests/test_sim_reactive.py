@@ -8,9 +8,12 @@ import numpy as np
 import pytest
 
 from hctrl_sumo.dataset.scenario import load_scenario
-from hctrl_sumo.dataset.tracks import load_tracks
+from hctrl_sumo.dataset.tracks import FRAME_S, Tracks, load_tracks
+from hctrl_sumo.dataset.writer import tracks_from_rows
+from hctrl_sumo.paths import MAPS_DIR
 from hctrl_sumo.sim.matching import LaneIndex, match_route
 from hctrl_sumo.sim.network import network_for
+from hctrl_sumo.sim.generate import routes_xml
 from hctrl_sumo.sim.reactive import ReactiveTraffic, lane_index_for, plan_departures, routes_for, run_reactive
 from hctrl_sumo.sim.replay import vehicle_id
 from hctrl_sumo.sim.session import SumoSession
@@ -120,10 +123,62 @@ def test_real_sr_recording_drives_without_collision_or_gridlock(interaction_dir:
     report = run_reactive(net.net, tracks).as_dict()
     print("\nSR reactive:", report)
     assert report["vehicles"] == 128
-    # The drivers that never queued in the recording drive as long as they did. Over all vehicles SUMO is faster
-    # (0.85): the people queued at an entry longer than SUMO's junction model lets its drivers wait.
+    _check(report)
     _check(report, ratio="free_travel_time_ratio")
-    assert report["travel_time_ratio"]["median"] >= 0.8
+    # The people bound for exit 30021 queued on it, behind a head beyond the map, and crawled out of the recorded
+    # area: held to the times they left, they take as long as the recorded ones did (not half as long, 0.53,
+    # with the exit free), and the queue they make holds up the ring as the recorded one did.
+    queued = report["routes"]["30007->30021"]
+    assert report["held_at_exit"] >= 25 and queued["held_at_exit"] >= 15
+    assert 0.9 <= queued["travel_time_ratio"]["median"] <= 1.1, queued
+
+
+def _queue_leaving_the_map() -> tuple[Path, Tracks]:
+    """Two cars on a straight 70 m lane of the bundled intersection: car 1 drives 8 m/s, then crawls, at 1.2 m/s,
+    out of the recorded area 55 m down the lane (a queue whose head is beyond the map); car 2 drives the lane at
+    8 m/s after it and is seen until the recording ends."""
+    net = network_for(MAPS_DIR / "hctrl_intersection.osm").net
+    lane = max((ln for e in lane_index_for(net).net.getEdges() for ln in e.getLanes()), key=lambda ln: ln.getLength())
+    shape = np.array(lane.getShape())
+    u = (shape[-1] - shape[0]) / np.linalg.norm(shape[-1] - shape[0])
+    speeds = {1: (1, np.concatenate((np.full(50, 8.0), np.full(80, 1.2)))), 2: (160, np.full(60, 8.0))}
+    rows = []
+    for tid, (f0, v) in speeds.items():
+        s = 5.0 + np.concatenate(([0.0], np.cumsum(v[:-1]) * FRAME_S))
+        for k, (sk, vk) in enumerate(zip(s, v)):
+            p = shape[0] + u * sk
+            rows.append((tid, f0 + k, p[0], p[1], vk * u[0], vk * u[1], np.arctan2(u[1], u[0])))
+    a = np.array(rows)
+    n = a.shape[0]
+    return net, tracks_from_rows("queue.csv", a[:, 0], a[:, 1], np.full(n, "car"), a[:, 2], a[:, 3], a[:, 4],
+                                 a[:, 5], a[:, 6], np.full(n, 4.5), np.full(n, 1.8))
+
+
+def test_a_car_that_crawled_out_of_the_recorded_area_leaves_when_it_did(tmp_path: Path) -> None:
+    net, tracks = _queue_leaving_the_map()
+    with SumoSession(net, begin=0.0) as sim:
+        traffic = ReactiveTraffic(sim, tracks, net)
+        for frame in range(1, 400):
+            traffic.apply(frame)
+            sim.step()
+            traffic.observe()
+        trips = traffic.trips()
+    held = traffic.inserted["rec1"]
+    assert held.exit_s == pytest.approx(130 * FRAME_S) and traffic.inserted["rec2"].exit_s is None
+    # Free, SUMO's driver would be out 6 s early (50 m at 8 m/s); held, it leaves when the recorded car left.
+    assert held.exit_s <= traffic.arrived_at["rec1"] <= held.exit_s + 0.5
+    assert trips["held_at_exit"] == 1
+    assert trips["travel_time_ratio"]["median"] == pytest.approx(1.0, abs=0.05)
+    # A generated scenario's routes file holds it too, as plain SUMO runs it.
+    routes = tmp_path / "queue.rou.xml"
+    routes.write_text(routes_xml(list(traffic.inserted.values())))
+    arrived: dict[str, float] = {}
+    with SumoSession(net, begin=0.0, route_files=[routes]) as sim:
+        while sim.time < 40.0:
+            t = sim.step()
+            arrived.update((v, t) for v in sim.arrived_ids())
+    assert held.exit_s <= arrived["rec1"] <= held.exit_s + 0.5
+    assert set(arrived) == {"rec1", "rec2"}
 
 
 @pytest.mark.slow

@@ -3,10 +3,11 @@
 :func:`generate_scenario` writes ``NAME.net.xml`` (the converted map), ``NAME.rou.xml`` (one ``<vehicle>`` per
 recorded track, departing at its recorded time, lane, position and speed on its matched route and arriving
 where its recording ends, with its recorded length and width and its driver calibrated on its track,
-:mod:`hctrl_sumo.sim.drivers`) and ``NAME.sumocfg``, which ``sumo`` and ``sumo-gui`` open and run as they are.
-SUMO itself writes the configuration from a :class:`SumoSession`'s command line, so it holds the options the
-project's simulations run with (0.1 s steps, collision checks, no teleporting, ...). The simulation ends when
-every vehicle has had twice its recorded travel time.
+:mod:`hctrl_sumo.sim.drivers`, held where it left the recorded area in a queue as reactive mode holds it) and
+``NAME.sumocfg``, which ``sumo`` and ``sumo-gui`` open and run as they are. SUMO itself writes the
+configuration from a :class:`SumoSession`'s command line, so it holds the options the project's simulations run
+with (0.1 s steps, collision checks, no teleporting, ...). The simulation ends when every vehicle has had twice
+its recorded travel time.
 """
 
 from __future__ import annotations
@@ -47,7 +48,9 @@ class GeneratedScenario:
 def routes_xml(departures: list[Departure], prefix: str = "rec") -> str:
     """A SUMO routes file of ``departures``, sorted by departure time (SUMO requires it): one vType per vehicle
     with its size and, where it has one, its calibrated driver (desired speed, speed factor with no random
-    deviation, acceleration and deceleration)."""
+    deviation, acceleration and deceleration), and for a vehicle that left the recorded area in a queue a stop where
+    it left, until the time it left (:data:`~hctrl_sumo.sim.reactive.QUEUED_EXIT_M_S`; SUMO halts one that gets
+    there later for a moment, where reactive mode lifts the stop)."""
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
     for d in sorted(departures, key=lambda d: (d.frame, d.track_id)):
         vid = vehicle_id(d.track_id, prefix)
@@ -59,6 +62,9 @@ def routes_xml(departures: list[Departure], prefix: str = "rec") -> str:
             f'    <vehicle id="{vid}" type="{vid}_type" depart="{d.frame * FRAME_S:.1f}" departLane="{d.lane}" '
             f'departPos="{d.pos:.3f}" departSpeed="{d.speed:.3f}" arrivalPos="{d.arrival_pos:.3f}">')
         lines.append(f"        <route edges={quoteattr(' '.join(d.edges))}/>")
+        if d.exit_s is not None:
+            lines.append(f'        <stop lane={quoteattr(f"{d.edges[-1]}_{d.exit_lane}")} endPos="{d.arrival_pos:.3f}" '
+                         f'duration="0" until="{d.exit_s:.1f}"/>')
         lines.append("    </vehicle>")
     lines.append("</routes>")
     return "\n".join(lines) + "\n"

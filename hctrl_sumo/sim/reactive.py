@@ -4,7 +4,10 @@ Each recorded vehicle is inserted at its recorded first pose, time and speed (fr
 on the route matched from its track (:func:`~hctrl_sumo.sim.matching.match_route`), arriving where its
 recording ends; from there SUMO drives it, with the desired speed, speed factor, acceleration and deceleration
 calibrated on its own track (:func:`~hctrl_sumo.sim.drivers.calibrate_drivers`). Vehicles already under way at
-the start frame are inserted at their pose of that frame on the rest of their route. The protocol is the replay's::
+the start frame are inserted at their pose of that frame on the rest of their route. A vehicle that left the
+recorded area in a queue (whose head is beyond the map) is held where it left until the time it left
+(:data:`QUEUED_EXIT_M_S`): the recording's downstream boundary, which queues the vehicles behind it as they were
+recorded queueing. The protocol is the replay's::
 
     traffic = ReactiveTraffic(sim, tracks, net_file, start_frame=a)
     for frame in range(a, b + 1):
@@ -40,6 +43,16 @@ QUEUED_S = 1.0
 """A vehicle recorded under :data:`STANDING_M_S` for this long or longer (s) on its trip queued or yielded: its
 travel time is the junction's and the traffic's as much as its driver's, so ``free_travel_time_ratio`` leaves it out."""
 
+QUEUED_EXIT_M_S = 3.0
+"""A track that leaves the recorded area (its recording ends before the recording does) slower than this (m/s)
+left it in a queue whose head is outside the map: the time it left at is the recording's downstream boundary,
+which SUMO's network does not hold. It is kept: the vehicle leaves no earlier than it was recorded leaving
+(:attr:`Departure.exit_s`), and the vehicles behind it queue as the recorded ones did. Exits are driven at
+6-12 m/s where nothing holds them (curve speeds of the SR roundabout and of the bundled maps)."""
+HOLD_AHEAD_M = 1.0
+"""A trip of one edge is held only where it leaves the recording this far (m) or more ahead of its departure:
+SUMO stops a vehicle only ahead of where it is."""
+
 MIN_RATIO_TRIP_S = 2.0
 """Recorded trips shorter than this (s; a vehicle that leaves soon after the start) are left out of the
 travel-time ratios, where one step of 0.1 s would move the ratio by 5 % or more."""
@@ -55,6 +68,9 @@ class Departure:
     :param travel_time_s: its recorded time from departure to the end of its recording (s).
     :param driver: its calibrated driver (``None``: SUMO's default passenger car).
     :param stood_s: how long it was recorded under :data:`STANDING_M_S` on that trip (s).
+    :param exit_s: the time (s) it left the recorded area in a queue (:data:`QUEUED_EXIT_M_S`), before which
+        SUMO holds it at the end of its trip (``None``: it left freely, or the recording ended first).
+    :param exit_lane: the lane index on its last edge where it left.
     """
 
     track_id: int
@@ -69,6 +85,8 @@ class Departure:
     width: float
     driver: Driver | None = None
     stood_s: float = 0.0
+    exit_s: float | None = None
+    exit_lane: int = 0
 
 
 def match_tracks(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | None]:
@@ -114,8 +132,23 @@ def plan_departure(tracks: Tracks, index: LaneIndex, tid: int, route: MatchedRou
     arrival = route.arrival_pos if len(edges) > 1 else max(route.arrival_pos, pos)
     trip = slice(r0, s.start + last - f0 + 1)
     stood = float((np.hypot(t.vx[trip], t.vy[trip]) < STANDING_M_S).sum() * FRAME_S)
+    end = s.start + last - f0
+    exit_s, exit_lane = None, 0
+    # Left the recorded area in a queue (the recording goes on after it): held to the time it left.
+    if (int(t.frame_id[s.stop - 1]) < t.last_frame and np.hypot(t.vx[end], t.vy[end]) < QUEUED_EXIT_M_S
+            and last > first and (len(edges) > 1 or arrival >= pos + HOLD_AHEAD_M)):
+        exit_s, exit_lane = last * FRAME_S, _lane_at(t, index, end, edges[-1])
     return Departure(int(tid), first, tuple(edges), lane, pos, speed, arrival, (last - first) * FRAME_S,
-                     float(t.length[r0]), float(t.width[r0]), driver, stood)
+                     float(t.length[r0]), float(t.width[r0]), driver, stood, exit_s, exit_lane)
+
+
+def _lane_at(t: Tracks, index: LaneIndex, row: int, edge: str) -> int:
+    """The index of the lane of ``edge`` nearest to the front bumper of row ``row`` of ``t``."""
+    lanes = np.array([i for i, ln in enumerate(index.lanes) if ln.getEdge().getID() == edge])
+    xf, yf = centre_to_front(t.x[row], t.y[row], t.psi_rad[row], t.length[row])
+    li, _, _ = index.nearest(np.atleast_1d(xf), np.atleast_1d(yf), np.atleast_1d(t.psi_rad[row]), lanes=lanes,
+                             max_heading_rad=np.pi / 2)
+    return int(index.lanes[int(li[0])].getIndex())
 
 
 def _insertion_speed(net: Any, edges: tuple[str, ...] | list[str], lane: int, pos: float, decel: float,
@@ -232,6 +265,7 @@ class ReactiveTraffic:
         self.inserted: dict[str, Departure] = {}
         self.departed_at: dict[str, float] = {}
         self.arrived_at: dict[str, float] = {}
+        self._held: dict[int, list[str]] = {}
 
     def apply(self, frame: int) -> None:
         """Add the vehicles departing at ``frame`` (call before the step that shows it)."""
@@ -246,6 +280,21 @@ class ReactiveTraffic:
                                      length=dep.length, width=dep.width,
                                      driver=None if dep.driver is None else dep.driver.params())
             self.inserted[vid] = dep
+            if dep.exit_s is not None:
+                # A stop where it left the recording, until the time it left.
+                self.session.api.vehicle.setStop(vid, dep.edges[-1], dep.arrival_pos, dep.exit_lane, duration=0.0,
+                                                 until=dep.exit_s)
+                self._held.setdefault(int(round(dep.exit_s / FRAME_S)), []).append(vid)
+        self.release_holds(frame)
+
+    def release_holds(self, frame: int) -> None:
+        """Lift the exit stop of each held vehicle whose recorded exit is ``frame`` and that has not reached it yet
+        (or is still waiting to be inserted): it is as late as the recording already, and a SUMO stop would halt
+        it (:meth:`apply` calls this; call it alone for the frames after the last one whose departures are added)."""
+        v = self.session.api.vehicle
+        for vid in self._held.pop(int(frame), []):
+            if vid not in self.arrived_at and not v.isStopped(vid) and v.getStops(vid):
+                v.replaceStop(vid, 0, "")
 
     def observe(self) -> None:
         """Record departures and arrivals of the last step (call after each step)."""
@@ -285,7 +334,9 @@ class ReactiveTraffic:
         """Arrivals and travel-time ratios, overall and per route (``ENTRY->EXIT``), as ``hctrl replay`` reports
         them: ``vehicles``, ``arrived``, ``arrived_on_time``, ``arrived_on_time_share`` and ``travel_time_ratio``
         (``median``, ``p10``, ``p90`` over the arrived vehicles and how many of them it counts), and
-        ``free_travel_time_ratio``, the same over the vehicles that never queued in the recording (:data:`QUEUED_S`)."""
+        ``free_travel_time_ratio``, the same over the vehicles that never queued in the recording (:data:`QUEUED_S`),
+        and ``held_at_exit``, how many left the recorded area queued and were held to the time they left it
+        (:data:`QUEUED_EXIT_M_S`)."""
         groups: dict[str, list[str]] = {}
         for vid in self.inserted:
             groups.setdefault(self.route_name(vid), []).append(vid)
@@ -301,7 +352,8 @@ class ReactiveTraffic:
             free = [v for v in vids if self.inserted[v].stood_s < QUEUED_S]
             return {"vehicles": len(vids), "arrived": sum(1 for v in vids if v in self.arrived_at),
                     "arrived_on_time": n_on, "arrived_on_time_share": round(n_on / len(vids), 4) if vids else None,
-                    "travel_time_ratio": ratios(vids), "free_travel_time_ratio": ratios(free)}
+                    "travel_time_ratio": ratios(vids), "free_travel_time_ratio": ratios(free),
+                    "held_at_exit": sum(1 for v in vids if self.inserted[v].exit_s is not None)}
 
         out = summary(list(self.inserted))
         out["routes"] = {name: summary(groups[name]) for name in sorted(groups)}
@@ -324,6 +376,8 @@ def run_reactive(net_file: str | os.PathLike[str], tracks: Tracks, frames: tuple
         while True:
             if frame <= b:
                 traffic.apply(frame)
+            else:
+                traffic.release_holds(frame)
             sim.step()
             traffic.observe()
             pairs.update(frozenset((c.collider, c.victim)) for c in sim.collisions())
