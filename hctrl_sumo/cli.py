@@ -116,7 +116,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         overrides = load_env_config(args.env_config) if args.env_config else None
         envs = scenario_envs(args.scenario, args.dataset_dir, args.agents, overrides, args.fold)
         path = train(*envs[0], spec, args.timesteps, args.n_envs, args.seed, args.out, progress=progress,
-                     command=command, more_envs=envs[1:], device=args.device)
+                     command=command, more_envs=envs[1:], device=args.device, init=args.init)
     evaluation = last_evaluation(path.parent)
     if args.json:
         _print_json({"model": str(path), "evaluation": evaluation})
@@ -301,6 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="torch device of the network: cpu (default; one env is then deterministic), cuda, auto")
     p.add_argument("--out", help="run folder: model.zip, best_model.zip, evaluations.{csv,npz}, checkpoints/, tb/")
     p.add_argument("--resume", metavar="DIR", help="continue the interrupted run in DIR from its last checkpoint")
+    p.add_argument("--init", metavar="MODEL.zip", help="start from this model's network weights (fine-tuning)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     json_arg(p, "the model's path and the last evaluation as one JSON object")
     p.set_defaults(func=_cmd_train)

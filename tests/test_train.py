@@ -445,3 +445,17 @@ def test_rl_zoo3_trains_the_roundabout_with_the_shipped_hyperparams(tmp_path):
         assert npz["timesteps"].tolist() == [20] and npz["ep_lengths"].tolist() == [[5]]
     assert (folder / "best_model.zip").is_file()
     assert "Retrying" not in run.stdout + run.stderr and "Traceback" not in run.stderr
+
+
+def test_init_starts_from_the_models_weights_and_a_run_of_another_network_is_refused(tmp_path):
+    base = train(TINY, None, SMALL, 120, 1, 3, tmp_path / "base", progress=False)
+    no_updates = dataclasses.replace(SMALL, learning_starts=1_000, eval_every=0)
+    tuned = train(TINY, None, no_updates, 60, 1, 5, tmp_path / "tuned", progress=False, init=base)
+    start, after = _params(base), _params(tuned)
+    online = [k for k in start if k.startswith("q_net.")]
+    assert online and all(np.array_equal(start[k], after[k]) for k in online)  # no update yet: the init's network
+    assert json.loads((tmp_path / "tuned" / "run.json").read_text())["init"] == str(base)
+    other = dataclasses.replace(no_updates, hidden_layers=(16,))
+    with pytest.raises(ConfigError, match="its network is not the run spec's"):
+        train(TINY, None, other, 60, 1, 5, tmp_path / "other", progress=False, init=base)
+    assert not (tmp_path / "other").exists()

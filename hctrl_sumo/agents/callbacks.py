@@ -23,6 +23,7 @@ import numpy as np
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
+from hctrl_sumo.agents.masking import MaskedDoubleDQN
 from hctrl_sumo.errors import SimulationError
 from hctrl_sumo.fileio import atomic_open, atomic_write_json, atomic_write_text
 
@@ -100,10 +101,13 @@ class AtomicCheckpointCallback(CheckpointCallback):
 
 def greedy_episode(model: DQN, env: gym.Env, seed: int) -> tuple[float, int, dict[str, Any]]:
     """One greedy episode ``env.reset(seed=seed)``: its return, its length (steps) and its last info."""
-    obs, _ = env.reset(seed=seed)
-    total, length, done, info = 0.0, 0, False, {}
+    obs, info = env.reset(seed=seed)
+    total, length, done = 0.0, 0, False
     while not done:
-        action, _ = model.predict(obs, deterministic=True)
+        if isinstance(model, MaskedDoubleDQN):  # a masked run is evaluated as it trained
+            action = int(model.masked_greedy(obs, info["action_mask"])[0])
+        else:
+            action, _ = model.predict(obs, deterministic=True)
         obs, reward, terminated, truncated, info = env.step(action)
         total += float(reward)
         length += 1

@@ -14,6 +14,7 @@ Q-network's argmax is decided by its approximation error.
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -70,7 +71,7 @@ class DoubleDQN(DQN):
 
             with th.no_grad():
                 target_q_values = double_dqn_targets(
-                    self.q_net(replay_data.next_observations),
+                    self._next_q_online(replay_data),
                     self.q_net_target(replay_data.next_observations),
                     replay_data.rewards,
                     replay_data.dones,
@@ -92,6 +93,10 @@ class DoubleDQN(DQN):
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", np.mean(losses))
+
+    def _next_q_online(self, replay_data: Any) -> th.Tensor:
+        """The online network's Q-values at the next observations, over which the next action is selected."""
+        return self.q_net(replay_data.next_observations)
 
 
 class DuelingHead(nn.Module):

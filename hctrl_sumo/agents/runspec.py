@@ -49,6 +49,10 @@ class RunSpec:
     exploration_hold: int = field(default=1, metadata={
         "positive": True, "doc": "an exploring step holds its random controller for up to this many steps "
                                  "(zeta(2) lengths, ez-greedy); 1: SB3's epsilon-greedy"})
+    action_mask: str = field(default="none", metadata={
+        "choices": ("none", "failure", "plan"),
+        "doc": "train masked (ddqn only): the env's [action] mask, and exploration, greedy choice and Double-DQN "
+               "target among the controllers it leaves"})
     max_grad_norm: float = field(default=10.0, metadata={"positive": True, "doc": "gradient-norm clipping"})
     checkpoint_every: int = field(
         default=5_000, metadata={"positive": True, "doc": "environment steps between checkpoints (model + buffer)"}
@@ -64,6 +68,8 @@ class RunSpec:
     def __post_init__(self) -> None:
         if self.exploration_final_eps > self.exploration_initial_eps:
             raise ValueError("exploration_final_eps must not exceed exploration_initial_eps")
+        if self.action_mask != "none" and (self.algo != "ddqn" or self.exploration_hold > 1):
+            raise ValueError("action_mask needs algo = \"ddqn\" and exploration_hold = 1")
 
 
 def load_run_spec(path: str | Path | None = None) -> RunSpec:

@@ -32,6 +32,7 @@ import torch
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from hctrl_sumo.agents.callbacks import (EVAL_COLUMNS, AtomicCheckpointCallback, SeededEvalCallback, greedy_episode,
@@ -39,6 +40,7 @@ from hctrl_sumo.agents.callbacks import (EVAL_COLUMNS, AtomicCheckpointCallback,
 from hctrl_sumo.agents.ddqn import DoubleDQN, DuelingDQNPolicy
 from hctrl_sumo.agents.env_factory import SubprocessEnv, make_env
 from hctrl_sumo.agents.exploration import with_held_exploration
+from hctrl_sumo.agents.masking import MaskedDoubleDQN, masked_kwargs
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
 from hctrl_sumo.errors import ConfigError, SimulationError
 from hctrl_sumo.fileio import atomic_write_json, atomic_write_text, check_folder, json_text
@@ -100,7 +102,15 @@ def _algo_kwargs(spec: RunSpec) -> dict[str, Any]:
         "exploration_initial_eps": spec.exploration_initial_eps,
         "exploration_final_eps": spec.exploration_final_eps, "max_grad_norm": spec.max_grad_norm,
         "policy_kwargs": {"net_arch": list(spec.hidden_layers)},
+        **(masked_kwargs(spec.n_steps, spec.gamma) if spec.action_mask != "none" else {}),
     }
+
+
+def with_action_mask(env_config: Mapping[str, Any] | None, mask: str) -> dict[str, Any]:
+    """``env_config`` with ``[action] mask = mask``: what a masked run (run spec ``action_mask``) trains in."""
+    config = dict(env_config or {})
+    config["action"] = {**dict(config.get("action") or {}), "mask": mask}
+    return config
 
 
 def _run_record(env_id: str, env_config: Mapping[str, Any] | None, timesteps: int, n_envs: int,
@@ -168,6 +178,7 @@ def train(
     device: str = "cpu",
     more_envs: Sequence[EnvChoice] = (),
     after_evaluation: Callable[[Mapping[str, Any]], None] | None = None,
+    init: str | Path | None = None,
 ) -> Path:
     """Train a coordinator on ``env_id`` until ``timesteps`` environment steps in total; return ``model.zip``.
 
@@ -189,6 +200,9 @@ def train(
         multiple of their number. Evaluations during training run on ``env_id``.
     :param after_evaluation: called with each evaluation's row (the columns of ``evaluations.csv``) once it is
         written, e.g. to report it to Ray Tune.
+    :param init: a model (``model.zip``) whose network weights, online and target, the run starts from
+        (fine-tuning; the replay buffer starts empty, the spec's schedule from its start); its network must be
+        the spec's.
     :raises ConfigError: a fresh run into a folder that already holds one, a resume with other arguments than
         the run started with; scenarios whose spaces differ.
     """
@@ -196,7 +210,14 @@ def train(
         raise ConfigError(f"timesteps and n_envs must be positive, got {timesteps} and {n_envs}")
     out = check_folder(out_dir)
     ckpt_dir = out / "checkpoints"
-    record = json.loads(json_text(_run_record(env_id, env_config, timesteps, n_envs, seed, more_envs)))  # as stored
+    if spec.action_mask != "none":
+        env_config = with_action_mask(env_config, spec.action_mask)
+        more_envs = [(i, with_action_mask(c, spec.action_mask)) for i, c in more_envs]
+        eval_env_config = None if eval_env_config is None else with_action_mask(eval_env_config, spec.action_mask)
+    record = _run_record(env_id, env_config, timesteps, n_envs, seed, more_envs)
+    if init is not None:
+        record["init"] = str(init)
+    record = json.loads(json_text(record))  # as stored
     envs: list[EnvChoice] = [(env_id, env_config), *more_envs]
     command = command if command is not None else shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])
     checkpoint = latest_checkpoint(ckpt_dir) if resume else None
@@ -208,7 +229,8 @@ def train(
     if start >= timesteps and (out / "model.zip").is_file():
         return out / "model.zip"
     created = not out.exists()
-    cls = with_held_exploration(ALGOS[spec.algo], spec.exploration_hold)
+    cls = MaskedDoubleDQN if spec.action_mask != "none" else with_held_exploration(ALGOS[spec.algo],
+                                                                                   spec.exploration_hold)
     # The coordinator's MLP is small: one torch thread per process is faster than several fighting over the
     # cores that the environments (one SUMO and one planner each) need.
     torch.set_num_threads(1)
@@ -229,6 +251,8 @@ def train(
                 policy = DuelingDQNPolicy if spec.dueling else "MlpPolicy"
                 model = cls(policy, venv, tensorboard_log=str(out / "tb"), seed=seed, device=device,
                             **_algo_kwargs(spec))
+                if init is not None:
+                    _start_from(model, Path(init))
             else:
                 model = cls.load(ckpt_dir / checkpoint["model"], env=venv, device=device,
                                  tensorboard_log=str(out / "tb"))
@@ -262,6 +286,21 @@ def train(
     return out / "model.zip"
 
 
+def _start_from(model: DQN, path: Path) -> None:
+    """Give ``model`` the online and target network weights of the model saved at ``path``.
+
+    :raises ConfigError: a missing or unreadable file, or a network of another shape.
+    """
+    if not path.is_file():
+        raise ConfigError(f"{path}: model file not found")
+    try:
+        _, params, _ = load_from_zip_file(path, device=model.device, print_system_info=False)
+        model.policy.load_state_dict(params["policy"])
+    except (RuntimeError, KeyError, TypeError, ValueError) as exc:
+        reason = " ".join(str(exc).split())[:200]
+        raise ConfigError(f"{path}: its network is not the run spec's ({reason})") from None
+
+
 def resume(out_dir: str | Path, progress: bool = True, timesteps: int | None = None,
            command: str | None = None, device: str = "cpu") -> Path:
     """Resume the run in ``out_dir`` with its stored arguments (``run.json``, ``run.toml``).
@@ -273,7 +312,7 @@ def resume(out_dir: str | Path, progress: bool = True, timesteps: int | None = N
     spec = load_run_spec(Path(out_dir) / "run.toml")
     return train(stored["env_id"], stored["env_config"], spec, timesteps or stored["timesteps"],
                  stored["n_envs"], stored["seed"], out_dir, resume=True, progress=progress, command=command,
-                 more_envs=[(i, c) for i, c in stored.get("more_envs", ())], device=device)
+                 more_envs=[(i, c) for i, c in stored.get("more_envs", ())], device=device, init=stored.get("init"))
 
 
 def last_evaluation(out_dir: str | Path) -> dict[str, Any] | None:
