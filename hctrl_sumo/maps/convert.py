@@ -3,7 +3,7 @@
 The map is read with lanelet2 (:func:`~hctrl_sumo.maps.lanelet_map.load_map`: its loader, the dataset's
 ``UtmProjector(Origin(0, 0))``, German vehicle rules and the routing graph built from them).
 
-How lanelets become SUMO elements (:mod:`hctrl_sumo.maps.sumo_topology`):
+How lanelets become SUMO elements (:mod:`hctrl_sumo.maps.sumo_junctions`, :mod:`hctrl_sumo.maps.sumo_topology`):
 
 - Where a lanelet overlaps a lanelet it conflicts with (crossing, merging, diverging), that stretch of it is a
   junction piece. Overlapping and consecutive junction pieces form a junction area, which becomes one SUMO node
