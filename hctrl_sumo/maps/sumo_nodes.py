@@ -14,7 +14,8 @@ end); the first that passes is written:
 
 1. the lane ends in order of angle around their centroid (when that spans an area);
 2. a star: each lane end a tip, joined through points close to the centre;
-3. a small triangle near the centre that neither the lanes nor their prolonged end segments meet.
+3. a small triangle near the centre that neither the lanes nor their prolonged end segments meet, lying at least
+   :data:`CLEARANCE_ANGLE_DEG` off each prolongation as seen from the lane's end.
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ TRIANGLE_M = 0.02
 CUT_TOLERANCE_M = 0.005
 #: Distance an outline keeps from a lane, away from the lane's end, metres.
 CLEARANCE_M = 0.05
-#: Near its end, a lane leaves the outline at least at this angle (the clearance grows with it), degrees.
+#: Near its end, a lane leaves the outline at least at this angle (the clearance grows with it), and the
+#: last-resort triangle lies at least this far off the lane's prolongation, degrees.
 CLEARANCE_ANGLE_DEG = 5.0
 #: Spacing of the lane points tested for clearance, metres.
 CLEARANCE_STEP_M = 0.1
@@ -147,7 +149,9 @@ def _star(ends: list[np.ndarray]) -> np.ndarray | None:
 
 def _clear_triangle(ends: list[np.ndarray]) -> np.ndarray | None:
     """A small triangle near the lane ends' centroid that no lane, prolonged, meets: netconvert leaves them as
-    they are."""
+    they are. It keeps :data:`CLEARANCE_M` from every prolonged lane, and lies at least
+    :data:`CLEARANCE_ANGLE_DEG` off the prolongation as seen from the lane's end (netconvert's prolongation of a
+    short end segment was seen to run 1.5 degrees off the written one and reach a triangle 0.13 m from it)."""
     centre = _tips(ends).mean(axis=0)
     lines = [geo.extended(e, NETCONVERT_EXTRAPOLATION_M) for e in ends]
     corners = TRIANGLE_M * np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.866]])
@@ -156,6 +160,17 @@ def _clear_triangle(ends: list[np.ndarray]) -> np.ndarray | None:
             ring = centre + radius * np.array([np.cos(angle), np.sin(angle)]) + corners
             if all(geo.crossings(line, ring).size == 0 for line in lines) and all(
                 geo.point_segment_distances(ring, line).min() >= CLEARANCE_M for line in lines
-            ):
+            ) and all(_off_prolongation(ring, e) for e in ends):
                 return ring
     return None
+
+
+def _off_prolongation(ring: np.ndarray, lane: np.ndarray) -> bool:
+    """Whether every point of ``ring`` ahead of the end ``lane[0]`` lies at least :data:`CLEARANCE_ANGLE_DEG`
+    off the lane's prolongation, seen from that end (``lane`` oriented away from the node)."""
+    ahead = lane[0] - lane[1]
+    ahead = ahead / max(float(np.linalg.norm(ahead)), 1e-12)
+    rel = ring - lane[0]
+    along = rel @ ahead
+    across = np.abs(rel[:, 0] * ahead[1] - rel[:, 1] * ahead[0])
+    return bool(np.all((along <= 0.0) | (across >= along * np.tan(np.radians(CLEARANCE_ANGLE_DEG)))))
