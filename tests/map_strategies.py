@@ -154,6 +154,8 @@ def _straight(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 #: Smallest radius of a roundabout's outer ring lane, metres.
 MIN_OUTER_RADIUS_M = 12.0
+#: Space between a right-turn bypass and the ring, metres (a bypass goes round the ring, never across it).
+BYPASS_CLEARANCE_M = 1.0
 
 
 def build_roundabout(front: list[float], between: list[float], ring_lanes: int, width: float,
@@ -170,9 +172,10 @@ def build_roundabout(front: list[float], between: list[float], ring_lanes: int, 
     :param width: lane width, metres.
     :param yield_entries: each entry yields to the ring lanelet it merges with (``right_of_way``).
     :param bypass: per arm, whether a right-turn lane leaves its entry before the ring and joins the next arm's
-        exit (with a short ring piece from the entry to that exit, a loop through one junction area, as on FT).
+        exit (with a short ring piece from the entry to that exit, a loop through one junction area, as on FT),
+        keeping :data:`BYPASS_CLEARANCE_M` outside the ring.
     :param approach: distance from the outer ring lane to the legs' inner ends, metres (longer where the legs of
-        neighbouring arms would overlap).
+        neighbouring arms would overlap, or where a bypass would come closer to the ring).
     """
     b = _MapBuilder(speed_limit="30kmh")
     pieces = [x for pair in zip(front, between, strict=True) for x in pair]
@@ -194,6 +197,9 @@ def build_roundabout(front: list[float], between: list[float], ring_lanes: int, 
     axes = [0.5 * (cuts[2 * k] + cuts[2 * k + 1]) for k in range(len(front))]
     gaps = [(axes[(k + 1) % len(axes)] - axes[k]) % (2.0 * math.pi) for k in range(len(axes))]
     near = max(outer + approach, (2.0 * width + 3.0) / min(gaps))
+    bypasses = [(axes[k], axes[(k + 1) % len(axes)]) for k in range(len(axes)) if bypass[k]]
+    while any(_reach(_bypass(near, a, a_next, width)) < outer + width + BYPASS_CLEARANCE_M for a, a_next in bypasses):
+        near += 0.5
     for k, axis in enumerate(axes):
         u, n = _unit(axis), _left(_unit(axis))
         _leg(b, axis, near, 25.0, width)
@@ -208,14 +214,32 @@ def build_roundabout(front: list[float], between: list[float], ring_lanes: int, 
         entry = _lane(b, _bezier(start, -u, p_in, t_in, arm, arm), width, -u, t_in)
         if yield_entries:
             b.right_of_way([ring[2 * k][-1]], [entry], None)
-    for k, axis in enumerate(axes):
-        if bypass[k]:
-            u, u_next = _unit(axis), _unit(axes[(k + 1) % len(axes)])
-            start = CENTRE + near * u + 0.5 * width * _left(u)
-            end = CENTRE + near * u_next - 0.5 * width * _left(u_next)
-            arm = 0.35 * float(np.linalg.norm(end - start))
-            _lane(b, _bezier(start, -u, end, u_next, arm, arm), width, -u, u_next)
+    for axis, next_axis in bypasses:
+        _lane(b, _bypass(near, axis, next_axis, width), width, -_unit(axis), _unit(next_axis))
     return b.map
+
+
+def _bypass(near: float, axis: float, next_axis: float, width: float) -> np.ndarray:
+    """Centreline of a right-turn bypass from the inner end of the incoming leg at ``axis`` to that of the
+    outgoing leg at ``next_axis`` (both ``near`` metres from the centre)."""
+    u, u_next = _unit(axis), _unit(next_axis)
+    start = CENTRE + near * u + 0.5 * width * _left(u)
+    end = CENTRE + near * u_next - 0.5 * width * _left(u_next)
+    arm = 0.35 * float(np.linalg.norm(end - start))
+    return _bezier(start, -u, end, u_next, arm, arm)
+
+
+def _reach(centre: np.ndarray) -> float:
+    """Smallest distance of ``centre`` from the roundabout's centre, metres."""
+    return float(np.min(np.linalg.norm(centre - CENTRE, axis=1)))
+
+
+#: Two ring lanes and a bypass on each of four arms: where bypasses cut across the ring, one junction area
+#: held the whole ring and the inner ring lanelets, entered only by lane changes, had no SUMO lane.
+TWO_LANE_RING_WITH_BYPASSES = MapSpec("roundabout", {
+    "front": [10.0] * 4, "between": [10.0] * 4, "ring_lanes": 2, "width": 3.5, "yield_entries": True,
+    "bypass": [True] * 4, "approach": 6.0,
+})
 
 
 @st.composite

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sumolib
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 
 from hctrl_sumo import cli
 from hctrl_sumo.maps import sumo_geometry as geo
@@ -20,7 +20,7 @@ from hctrl_sumo.maps.convert import ConversionReport, convert_map, successor_pai
 from hctrl_sumo.maps.lanelet_map import load_map
 from hctrl_sumo.maps.sumo_topology import build_topology
 from hctrl_sumo.paths import MAPS_DIR
-from map_strategies import MapSpec, intersections, ramps, roundabouts
+from map_strategies import TWO_LANE_RING_WITH_BYPASSES, MapSpec, intersections, ramps, roundabouts
 from strategies import tally
 
 REAL_MAPS = ["DR_USA_Roundabout_SR.osm", "TC_BGR_Intersection_VA.osm", "DR_USA_Roundabout_FT.osm"]
@@ -396,6 +396,14 @@ def test_a_conversion_that_misses_a_guarantee_is_exit_2(tmp_path: Path, capsys, 
 # --- generated maps --------------------------------------------------------------------------------------------
 
 GENERATED = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+#: Found by the generator: netconvert stretched the 1.17 m outer ring lane ending at the exit junction by 5 m onto
+#: that junction's outline (a triangle beside the lane's prolongation); the exact figures place the triangle there.
+SHORT_PIECE_OF_A_THREE_LANE_RING = MapSpec("roundabout", {
+    "front": [11.102358636280615, 10.0, 11.102358636280615, 11.703568593444537],
+    "between": [1.1656196223004696, 1.1656196223004696, 17.781313953015065, 1.1656196223004696],
+    "ring_lanes": 3, "width": 3.5550888002202057, "yield_entries": True, "bypass": [False, False, False, True],
+    "approach": 10.57439142892243,
+})
 
 
 def _converts_completely(spec: MapSpec, test: str) -> None:
@@ -414,6 +422,8 @@ def _converts_completely(spec: MapSpec, test: str) -> None:
 @pytest.mark.slow
 @settings(GENERATED, max_examples=14)
 @given(spec=roundabouts())
+@example(spec=TWO_LANE_RING_WITH_BYPASSES)
+@example(spec=SHORT_PIECE_OF_A_THREE_LANE_RING)
 def test_generated_roundabouts_convert_completely(spec: MapSpec) -> None:
     _converts_completely(spec, "roundabouts: 1-3 ring lanes, short ring pieces")
 

@@ -17,9 +17,9 @@ import pytest
 import sumolib
 from gymnasium.utils.env_checker import check_env
 from highway_env.road.lane import LineType, PolyLane, StraightLane
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
-from map_strategies import MapSpec, intersections, ramps, roundabouts
+from map_strategies import TWO_LANE_RING_WITH_BYPASSES, MapSpec, intersections, ramps, roundabouts
 
 import hctrl_sumo.envs  # noqa: F401  (registers the ids)
 from hctrl_sumo.agents.env_factory import SubprocessEnv
@@ -151,6 +151,7 @@ def test_an_episode_runs_on_every_real_map(osm, tmp_path, interaction_dir):
 @pytest.mark.slow
 @settings(deadline=None, max_examples=4, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(spec=st.one_of(roundabouts(), intersections(), ramps()))
+@example(spec=TWO_LANE_RING_WITH_BYPASSES)
 def test_an_episode_runs_on_generated_maps(spec: MapSpec) -> None:
     with tempfile.TemporaryDirectory() as d:
         root = Path(d)
