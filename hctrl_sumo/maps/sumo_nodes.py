@@ -14,7 +14,8 @@ end); the first that passes is written:
 
 1. the lane ends in order of angle around their centroid (when that spans an area);
 2. a star: each lane end a tip, joined through points close to the centre;
-3. a small triangle near the centre that neither the lanes nor their prolonged end segments meet, lying at least
+3. a small triangle near the centre (up to 20 m from it, where lanes prolonged across the junction leave no room
+   closer) that neither the lanes nor their prolonged end segments meet, lying at least
    :data:`CLEARANCE_ANGLE_DEG` off each prolongation as seen from the lane's end.
 """
 
@@ -155,7 +156,7 @@ def _clear_triangle(ends: list[np.ndarray]) -> np.ndarray | None:
     centre = _tips(ends).mean(axis=0)
     lines = [geo.extended(e, NETCONVERT_EXTRAPOLATION_M) for e in ends]
     corners = TRIANGLE_M * np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.866]])
-    for radius in (0.0, 0.1, 0.3, 0.6, 1.0, 2.0):
+    for radius in (0.0, 0.1, 0.3, 0.6, 1.0, 2.0, 3.0, 5.0, 8.0, 13.0, 20.0):
         for angle in np.linspace(0.0, 2.0 * np.pi, 12, endpoint=False):
             ring = centre + radius * np.array([np.cos(angle), np.sin(angle)]) + corners
             if all(geo.crossings(line, ring).size == 0 for line in lines) and all(
