@@ -404,6 +404,13 @@ SHORT_PIECE_OF_A_THREE_LANE_RING = MapSpec("roundabout", {
     "ring_lanes": 3, "width": 3.5550888002202057, "yield_entries": True, "bypass": [False, False, False, True],
     "approach": 10.57439142892243,
 })
+#: Found by the generator: the junction of a bypass that leaves its entry far out spans 80 m, lanes prolonged across
+#: it cover its middle, and no outline near the centre left the ring lanes uncut (one was cut by 1.87 m).
+LONG_BYPASS_DIVERGE_OF_A_THREE_ARM_RING = MapSpec("roundabout", {
+    "front": [12.192223405874472, 10.367028160637041, 11.168303719737569],
+    "between": [3.5007821202210447, 20.0, 20.11952416080019], "ring_lanes": 3, "width": 3.256726893611675,
+    "yield_entries": True, "bypass": [False, True, False], "approach": 5.670351861899258,
+})
 
 
 def _converts_completely(spec: MapSpec, test: str) -> None:
@@ -424,6 +431,7 @@ def _converts_completely(spec: MapSpec, test: str) -> None:
 @given(spec=roundabouts())
 @example(spec=TWO_LANE_RING_WITH_BYPASSES)
 @example(spec=SHORT_PIECE_OF_A_THREE_LANE_RING)
+@example(spec=LONG_BYPASS_DIVERGE_OF_A_THREE_ARM_RING)
 def test_generated_roundabouts_convert_completely(spec: MapSpec) -> None:
     _converts_completely(spec, "roundabouts: 1-3 ring lanes, short ring pieces")
 
