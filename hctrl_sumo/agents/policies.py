@@ -26,10 +26,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
-import torch as th
-from stable_baselines3.common.save_util import load_from_zip_file
 
-from hctrl_sumo.agents.ddqn import DoubleDQN
 from hctrl_sumo.errors import PolicyError
 
 
@@ -121,6 +118,12 @@ class ModelPolicy:
 
     def __init__(self, path: str | Path, observation_space: gym.Space, action_space: gym.Space,
                  device: str = "cpu", action: Mapping[str, Any] | None = None) -> None:
+        # torch and stable-baselines3 only where a model is evaluated: an evaluation of the fixed controllers (and
+        # each Ray actor that runs one) starts without them
+        from stable_baselines3.common.save_util import load_from_zip_file
+
+        from hctrl_sumo.agents.ddqn import DoubleDQN
+
         self.masked = bool(action) and action.get("mask", "none") != "none"
         self.env_config: Mapping[str, Any] = {"action": dict(action)} if action else {}
         self.path = Path(path)
@@ -152,6 +155,8 @@ class ModelPolicy:
 
     def q_values(self, obs: Any) -> np.ndarray:
         """The model's Q-values of every controller at observation ``obs``, (n,)."""
+        import torch as th
+
         policy = self.model.policy
         tensor, _ = policy.obs_to_tensor(obs)
         with th.no_grad():
