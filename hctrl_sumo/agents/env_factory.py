@@ -154,6 +154,11 @@ def _worker(conn: multiprocessing.connection.Connection, payload: bytes) -> None
         conn.close()
 
 
+FORKSERVER_PRELOAD = ["__main__", "hctrl_sumo.envs.bundled"]
+"""What the fork server of :class:`SubprocessEnv` imports before forking children: the main module (as by default)
+and the environments' modules."""
+
+
 class SubprocessEnv(gym.Env):
     """An environment built by ``env_fn`` in a child process, driven through a pipe.
 
@@ -165,7 +170,13 @@ class SubprocessEnv(gym.Env):
     """
 
     def __init__(self, env_fn: Callable[[], gym.Env]) -> None:
-        ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+        if "forkserver" in mp.get_all_start_methods():
+            ctx = mp.get_context("forkserver")
+            # the fork server imports the environment's modules once, so that each child after the first starts
+            # without importing them again (an evaluation's workers, a Ray actor's env after a config change)
+            ctx.set_forkserver_preload(FORKSERVER_PRELOAD)
+        else:
+            ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self._process = ctx.Process(target=_worker, args=(child, cloudpickle.dumps(env_fn)), daemon=True)
         self._process.start()
