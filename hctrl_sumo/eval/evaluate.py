@@ -12,11 +12,12 @@ episode changes nothing recorded: journals are put in episode order at the end.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
 import json
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
@@ -32,7 +33,7 @@ from hctrl_sumo.errors import ConfigError, PolicyError, SimulationError
 from hctrl_sumo.eval.journal import JOURNAL_DIR, Journal
 from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, failed_episode
 from hctrl_sumo.eval.paired import default_reference, paired_comparison
-from hctrl_sumo.eval.rollout import Stopped, close_quietly, run_episode
+from hctrl_sumo.eval.rollout import Stopped, close_quietly, env_key, run_episode
 from hctrl_sumo.eval.schedule import Scheduler
 from hctrl_sumo.eval.table import print_results, write_results
 from hctrl_sumo.fileio import check_folder
@@ -42,7 +43,8 @@ SPLITS = ("test", "train")
 
 
 class _Worker:
-    """One worker's loop: claim an episode, run it on the worker's own env, journal it."""
+    """One worker's loop: claim an episode, run it on the worker's own env, journal it. The env is kept from one
+    policy to the next where they need the same one (:func:`~hctrl_sumo.eval.rollout.env_key`)."""
 
     def __init__(self, make_env: Callable[[Mapping[str, Any]], gym.Env], policies: Mapping[str, Policy],
                  seed: int, journals: Mapping[str, Journal], done: dict[str, dict[int, EpisodeMetrics]],
@@ -52,22 +54,23 @@ class _Worker:
 
     def __call__(self) -> None:
         env: gym.Env | None = None
+        key: str | None = None
         current: str | None = None
         policy: Policy | None = None
         stop = self.scheduler.stop
         try:
             while (claim := self.scheduler.claim(current)) is not None:
                 if claim.name != current:
-                    if env is not None:
-                        env.close()
-                        env = None
                     current = claim.name
                     policy = self.policies[current] if claim.first else copy.copy(self.policies[current])
+                    if env is not None and env_key(policy) != key:
+                        env.close()
+                        env = None
                 assert policy is not None
                 i, seed = claim.episode, self.seed + claim.episode
                 try:
                     if env is None:
-                        env = self.make_env(dict(policy.env_config))
+                        env, key = self.make_env(dict(policy.env_config)), env_key(policy)
                     record = run_episode(env, policy, i, seed, self.scheduler.stop)
                 except SimulationError as exc:  # the simulator did not start
                     record = failed_episode(i, seed, f"simulation error: {exc}")
@@ -105,6 +108,7 @@ def evaluate(
     reference: str | None = None,
     engine: str = "local",
     address: str | None = None,
+    actors: Any = None,
 ) -> dict[str, dict[str, Any]]:
     """Run every policy on episodes ``reset(seed=seed + i)``, ``i < episodes``; write and return the table.
 
@@ -131,14 +135,14 @@ def evaluate(
     :param engine: ``local`` (threads here) or ``ray`` (:mod:`hctrl_sumo.eval.ray_engine`: actors that each hold
         one env; ``make_env`` and the policies are sent to them). The journals and the table are the same.
     :param address: with the Ray engine, the cluster to join (see :func:`~hctrl_sumo.cluster.ray_session`).
+    :param actors: with the Ray engine, actors already started for ``make_env``
+        (:func:`~hctrl_sumo.eval.ray_engine.start_actors`); default: started here.
     :return: name -> aggregate row (see :func:`~hctrl_sumo.eval.metrics.aggregate`).
     :raises ConfigError: journals in ``out_dir`` from another seed, model or set of episodes (``meta``).
     :raises PolicyError: a ``reference`` that is not among ``policies``.
     """
-    if episodes <= 0:
-        raise ConfigError(f"episodes must be positive, got {episodes}")
+    out = check_output(episodes, out_dir)
     check_reference(reference, policies)
-    out = check_folder(out_dir)
     (out / JOURNAL_DIR).mkdir(parents=True, exist_ok=True)
     journals = {name: Journal(out, name, seed, getattr(policy, "identity", None), meta)
                 for name, policy in policies.items()}
@@ -162,7 +166,8 @@ def evaluate(
 
             with ray_session(address):
                 run_on_ray(make_env, policies, [(n, i, seed + i) for n in policies
-                                                for i in range(episodes) if i not in done[n]], journal, jobs)
+                                                for i in range(episodes) if i not in done[n]], journal, jobs,
+                           actors)
         elif jobs is None or jobs <= 1:
             worker()
         else:
@@ -176,6 +181,17 @@ def evaluate(
     write_results(results, out, meta={"episodes": episodes, "seed": seed, **(meta or {})}, title=title,
                   paired=paired)
     return results
+
+
+def check_output(episodes: int, out_dir: str | Path) -> Path:
+    """``out_dir`` as a path, once ``episodes`` and ``out_dir`` are known to be usable (nothing is created).
+
+    :raises ConfigError: ``episodes`` is not positive.
+    :raises OutputError: ``out_dir``, or a folder above it, is a file.
+    """
+    if episodes <= 0:
+        raise ConfigError(f"episodes must be positive, got {episodes}")
+    return check_folder(out_dir)
 
 
 def check_reference(reference: str | None, policies: Any) -> None:
@@ -208,6 +224,26 @@ def _run_side_by_side(worker: Callable[[], None], jobs: int, scheduler: Schedule
             for future in futures:
                 future.cancel()
             raise
+
+
+@contextlib.contextmanager
+def _engine(engine: str, address: str | None, make_env: Callable[[Mapping[str, Any]], gym.Env],
+            jobs: int | None) -> Iterator[Any]:
+    """With the Ray engine: Ray connected, and the episode actors started (and stopped after the block), so that
+    they start while the policies are checked; else nothing."""
+    if engine != "ray":
+        yield None
+        return
+    from hctrl_sumo.cluster import ray_session
+    from hctrl_sumo.eval.ray_engine import start_actors
+
+    with ray_session(address) as ray:
+        actors = start_actors(make_env, jobs)
+        try:
+            yield actors
+        finally:
+            for handle in actors.handles:
+                ray.kill(handle)
 
 
 def evaluate_scenario(
@@ -257,20 +293,18 @@ def evaluate_scenario(
     if jobs is not None and jobs < 1:
         raise ConfigError(f"jobs: expected a positive number of episodes at once, got {jobs}")
     check_engine(engine, address)
+    check_output(episodes, out_dir)  # before the simulator that checks the policies starts
     env_id = env_id_for(scenario, dataset_dir)
     names = split_policy_names(policies)  # names and model files first: no simulator started for a typo
     if reference is not None and ALL_FIXED not in names:
         check_reference(reference, names)
     config = {**env_config_for(scenario, dataset_dir, agents, env_config, fold), "split": split}
-    probe = SubprocessEnv(functools.partial(make_env, env_id, config))
-    try:
-        index = {v: i for i, v in enumerate(probe.call(controller_v_refs))}
-        named = make_policies(policies, probe.observation_space, probe.action_space, index)
-    finally:
-        probe.close()
-    check_reference(reference, named)
+    spare: list[gym.Env] = []  # the probe, for the local engine's first worker on an env of this config
 
     def remote_env(overrides: Mapping[str, Any]) -> gym.Env:
+        if not overrides:
+            with contextlib.suppress(IndexError):
+                return spare.pop()
         return SubprocessEnv(functools.partial(make_env, env_id, {**config, **overrides}))
 
     meta = {"scenario": scenario, "env_id": env_id, "agents": agents, "split": split}
@@ -279,10 +313,22 @@ def evaluate_scenario(
     if env_config:
         meta["env_config"] = dict(env_config)
     what = ("" if split == "test" else f", {split} split") + ("" if fold is None else f", fold {fold:03d}")
-    results = evaluate(remote_env, named, episodes, seed, out_dir, progress=progress, meta=meta,
-                       title=f"{scenario}: {episodes} episodes, seed {seed}{what}",
-                       jobs=available_cpus() if jobs is None and engine == "local" else jobs, reference=reference,
-                       engine=engine, address=address)
+    with _engine(engine, address, remote_env, jobs) as actors:
+        probe = SubprocessEnv(functools.partial(make_env, env_id, config))
+        spare.append(probe)
+        try:
+            index = {v: i for i, v in enumerate(probe.call(controller_v_refs))}
+            named = make_policies(policies, probe.observation_space, probe.action_space, index)
+            check_reference(reference, named)
+            if actors is not None:  # the envs are the actors'
+                spare.pop().close()
+            results = evaluate(remote_env, named, episodes, seed, out_dir, progress=progress, meta=meta,
+                               title=f"{scenario}: {episodes} episodes, seed {seed}{what}",
+                               jobs=available_cpus() if jobs is None and engine == "local" else jobs,
+                               reference=reference, engine=engine, address=address, actors=actors)
+        finally:
+            for env in spare:
+                env.close()
     written = json.loads((Path(out_dir) / "results.json").read_text(encoding="utf-8"))
     if show:
         print_results(results, title=f"{scenario} ({episodes} episodes, seed {seed}{what})",

@@ -9,10 +9,11 @@ rendered, a frame per step. On an environment in another process (evaluation's) 
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 from functools import cached_property
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -219,6 +220,17 @@ def run_episode(env: gym.Env, policy: Policy, episode: int, seed: int,
     except SimulationError as exc:
         return failed_episode(episode, seed, f"simulation error: {exc}", steps[0])
     return record.metrics(episode)
+
+
+def env_key(policy: Policy) -> str:
+    """What tells apart the environments policies need: episodes of policies with the same key can share one
+    environment (``reset`` with the episode's seed makes every episode what it is on a fresh one)."""
+    return env_key_of(policy.env_config)
+
+
+def env_key_of(overrides: Mapping[str, Any]) -> str:
+    """The key (:func:`env_key`) of the environment built with env config ``overrides``."""
+    return json.dumps(dict(overrides), sort_keys=True)
 
 
 def close_quietly(env: gym.Env) -> None:
