@@ -26,6 +26,9 @@ OBJECT_STORE_BYTES = 80 * 1024 * 1024
 # Ray replaces 127.0.0.1 (and localhost) by the machine's outward address, to be reachable from other machines;
 # the nodes take other loopback addresses, which it keeps, so that the whole cluster stays on loopback.
 HEAD_IP, NODE_IP = "127.0.0.2", "127.0.0.3"
+# A fixed cluster whose drivers read no worker logs needs neither the autoscaler's monitor nor the log monitors:
+# fewer processes competing with the simulators for the test machine's CPUs
+LEAN = ("--no-monitor", "--include-log-monitor", "false")
 # Ray with token authentication on by default (2.61 here) refuses `ray start --head` without a token (a bare
 # ray.init() makes one in ~/.ray/auth_token): the test cluster and its drivers share one of their own, whatever the
 # home folder holds.
@@ -62,12 +65,15 @@ def _descendants(pids: list[int]) -> list[int]:
 
 
 class LoopbackCluster:
-    """Head on 127.0.0.2:port with one CPU, a second node on 127.0.0.3 with one CPU; ``address`` is the head's."""
+    """Head on 127.0.0.2:port with one CPU, a second node on 127.0.0.3 with one CPU; ``address`` is the head's,
+    ``client_address`` its Ray client server's."""
 
     def __init__(self, cpus_per_node: int = 1) -> None:
         self.temp = Path(tempfile.mkdtemp(prefix="hr", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
         self.port = free_port()
         self.address = f"{HEAD_IP}:{self.port}"
+        self.client_address = f"ray://{HEAD_IP}:{free_port()}"
+        """The head's Ray client server."""
         self.cpus = cpus_per_node
         self.procs: list[subprocess.Popen] = []
         self.nodes: list[subprocess.Popen] = []
@@ -76,7 +82,7 @@ class LoopbackCluster:
     def _start(self, ip: str, *args: str) -> None:
         cmd = [sys.executable, "-m", "ray.scripts.scripts", "start", "--block", "--node-ip-address", ip,
                "--num-cpus", str(self.cpus), "--object-store-memory", str(OBJECT_STORE_BYTES), "--temp-dir",
-               str(self.temp), "--disable-usage-stats", *args]
+               str(self.temp), "--disable-usage-stats", *LEAN, *args]
         log = open(self.temp / f"node{len(self.procs)}.log", "wb")
         self.procs.append(subprocess.Popen(cmd, env=child_env(), stdout=log, stderr=subprocess.STDOUT,
                                            stdin=subprocess.DEVNULL, start_new_session=True))
@@ -85,7 +91,7 @@ class LoopbackCluster:
         """Start both nodes; a node that gives up starting (Ray waits 30 s for its raylet, which a loaded machine
         can exceed) is started again. The second node is started as soon as the head's port answers."""
         head = (HEAD_IP, "--head", "--port", str(self.port), "--include-dashboard", "false",
-                "--ray-client-server-port", str(free_port()))
+                "--ray-client-server-port", self.client_address.rsplit(":", 1)[1])
         for args, ready, what in ((head, lambda: _accepts(HEAD_IP, self.port), "the head"),
                                   ((NODE_IP, "--address", self.address), self._two_nodes, "the second node")):
             for attempt in range(3):

@@ -2,7 +2,7 @@
 
 The bundled roundabout evaluated across both nodes writes the local engine's bytes after Ctrl-C, a rerun and a
 worker killed mid-episode; a sweep killed and resumed; bad input. The cluster is joined with ``--address auto``
-(RAY_ADDRESS) and ``HOST:PORT``.
+(RAY_ADDRESS), ``ray://HOST:PORT`` (the Ray client) and ``HOST:PORT``.
 """
 
 from __future__ import annotations
@@ -125,7 +125,8 @@ def _finish(proc: subprocess.Popen, timeout: float = 60) -> tuple[str, str]:
 def test_ctrl_c_keeps_the_finished_episodes_and_the_same_command_resumes_across_two_nodes(
         local_run, cluster, short_episodes, tmp_path):  # local_run first: it runs while the nodes start
     """``--address auto`` joins the cluster RAY_ADDRESS names. Ctrl-C ends the run as it ends a local one; the same
-    command goes on, on both nodes, through an actor SIGKILLed by its pid mid-episode, to the local engine's bytes."""
+    command, through the Ray client (``ray://``) this time, goes on, on both nodes, through an actor SIGKILLed by its
+    pid mid-episode, to the local engine's bytes."""
     out = tmp_path / "ray"
     command = [*_evaluation(out, short_episodes), "--engine", "ray", "--address", "auto"]
     env = {**child_env(), "RAY_ADDRESS": cluster.address}
@@ -151,7 +152,7 @@ def test_ctrl_c_keeps_the_finished_episodes_and_the_same_command_resumes_across_
         kept += [json.loads(ln) for ln in path.read_text().splitlines()[1:]]
     assert 1 <= len(kept) < 2 * len(POLICIES) and not any(r["failed"] for r in kept)
 
-    again = _hctrl(*command, "--json", env=env)
+    again = _hctrl(*command[:-1], cluster.client_address, "--json", env=env)
     killed: list[int] = []
 
     def kill() -> bool:
