@@ -249,7 +249,8 @@ def test_failed_simulations_are_recorded_and_the_run_goes_on(tmp_path):
     assert results["cilqr:4"]["failed"] == 1 and results["cilqr:4"]["episodes"] == 4
     assert results["killer"]["failures"] == {"simulation error: environment process died (exit code -9)": 1,
                                              "simulation error: simulator connection lost at step 3": 1}
-    assert len(holder) == 2 + 3  # one env per policy, plus one after each failure
+    # one env for both policies (they ask for the same env config), plus a fresh one after each failure
+    assert len(holder) == 1 + 3
     assert all(not env._process.is_alive() for env in holder)
 
 
