@@ -459,3 +459,7 @@ def test_init_starts_from_the_models_weights_and_a_run_of_another_network_is_ref
     with pytest.raises(ConfigError, match="its network is not the run spec's"):
         train(TINY, None, other, 60, 1, 5, tmp_path / "other", progress=False, init=base)
     assert not (tmp_path / "other").exists()
+    with pytest.raises(ConfigError, match="nope.zip: model file not found"):
+        train(TINY, None, no_updates, 60, 1, 5, tmp_path / "deep" / "missing", progress=False,
+              init=tmp_path / "nope.zip")
+    assert not (tmp_path / "deep").exists()  # refused before any folder was made

@@ -208,6 +208,8 @@ def train(
     """
     if timesteps <= 0 or n_envs <= 0:
         raise ConfigError(f"timesteps and n_envs must be positive, got {timesteps} and {n_envs}")
+    if init is not None and not Path(init).is_file():  # before any folder or simulator is made
+        raise ConfigError(f"{init}: model file not found")
     out = check_folder(out_dir)
     ckpt_dir = out / "checkpoints"
     if spec.action_mask != "none":
@@ -289,10 +291,8 @@ def train(
 def _start_from(model: DQN, path: Path) -> None:
     """Give ``model`` the online and target network weights of the model saved at ``path``.
 
-    :raises ConfigError: a missing or unreadable file, or a network of another shape.
+    :raises ConfigError: an unreadable file, or a network of another shape.
     """
-    if not path.is_file():
-        raise ConfigError(f"{path}: model file not found")
     try:
         _, params, _ = load_from_zip_file(path, device=model.device, print_system_info=False)
         model.policy.load_state_dict(params["policy"])
