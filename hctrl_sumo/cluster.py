@@ -14,6 +14,7 @@ import os
 import re
 import socket
 import sys
+import time
 from collections.abc import Iterator
 from types import ModuleType
 from typing import Any
@@ -29,6 +30,11 @@ _HOST_PORT = re.compile(r"^(?:ray://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1
 CONNECT_TIMEOUT_S = 5.0
 """How long a head's port may take to accept a connection before the address is called unreachable (Ray itself
 would wait minutes for a GCS that is not there)."""
+CLIENT_INIT_ATTEMPTS = 3
+"""How many times a ``ray://`` connection is tried when the head answers but fails to start this client's own
+server process (its proxy forks one per client from a process full of gRPC threads, and such a fork can die before
+it runs): the next client's process usually starts."""
+_CLIENT_INIT_FAILED = "Initialization failure from server"
 
 
 class EngineError(ConfigError):
@@ -112,14 +118,25 @@ def ray_session(address: str | None, num_cpus: int | None = None) -> Iterator[An
     # Ray prints what the cluster reports to this driver (a worker lost mid-task) on stdout, which is kept for
     # the command's own output (--json): to stderr with it while connected
     with contextlib.redirect_stdout(sys.stderr):
-        try:
-            ray.init(address="local" if address is None else address, **kwargs)
-        except ConnectionError as exc:
-            raise EngineError(f"--address {address}: {' '.join(str(exc).split())}") from None
+        _init(ray, "local" if address is None else address, kwargs)
         try:
             yield ray
         finally:
             ray.shutdown()
+
+
+def _init(ray: ModuleType, address: str, kwargs: dict[str, Any]) -> None:
+    """``ray.init``, tried again (after 1 s, then 2 s) where a Ray client's server failed to start its session."""
+    for attempt in range(CLIENT_INIT_ATTEMPTS):
+        try:
+            ray.init(address=address, **kwargs)
+            return
+        except ConnectionError as exc:
+            client = address if address != "auto" else os.environ.get("RAY_ADDRESS", "")
+            transient = client.startswith("ray://") and _CLIENT_INIT_FAILED in str(exc)
+            if not transient or attempt == CLIENT_INIT_ATTEMPTS - 1:
+                raise EngineError(f"--address {address}: {' '.join(str(exc).split())}") from None
+        time.sleep(2.0 ** attempt)
 
 
 def cluster_cpus() -> int:

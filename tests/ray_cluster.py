@@ -159,6 +159,11 @@ class LoopbackCluster:
     def logs(self) -> str:
         return " | ".join(p.read_text(errors="replace")[-500:] for p in sorted(self.temp.glob("node*.log")))
 
+    def client_logs(self) -> str:
+        """The head's Ray client server logs (its proxy's, and those of the server it starts for each client)."""
+        return " | ".join(f"{p.name}: {p.read_text(errors='replace')[-800:]}"
+                          for p in sorted(self.temp.glob("session_*/logs/ray_client_server*.err")))
+
     def stop(self) -> None:
         if getattr(self, "_starting", None) is not None:
             self._starting.join()

@@ -165,13 +165,46 @@ def test_ctrl_c_keeps_the_finished_episodes_and_the_same_command_resumes_across_
 
     nodes = _follow(again, cluster, kill)
     stdout, stderr = _finish(again)
-    assert again.returncode == 0, stderr
+    assert again.returncode == 0, f"{stderr} {cluster.client_logs()}"
     assert killed, "no episode was running to kill"
     assert not Path(f"/proc/{killed[0]}").exists() or _state(killed[0]) == "Z"
     assert nodes == {0, 1}  # the simulators ran on both nodes
     assert json.loads(stdout)["episodes"] == 2  # stdout is the results object alone (no word of Ray's retry)
     assert _journal_episodes(out) == {name: [0, 1] for name in POLICIES}  # every episode once
     assert _tree(out) == local_run
+
+
+# The head's proxy failing to start a client's own server (a fork of a process full of gRPC threads dying before
+# it runs, seen once on a loaded machine), the first FAILS times: Ray's own error, raised where Ray raises it
+_CLIENT_START_FAILS = """
+import sys
+from ray.util.client.worker import Worker
+from hctrl_sumo.cluster import cluster_cpus, ray_session
+
+real, calls = Worker._server_init, []
+def server_init(self, *args, **kwargs):
+    calls.append(1)
+    if len(calls) <= int(sys.argv[2]):
+        raise ConnectionAbortedError("Initialization failure from server:\\nTraceback (most recent call last): "
+                                     "RuntimeError: Starting Ray client server failed.")
+    return real(self, *args, **kwargs)
+Worker._server_init = server_init
+with ray_session(sys.argv[1]):  # its stdout is stderr
+    cpus = cluster_cpus()
+print(cpus, len(calls))
+"""
+
+
+@pytest.mark.parametrize(("fails", "rc", "stdout", "stderr"), [
+    (2, 0, "2 3\n", ""),  # joined on the third try: both nodes' CPUs
+    (3, 1, "", "Starting Ray client server failed."),  # three failures: Ray's error, once
+])
+def test_a_client_server_that_fails_to_start_is_tried_again(cluster, fails, rc, stdout, stderr):
+    proc = _python(_CLIENT_START_FAILS, cluster.client_address, str(fails), stdout=subprocess.PIPE,
+                   stderr=subprocess.PIPE, text=True)
+    out, err = _finish(proc, timeout=120)
+    assert (proc.returncode, out) == (rc, stdout), err
+    assert stderr in err and err.count("Initialization failure from server") == (1 if rc else 0), err
 
 
 def _state(pid: int) -> str:
