@@ -321,7 +321,7 @@ def test_evaluation_killed_half_way_resumes_without_redoing_episodes(tmp_path):
     ("policies", "message"),
     [
         ("hctrl:missing/model.zip,random", "hctrl: error: missing/model.zip: model file not found"),
-        ("cilqr:3,greedy", "hctrl: error: unknown policy 'greedy' (expected hctrl:PATH, hctrl+MODE:PATH, cilqr:K, cilqr:all, random or sumo)"),
+        ("cilqr:3,greedy", "hctrl: error: unknown policy 'greedy' (expected hctrl:PATH, hctrl+MODE:PATH, cilqr:K, cilqr+MODE:K, cilqr:all, random or sumo)"),
         ("random,random", "hctrl: error: policy 'random' given twice"),
     ],
 )

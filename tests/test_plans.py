@@ -153,3 +153,29 @@ def test_mask_key_is_checked(tmp_path):
                                           r"got 'safe'"):
         load_env_config(bad)
 
+
+
+def test_a_guarded_controller_keeps_to_its_own_while_the_mask_leaves_it():
+    """``cilqr+plan:8`` in the env its name configures: at every coordinator step controller 8 where the env's mask
+    leaves it, else one the mask leaves; its env config is the one that makes the env plan and mask."""
+    from hctrl_sumo.agents.policies import make_policies
+
+    config = {"split": "train", "duration": 6.0}
+    probe = gym.make("hctrl/Intersection-v0", config=config)
+    index = {v: k for k, v in enumerate(BANK.spec.v_refs)}
+    (policy,) = make_policies("cilqr+plan:8", probe.observation_space, probe.action_space, index).values()
+    probe.close()
+    env = gym.make("hctrl/Intersection-v0", config={**config, **policy.env_config})
+    try:
+        obs, info = env.reset(seed=4)
+        chosen, done = [], False
+        while not done:
+            action = policy.predict(obs, info)
+            mask = info["action_mask"]
+            assert mask[action] and (action == index[8.0] or not mask[index[8.0]])
+            chosen.append(action)
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+    finally:
+        env.close()
+    assert len(chosen) == 6

@@ -265,12 +265,27 @@ def test_model_policy_acts_greedily(tmp_path, dueling):
     assert [policy.predict(obs, {"action_mask": np.arange(3) == k}) for k in range(3)] == [0, 1, 2]
 
 
+def test_a_guarded_controller_gives_way_to_the_nearest_one_the_mask_leaves():
+    policies = make_policies("cilqr+plan:2,cilqr+failure:4,cilqr:2", *_spaces(), BANK)
+    guarded, fallback, fixed = policies.values()
+    assert [p.env_config for p in policies.values()] == [{"action": {"mask": "plan"}},
+                                                        {"action": {"mask": "failure"}}, {}]
+    obs = np.zeros(4, dtype=np.float32)
+    masks = [np.array(m, dtype=bool) for m in ([1, 1, 1], [1, 0, 1], [0, 0, 1], [1, 1, 0], [1, 0, 0])]
+    # 2 m/s while allowed; else 0 and 4 are as near, and the slower goes first; else what is left
+    assert [guarded.predict(obs, {"action_mask": m}) for m in masks] == [1, 0, 2, 1, 0]
+    # 4 m/s while allowed; else 2 m/s, then 0
+    assert [fallback.predict(obs, {"action_mask": m}) for m in masks] == [2, 2, 2, 1, 0]
+    assert fixed.env_config == {} and [fixed.predict(obs, {}) for _ in masks] == [1] * 5
+
+
 @pytest.mark.parametrize(
     ("names", "message"),
     [
         ("cilqr:5", "policy 'cilqr:5': no controller with v_ref 5 m/s in the bank (0, 2, 4)"),
         ("cilqr:fast", "policy 'cilqr:fast': expected cilqr:<reference speed in m/s>"),
-        ("greedy", "unknown policy 'greedy' (expected hctrl:PATH, hctrl+MODE:PATH, cilqr:K, cilqr:all, random or sumo)"),
+        ("greedy", "unknown policy 'greedy' (expected hctrl:PATH, hctrl+MODE:PATH, cilqr:K, "
+         "cilqr+MODE:K, cilqr:all, random or sumo)"),
         ("random,random", "policy 'random' given twice"),
         (" , ", "no policies given"),
         ("hctrl:/nonexistent/model.zip", "/nonexistent/model.zip: model file not found"),
@@ -278,6 +293,10 @@ def test_model_policy_acts_greedily(tmp_path, dueling):
                              "hctrl+failure:PATH, hctrl+plan:PATH)"),
         ("hctrl+:m.zip", "policy 'hctrl+:m.zip': unknown action mask '' (expected one of "
                          "hctrl+failure:PATH, hctrl+plan:PATH)"),
+        ("cilqr+safe:2", "policy 'cilqr+safe:2': unknown action mask 'safe' (expected one of "
+                         "cilqr+failure:K, cilqr+plan:K)"),
+        ("cilqr+plan:fast", "policy 'cilqr+plan:fast': expected cilqr+plan:<reference speed in m/s>"),
+        ("cilqr+plan:5", "policy 'cilqr+plan:5': no controller with v_ref 5 m/s in the bank (0, 2, 4)"),
     ],
 )
 def test_bad_policy_names(names, message):

@@ -8,6 +8,9 @@ Policy names as written on the command line:
                   fails (``failure``) or, as planned, closes its gap to an obstacle or leaves the road (``plan``)
                   are not chosen;
 - ``cilqr:K``     the bank's controller with reference speed K m/s, alone;
+- ``cilqr+MODE:K`` the controller with reference speed K m/s while the env's action mask (:data:`MODES`) leaves it,
+                  else the one the mask leaves whose reference speed is nearest K (the slower of two as near): a
+                  fixed controller with the mask's rule-based fallback, the anchor a masked coordinator must beat;
 - ``cilqr:all``   every controller of the bank, each alone (``cilqr:K`` for each K of the bank, in bank order);
 - ``random``      a uniformly drawn controller at every coordinator step;
 - ``sumo``        the ego driven by SUMO's default driver models: the env drives (config ``ego_driver = "sumo"``)
@@ -59,6 +62,28 @@ class FixedPolicy:
 
     def predict(self, obs: Any, info: Mapping[str, Any]) -> int:
         return self.action
+
+
+class GuardedFixedPolicy:
+    """A fixed controller that gives way to the nearest one the env's action mask leaves, where it rules it out.
+
+    :param action: the controller's index in the bank.
+    :param v_refs: the bank's reference speeds, by index.
+    :param mode: the mask (a key of :data:`MODES`).
+    """
+
+    def __init__(self, action: int, v_refs: list[float], mode: str) -> None:
+        self.action = int(action)
+        self.env_config: Mapping[str, Any] = {"action": dict(MODES[mode])}
+        # the controllers in the order of preference: this one, then by distance in reference speed, slower first
+        self.order = sorted(range(len(v_refs)), key=lambda k: (abs(v_refs[k] - v_refs[self.action]), v_refs[k]))
+
+    def reset(self, seed: int | None) -> None:
+        pass
+
+    def predict(self, obs: Any, info: Mapping[str, Any]) -> int:
+        mask = info["action_mask"]
+        return next(k for k in self.order if mask[k])
 
 
 class RandomPolicy:
@@ -180,22 +205,23 @@ def check_policy_name(name: str) -> None:
     """
     kind, _, arg = name.partition(":")
     model, plus, mask = kind.partition("+")
+    if model in ("hctrl", "cilqr") and plus and arg and mask not in MODES:
+        what = "PATH" if model == "hctrl" else "K"
+        raise PolicyError(f"policy '{name}': unknown action mask '{mask}' (expected one of "
+                          f"{', '.join(f'{model}+{m}:{what}' for m in MODES)})")
     if model == "hctrl" and arg:
-        if plus and mask not in MODES:
-            raise PolicyError(f"policy '{name}': unknown action mask '{mask}' (expected one of "
-                              f"{', '.join(f'hctrl+{m}:PATH' for m in MODES)})")
         if not Path(arg).is_file():
             raise PolicyError(f"{arg}: model file not found")
     elif name == ALL_FIXED:
         return
-    elif kind == "cilqr" and arg:
+    elif model == "cilqr" and arg:
         try:
             float(arg)
         except ValueError:
-            raise PolicyError(f"policy '{name}': expected cilqr:<reference speed in m/s>") from None
+            raise PolicyError(f"policy '{name}': expected {kind}:<reference speed in m/s>") from None
     elif name not in ("random", "sumo"):
-        raise PolicyError(f"unknown policy '{name}' (expected hctrl:PATH, hctrl+MODE:PATH, cilqr:K, cilqr:all, "
-                          "random or sumo)")
+        raise PolicyError(f"unknown policy '{name}' (expected hctrl:PATH, hctrl+MODE:PATH, cilqr:K, cilqr+MODE:K, "
+                          "cilqr:all, random or sumo)")
 
 
 def split_policy_names(names: str) -> list[str]:
@@ -219,10 +245,10 @@ def make_policy(
     action_space: gym.Space,
     controller_index: Mapping[float, int],
     device: str = "cpu",
-) -> FixedPolicy | RandomPolicy | EnvDriverPolicy | ModelPolicy:
+) -> FixedPolicy | GuardedFixedPolicy | RandomPolicy | EnvDriverPolicy | ModelPolicy:
     """The policy a command-line name stands for (see the module docstring).
 
-    :param name: ``hctrl:PATH``, ``hctrl+MODE:PATH``, ``cilqr:K``, ``random`` or ``sumo`` (not ``cilqr:all``: see
+    :param name: ``hctrl:PATH``, ``hctrl+MODE:PATH``, ``cilqr:K``, ``cilqr+MODE:K``, ``random`` or ``sumo`` (not ``cilqr:all``: see
         :func:`make_policies`).
     :param observation_space: the env's observation space (a model is checked against it).
     :param action_space: the env's action space, ``Discrete(n)`` over the controller bank.
@@ -236,11 +262,15 @@ def make_policy(
     if kind.partition("+")[0] == "hctrl":
         mode = kind.partition("+")[2]
         return ModelPolicy(arg, observation_space, action_space, device=device, action=MODES[mode] if mode else None)
-    if kind == "cilqr":
+    if kind.partition("+")[0] == "cilqr":
         v_ref = float(arg)
         if v_ref not in controller_index:
             known = ", ".join(f"{v:g}" for v in sorted(controller_index))
             raise PolicyError(f"policy '{name}': no controller with v_ref {v_ref:g} m/s in the bank ({known})")
+        mode = kind.partition("+")[2]
+        if mode:
+            return GuardedFixedPolicy(controller_index[v_ref], sorted(controller_index, key=controller_index.get),
+                                      mode)
         return FixedPolicy(controller_index[v_ref])
     if name == "random":
         if not isinstance(action_space, gym.spaces.Discrete):
@@ -255,7 +285,7 @@ def make_policies(
     action_space: gym.Space,
     controller_index: Mapping[float, int],
     device: str = "cpu",
-) -> dict[str, FixedPolicy | RandomPolicy | EnvDriverPolicy | ModelPolicy]:
+) -> dict[str, FixedPolicy | GuardedFixedPolicy | RandomPolicy | EnvDriverPolicy | ModelPolicy]:
     """Policies for a comma-separated list of names, keyed by the name as written; ``cilqr:all`` becomes
     ``cilqr:K`` for each controller of the bank (a controller also named on its own is evaluated once).
 
