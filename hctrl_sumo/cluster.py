@@ -32,8 +32,8 @@ CONNECT_TIMEOUT_S = 5.0
 would wait minutes for a GCS that is not there)."""
 CLIENT_INIT_ATTEMPTS = 3
 """How many times a ``ray://`` connection is tried when the head answers but fails to start this client's own
-server process (its proxy forks one per client from a process full of gRPC threads, and such a fork can die before
-it runs): the next client's process usually starts."""
+server process (the head's proxy starts one per client; one such start failed once on a loaded test machine, whose
+logs were not kept): the next client gets a process of its own."""
 _CLIENT_INIT_FAILED = "Initialization failure from server"
 
 

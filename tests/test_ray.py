@@ -174,8 +174,8 @@ def test_ctrl_c_keeps_the_finished_episodes_and_the_same_command_resumes_across_
     assert _tree(out) == local_run
 
 
-# The head's proxy failing to start a client's own server (a fork of a process full of gRPC threads dying before
-# it runs, seen once on a loaded machine), the first FAILS times: Ray's own error, raised where Ray raises it
+# The head's proxy failing to start a client's own server (seen once on a loaded machine), the first FAILS times:
+# Ray's own error, raised where Ray raises it
 _CLIENT_START_FAILS = """
 import sys
 from ray.util.client.worker import Worker

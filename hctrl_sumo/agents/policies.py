@@ -248,8 +248,8 @@ def make_policy(
 ) -> FixedPolicy | GuardedFixedPolicy | RandomPolicy | EnvDriverPolicy | ModelPolicy:
     """The policy a command-line name stands for (see the module docstring).
 
-    :param name: ``hctrl:PATH``, ``hctrl+MODE:PATH``, ``cilqr:K``, ``cilqr+MODE:K``, ``random`` or ``sumo`` (not ``cilqr:all``: see
-        :func:`make_policies`).
+    :param name: ``hctrl:PATH``, ``hctrl+MODE:PATH``, ``cilqr:K``, ``cilqr+MODE:K``, ``random`` or ``sumo`` (not
+        ``cilqr:all``: see :func:`make_policies`).
     :param observation_space: the env's observation space (a model is checked against it).
     :param action_space: the env's action space, ``Discrete(n)`` over the controller bank.
     :param controller_index: the bank's reference speed (m/s) -> action index.
