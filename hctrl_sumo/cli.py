@@ -313,9 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
     p.add_argument("--policies", required=True,
-                   help="comma-separated: hctrl:MODEL.zip, hctrl+failure:MODEL.zip or hctrl+plan:MODEL.zip (the "
-                        "model's choice among the controllers whose plan does not fail), cilqr:K, cilqr:all (every "
-                        "controller of the bank), random, sumo")
+                   help="comma-separated: hctrl:MODEL.zip, hctrl+MODE:MODEL.zip (MODE failure or plan: the model's "
+                        "choice among the controllers whose plan does not fail), cilqr:K, cilqr+MODE:K (K unless that "
+                        "rules it out), cilqr:all (every controller of the bank), random, sumo")
     p.add_argument("--reference", metavar="POLICY",
                    help="the policy every other is compared with on the same episodes (paired bootstrap 95 %% "
                         "interval of the return difference; default the best cilqr:K evaluated, by mean return)")
