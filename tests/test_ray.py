@@ -207,6 +207,17 @@ def test_a_client_server_that_fails_to_start_is_tried_again(cluster, fails, rc, 
     assert stderr in err and err.count("Initialization failure from server") == (1 if rc else 0), err
 
 
+def test_the_retry_knows_rays_own_words_for_a_failed_client_start():
+    """The wording the retry keys on is the one the installed Ray raises (a rewording would turn it off)."""
+    import inspect
+
+    from ray.util.client.worker import Worker
+
+    from hctrl_sumo import cluster
+
+    assert cluster._CLIENT_INIT_FAILED in inspect.getsource(Worker._server_init)
+
+
 def _state(pid: int) -> str:
     return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
 
