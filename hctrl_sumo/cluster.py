@@ -32,8 +32,11 @@ CONNECT_TIMEOUT_S = 5.0
 would wait minutes for a GCS that is not there)."""
 CLIENT_INIT_ATTEMPTS = 3
 """How many times a ``ray://`` connection is tried when the head answers but fails to start this client's own
-server process (the head's proxy starts one per client; one such start failed once on a loaded test machine, whose
-logs were not kept): the next client gets a process of its own."""
+server process. The head's proxy forks one per client from a process with gRPC threads; with gRPC's fork support
+on (grpcio's default), the child can die before it runs (``epoll_wait error: Bad file descriptor`` in the head's
+``ray_client_server_PORT.err``), most often for a fresh head's first client, and the proxy answers after its 30 s
+channel timeout. A head started with ``GRPC_ENABLE_FORK_SUPPORT=0`` does not do it; the next client gets a process
+of its own."""
 _CLIENT_INIT_FAILED = "Initialization failure from server"
 
 
@@ -136,6 +139,8 @@ def _init(ray: ModuleType, address: str, kwargs: dict[str, Any]) -> None:
             transient = client.startswith("ray://") and _CLIENT_INIT_FAILED in str(exc)
             if not transient or attempt == CLIENT_INIT_ATTEMPTS - 1:
                 raise EngineError(f"--address {address}: {' '.join(str(exc).split())}") from None
+        print(f"hctrl: --address {address}: the head's Ray client server did not start this session (a head started "
+              f"without GRPC_ENABLE_FORK_SUPPORT=0 can do this); trying again in {2 ** attempt} s", file=sys.stderr)
         time.sleep(2.0 ** attempt)
 
 

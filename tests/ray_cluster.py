@@ -33,6 +33,9 @@ LEAN = ("--no-monitor", "--include-log-monitor", "false")
 # ray.init() makes one in ~/.ray/auth_token): the test cluster and its drivers share one of their own, whatever the
 # home folder holds.
 RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_TOKEN": secrets.token_hex(16)}
+# The nodes as the README starts them: the head's client proxy forks a server per client, which gRPC's fork support
+# can kill before it runs (the first client of 3 of 11 fresh heads here); with it off, none of 16 clients of 8 heads
+NODE_ENV = {"GRPC_ENABLE_FORK_SUPPORT": "0"}
 
 
 def free_port() -> int:
@@ -84,7 +87,7 @@ class LoopbackCluster:
                "--num-cpus", str(self.cpus), "--object-store-memory", str(OBJECT_STORE_BYTES), "--temp-dir",
                str(self.temp), "--disable-usage-stats", *LEAN, *args]
         log = open(self.temp / f"node{len(self.procs)}.log", "wb")
-        self.procs.append(subprocess.Popen(cmd, env=child_env(), stdout=log, stderr=subprocess.STDOUT,
+        self.procs.append(subprocess.Popen(cmd, env={**child_env(), **NODE_ENV}, stdout=log, stderr=subprocess.STDOUT,
                                            stdin=subprocess.DEVNULL, start_new_session=True))
 
     def start(self, timeout: float = 180.0) -> LoopbackCluster:

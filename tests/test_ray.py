@@ -174,8 +174,8 @@ def test_ctrl_c_keeps_the_finished_episodes_and_the_same_command_resumes_across_
     assert _tree(out) == local_run
 
 
-# The head's proxy failing to start a client's own server (seen once on a loaded machine), the first FAILS times:
-# Ray's own error, raised where Ray raises it
+# The head's proxy failing to start a client's own server (a head started with gRPC's fork support on; the test
+# cluster's is off), the first FAILS times: Ray's own error, raised where Ray raises it
 _CLIENT_START_FAILS = """
 import sys
 from ray.util.client.worker import Worker
@@ -205,6 +205,7 @@ def test_a_client_server_that_fails_to_start_is_tried_again(cluster, fails, rc, 
     out, err = _finish(proc, timeout=120)
     assert (proc.returncode, out) == (rc, stdout), err
     assert stderr in err and err.count("Initialization failure from server") == (1 if rc else 0), err
+    assert err.count("did not start this session") == 2, err  # the user is told of each retry
 
 
 def test_the_retry_knows_rays_own_words_for_a_failed_client_start():
