@@ -280,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     json_arg(p, "the conversion report as one JSON object (a folder: one per map, one a line)")
     p.set_defaults(func=_cmd_convert)
     p = add_command(sub, "train", "Train the coordinator (Double DQN on stable-baselines3) on a scenario's recordings.\n"
-                           "Checkpoints, evaluations on the test split and TensorBoard logs go to the run folder.",
+                           "Checkpoints, evaluations on the training split and TensorBoard logs go to the run folder.",
              "hctrl train --scenario roundabout --spec models/run.toml --set learning_rate=1e-3 --timesteps 70000 "
              "--out runs/roundabout")
     p.add_argument("--scenario", help="bundled scenario (intersection, roundabout) or one of --dataset-dir; "

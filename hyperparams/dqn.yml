@@ -1,8 +1,10 @@
 # The shipped run spec (models/run.toml over hctrl_sumo/agents/default_run.toml) in rl-zoo3's format:
 #
 #   python -m rl_zoo3.train --algo dqn --env hctrl/Roundabout-v0 --gym-packages hctrl_sumo.envs \
-#       -conf hyperparams/dqn.yml --eval-freq 5000 --eval-episodes 10 \
-#       --eval-env-kwargs 'config:dict(split="test")' --seed 0
+#       -conf hyperparams/dqn.yml --eval-freq 5000 --eval-episodes 10 --seed 0
+#
+# The zoo's evaluation env is the training env's, on the training split, as `hctrl train`'s evaluations are: the
+# zoo's best_model.zip is then chosen there, and the test split is left for reporting.
 #
 # The zoo trains SB3's plain DQN (its --algo choices are fixed): the same dueling network, n-step returns and
 # schedule as `hctrl train --spec models/run.toml`, but the TD target bootstraps from max_a Q_target(s', a)

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from stable_baselines3 import DQN
 
+from hctrl_sumo.agents.callbacks import greedy_episode
 from hctrl_sumo.agents.ddqn import DoubleDQN, DuelingHead
 from hctrl_sumo.agents.policies import make_policies
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml, with_overrides
@@ -120,6 +121,20 @@ def test_train_writes_model_spec_command_checkpoints_and_evaluations(tmp_path):
     # a fresh run never overwrites an existing one
     with pytest.raises(ConfigError, match="already holds a training run"):
         train(TINY, {"duration": 20.0}, SMALL, 300, 1, 0, out, progress=False)
+
+
+def test_evaluations_during_training_are_on_the_training_split(tmp_path):
+    """best_model.zip is chosen on these evaluations: they are the seeded greedy episodes of the training split
+    (the tiny env's two splits start their crossing windows differently), never the test split's."""
+    out = tmp_path / "run"
+    train(TINY, {"duration": 20.0}, SMALL, 200, 1, 0, out, progress=False)
+    model = DoubleDQN.load(out / "best_model.zip", device="cpu")
+    with np.load(out / "evaluations.npz") as npz:
+        logged = npz["results"][int(np.argmax(npz["results"].mean(axis=1)))].tolist()  # best_model.zip's evaluation
+    returns = {split: [greedy_episode(model, CrossingEnv({"duration": 20.0, "split": split}),
+                                      SMALL.eval_seed + i)[0] for i in range(SMALL.eval_episodes)]
+               for split in ("train", "test")}
+    assert returns["train"] == logged and returns["test"] != logged
 
 
 def test_one_env_cpu_training_is_deterministic(tmp_path):
@@ -450,7 +465,7 @@ def test_rl_zoo3_trains_the_roundabout_with_the_shipped_hyperparams(tmp_path):
     cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "dqn", "--env", "hctrl/Roundabout-v0",
            "--gym-packages", "hctrl_sumo.envs", "-conf", str(ROOT / "hyperparams" / "dqn.yml"), "-n", "20",
            "--eval-freq", "20", "--eval-episodes", "1", "--env-kwargs", "config:dict(duration=5.0)",
-           "--eval-env-kwargs", "config:dict(duration=5.0, split='test')",
+           "--eval-env-kwargs", "config:dict(duration=5.0)",
            "--hyperparams", "learning_starts:10", "batch_size:8", "buffer_size:100", "-f", "logs", "--seed", "0"]
     run = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600,
                          env={**os.environ, "PYTHONPATH": str(ROOT)})

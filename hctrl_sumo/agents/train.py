@@ -7,9 +7,10 @@ Layout of a run folder ``out_dir``::
     command.txt        the command line of each invocation (the first one started the run)
     checkpoints/       rl_model_<N>_steps.zip, rl_model_replay_buffer_<N>_steps.pkl (SB3's names), latest.json
                        naming them (every spec.checkpoint_every steps)
-    evaluations.csv    timesteps, mean return, completion and collision rates on the test split
+    evaluations.csv    timesteps, mean return, completion and collision rates on the training split (seeded
+                       episodes of their own, eval_seed + i): the test split stays out of every choice
     evaluations.npz    the same evaluations as SB3's EvalCallback writes them (per-episode returns and lengths)
-    best_model.zip     the model of the evaluation with the highest mean return
+    best_model.zip     the model of the evaluation with the highest mean return (on the training split)
     monitor/           per-env episode logs (stable-baselines3 Monitor)
     tb/                TensorBoard logs
     model.zip          the final model, written when the requested total is reached
@@ -192,7 +193,8 @@ def train(
     :param resume: continue the run in ``out_dir`` from its last checkpoint, keeping its step count (from step 0
         when it was stopped before its first checkpoint).
     :param progress: show a progress bar.
-    :param eval_env_config: config of the evaluation env; default ``env_config`` with ``split = "test"``.
+    :param eval_env_config: config of the evaluation env; default ``env_config`` with ``split = "train"`` (the
+        choice of ``best_model.zip`` is made there; the test split only reports).
     :param command: the command line recorded in ``command.txt`` (default: this process's argv).
     :param device: torch device; ``cpu`` keeps a one-env run deterministic for a fixed seed.
     :param more_envs: further (env id, config) pairs, e.g. other scenarios: one coordinator learns in all of
@@ -242,7 +244,7 @@ def train(
         try:
             if spec.eval_every > 0:
                 eval_config = eval_env_config if eval_env_config is not None else {**(env_config or {}),
-                                                                                   "split": "test"}
+                                                                                   "split": "train"}
                 eval_fn = functools.partial(SubprocessEnv, functools.partial(make_env, env_id, eval_config))
                 evaluation = SeededEvalCallback(eval_fn, spec.eval_episodes, spec.eval_every, spec.eval_seed, out,
                                                 start, after=after_evaluation)
