@@ -154,7 +154,6 @@ def test_mask_key_is_checked(tmp_path):
         load_env_config(bad)
 
 
-
 def test_a_guarded_controller_keeps_to_its_own_while_the_mask_leaves_it():
     """``cilqr+plan:8`` in the env its name configures: at every coordinator step controller 8 where the env's mask
     leaves it, else one the mask leaves; its env config is the one that makes the env plan and mask."""

@@ -259,15 +259,14 @@ def make_policy(
     if name == ALL_FIXED:
         raise PolicyError(f"policy '{ALL_FIXED}' stands for every controller of the bank; here name one, cilqr:K")
     kind, _, arg = name.partition(":")
-    if kind.partition("+")[0] == "hctrl":
-        mode = kind.partition("+")[2]
+    model, _, mode = kind.partition("+")
+    if model == "hctrl":
         return ModelPolicy(arg, observation_space, action_space, device=device, action=MODES[mode] if mode else None)
-    if kind.partition("+")[0] == "cilqr":
+    if model == "cilqr":
         v_ref = float(arg)
         if v_ref not in controller_index:
             known = ", ".join(f"{v:g}" for v in sorted(controller_index))
             raise PolicyError(f"policy '{name}': no controller with v_ref {v_ref:g} m/s in the bank ({known})")
-        mode = kind.partition("+")[2]
         if mode:
             return GuardedFixedPolicy(controller_index[v_ref], sorted(controller_index, key=controller_index.get),
                                       mode)
