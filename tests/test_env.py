@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 import warnings
 
 import gymnasium as gym
@@ -13,7 +14,7 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import hctrl_sumo.envs  # noqa: F401  (registers the ids)
-from hctrl_sumo.agents.env_factory import SubprocessEnv, make_env
+from hctrl_sumo.agents.env_factory import SubprocessEnv, forkserver_preload, make_env
 from hctrl_sumo.envs.coordinator import CoordinatorEnv
 from hctrl_sumo.errors import ConfigError, ScenarioError, SpecError
 from hctrl_sumo.paths import SCENARIOS_DIR
@@ -359,3 +360,15 @@ def test_partial_observation_table_keeps_the_other_keys_and_a_wrong_flag_is_name
     env.close()
     with pytest.raises(ConfigError, match="config.observation.time: expected true or false, got 'yes'"):
         CoordinatorEnv({"scenario": "roundabout", "observation": {"time": "yes"}})
+
+
+@pytest.mark.parametrize(("main_file", "preloads_main"), [
+    ("/home/me/run_folds.py", True),  # a script: its env registrations reach the simulator processes
+    ("/venv/lib/python3.11/site-packages/ray/_private/workers/default_worker.py", False),  # a Ray actor's
+])
+def test_the_fork_server_imports_a_scripts_main_module_but_not_a_ray_workers(monkeypatch, main_file, preloads_main):
+    main = type(sys)("__main__")
+    main.__file__ = main_file
+    monkeypatch.setitem(sys.modules, "__main__", main)
+    assert ("__main__" in forkserver_preload()) is preloads_main
+    assert "hctrl_sumo.envs.bundled" in forkserver_preload()

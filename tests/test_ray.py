@@ -174,6 +174,63 @@ def test_ctrl_c_keeps_the_finished_episodes_and_the_same_command_resumes_across_
     assert _tree(out) == local_run
 
 
+# Two evaluations of the bundled roundabout in one Ray session, with kept actors, then the same one locally; each
+# time it stops for the test to look at the actors, until a line comes on stdin (it says so on the process's own
+# stdout: inside ray_session, sys.stdout is stderr)
+_KEPT = """
+import json, sys
+from hctrl_sumo.cluster import ray_session
+from hctrl_sumo.eval.evaluate import evaluate_scenario
+from hctrl_sumo.eval.ray_engine import kept_actors
+
+address, out, policies = sys.argv[1:4]
+def evaluation(name, engine):
+    evaluate_scenario("roundabout", None, policies, 1, 0, f"{out}/{name}", progress=False, show=False,
+                      env_config={"duration": 3.0}, jobs=2, engine=engine)
+    print(name, file=sys.__stdout__, flush=True)
+    sys.stdin.readline()
+with ray_session(address), kept_actors():
+    evaluation("first", "ray")
+    evaluation("second", "ray")
+evaluation("local", "local")
+"""
+
+
+def _torch_loaded(pid: int) -> bool:
+    try:
+        return "libtorch" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+def test_kept_actors_serve_the_next_evaluation_and_load_the_model_only_where_it_runs(cluster, tmp_path):
+    """Inside ``kept_actors()`` the second evaluation runs on the first one's actors, and both write the local
+    engine's bytes. Of the two actors, only the one handed the model's episode imports torch; after the block, the
+    actors are gone."""
+    out = tmp_path / "out"
+    policies = f"hctrl:{REPO / 'models' / 'roundabout' / 'model.zip'},cilqr:3,random"
+    proc = _python(_KEPT, cluster.address, str(out), policies, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                   stderr=subprocess.PIPE, text=True)
+    seen = {}
+    try:
+        for name in ("first", "second", "local"):
+            line = proc.stdout.readline().strip()
+            assert line == name, proc.stderr.read() if proc.poll() is not None else line
+            actors = actor_pids("ray::EpisodeRunner")
+            seen[name] = (sorted(actors), sorted(pid for pid in actors if _torch_loaded(pid)))
+            proc.stdin.write("\n")
+            proc.stdin.flush()
+        assert proc.wait(timeout=60) == 0, proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    (first, torch_first), (second, torch_second), (after, _) = seen["first"], seen["second"], seen["local"]
+    assert len(first) == 2 and second == first  # the same two actor processes served both evaluations
+    assert len(torch_first) == 1 and torch_second == torch_first  # torch in the one that ran the model
+    assert after == []
+    assert _tree(out / "first") == _tree(out / "local") == _tree(out / "second")
+
+
 # The head's proxy failing to start a client's own server (a head started with gRPC's fork support on; the test
 # cluster's is off), the first FAILS times: Ray's own error, raised where Ray raises it
 _CLIENT_START_FAILS = """

@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib
 import multiprocessing as mp
 import multiprocessing.connection
+import sys
 import traceback
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -155,8 +156,18 @@ def _worker(conn: multiprocessing.connection.Connection, payload: bytes) -> None
 
 
 FORKSERVER_PRELOAD = ["__main__", "hctrl_sumo.envs.bundled"]
-"""What the fork server of :class:`SubprocessEnv` imports before forking children: the main module (as by default)
-and the environments' modules."""
+"""What the fork server of :class:`SubprocessEnv` imports before forking children: the main module (as by default:
+a script's own env registrations) and the environments' modules."""
+_RAY_WORKER_MAIN = ("ray", "_private", "workers", "default_worker.py")
+
+
+def forkserver_preload() -> list[str]:
+    """:data:`FORKSERVER_PRELOAD`, less the main module in a Ray worker (an evaluation's actor), whose main module is
+    Ray's own: nothing of the user's, and a second of CPU to import again in each actor's fork server."""
+    main = getattr(sys.modules.get("__main__"), "__file__", None) or ""
+    if Path(main).parts[-len(_RAY_WORKER_MAIN):] == _RAY_WORKER_MAIN:
+        return [m for m in FORKSERVER_PRELOAD if m != "__main__"]
+    return list(FORKSERVER_PRELOAD)
 
 
 class SubprocessEnv(gym.Env):
@@ -174,7 +185,7 @@ class SubprocessEnv(gym.Env):
             ctx = mp.get_context("forkserver")
             # the fork server imports the environment's modules once, so that each child after the first starts
             # without importing them again (an evaluation's workers, a Ray actor's env after a config change)
-            ctx.set_forkserver_preload(FORKSERVER_PRELOAD)
+            ctx.set_forkserver_preload(forkserver_preload())
         else:
             ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()

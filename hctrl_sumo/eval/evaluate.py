@@ -229,21 +229,21 @@ def _run_side_by_side(worker: Callable[[], None], jobs: int, scheduler: Schedule
 @contextlib.contextmanager
 def _engine(engine: str, address: str | None, make_env: Callable[[Mapping[str, Any]], gym.Env],
             jobs: int | None) -> Iterator[Any]:
-    """With the Ray engine: Ray connected, and the episode actors started (and stopped after the block), so that
-    they start while the policies are checked; else nothing."""
+    """With the Ray engine: Ray connected, and the episode actors started (or taken from those kept,
+    :func:`~hctrl_sumo.eval.ray_engine.kept_actors`), so that they start while the policies are checked; else
+    nothing."""
     if engine != "ray":
         yield None
         return
     from hctrl_sumo.cluster import ray_session
-    from hctrl_sumo.eval.ray_engine import start_actors
+    from hctrl_sumo.eval.ray_engine import release_actors, start_actors
 
-    with ray_session(address) as ray:
+    with ray_session(address):
         actors = start_actors(make_env, jobs)
         try:
             yield actors
         finally:
-            for handle in actors.handles:
-                ray.kill(handle)
+            release_actors(actors)  # stopped, unless the evaluation kept them (it released them first)
 
 
 def evaluate_scenario(
