@@ -52,4 +52,7 @@ class EnvironmentCrash(RuntimeError):
 
     def __init__(self, message: str, child_traceback: str) -> None:
         super().__init__(f"environment process failed: {message}")
-        self.child_traceback = child_traceback
+        self.message, self.child_traceback = message, child_traceback
+
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:  # pickled whole (from a Ray actor to the driver)
+        return type(self), (self.message, self.child_traceback)

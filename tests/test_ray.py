@@ -205,19 +205,20 @@ def _torch_loaded(pid: int) -> bool:
 
 def test_kept_actors_serve_the_next_evaluation_and_load_the_model_only_where_it_runs(cluster, tmp_path):
     """Inside ``kept_actors()`` the second evaluation runs on the first one's actors, and both write the local
-    engine's bytes. Of the two actors, only the one handed the model's episode imports torch; after the block, the
-    actors are gone."""
+    engine's bytes. Of the two actors, only the one handed the model's episode imports torch, and the driver does
+    not; after the block, the actors are gone."""
     out = tmp_path / "out"
     policies = f"hctrl:{REPO / 'models' / 'roundabout' / 'model.zip'},cilqr:3,random"
     proc = _python(_KEPT, cluster.address, str(out), policies, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                    stderr=subprocess.PIPE, text=True)
-    seen = {}
+    seen, driver_torch = {}, {}
     try:
         for name in ("first", "second", "local"):
             line = proc.stdout.readline().strip()
             assert line == name, proc.stderr.read() if proc.poll() is not None else line
             actors = actor_pids("ray::EpisodeRunner")
             seen[name] = (sorted(actors), sorted(pid for pid in actors if _torch_loaded(pid)))
+            driver_torch[name] = _torch_loaded(proc.pid)
             proc.stdin.write("\n")
             proc.stdin.flush()
         assert proc.wait(timeout=60) == 0, proc.stderr.read()
@@ -228,6 +229,8 @@ def test_kept_actors_serve_the_next_evaluation_and_load_the_model_only_where_it_
     assert len(first) == 2 and second == first  # the same two actor processes served both evaluations
     assert len(torch_first) == 1 and torch_second == torch_first  # torch in the one that ran the model
     assert after == []
+    # the driver only checks the model (no torch there) until it evaluates it itself, with the local engine
+    assert driver_torch == {"first": False, "second": False, "local": True}
     assert _tree(out / "first") == _tree(out / "local") == _tree(out / "second")
 
 
@@ -361,6 +364,20 @@ def test_unreachable_address_is_one_line(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.1:{port}")
     _one_line_exit_2(capsys, [*evaluation, "auto"], out,
                      f"--address auto (RAY_ADDRESS=127.0.0.1:{port}): no Ray cluster answers there")
+
+
+def test_an_env_the_actors_cannot_build_is_one_line(cluster, tmp_path, capsys):
+    """The Ray driver checks the policies against the first actor's env (it starts no simulator of its own): an env
+    config that env refuses is the local engine's one line, before anything is written."""
+    config = tmp_path / "bad.toml"
+    config.write_text('[observation]\ntime = "yes"\n')
+    out = tmp_path / "e"
+    evaluation = ["evaluate", "--scenario", "roundabout", "--policies", "cilqr:3", "--episodes", "1", "--env-config",
+                  str(config), "--out", str(out), "--no-progress"]
+    message = "config.observation.time: expected true or false, got 'yes'"
+    _one_line_exit_2(capsys, evaluation, out, message)
+    _one_line_exit_2(capsys, [*evaluation, "--engine", "ray", "--address", cluster.address, "--jobs", "2"], out,
+                     message)
 
 
 @pytest.mark.parametrize(("grid", "seeds", "message"), [

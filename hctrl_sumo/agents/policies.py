@@ -21,7 +21,11 @@ A policy may need the environment configured its own way: its ``env_config`` hol
 
 from __future__ import annotations
 
+import base64
 import hashlib
+import io
+import json
+import threading
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -143,31 +147,48 @@ class ModelPolicy:
 
     def __init__(self, path: str | Path, observation_space: gym.Space, action_space: gym.Space,
                  device: str = "cpu", action: Mapping[str, Any] | None = None) -> None:
-        # torch and stable-baselines3 only where a model is evaluated: an evaluation of the fixed controllers (and
-        # each Ray actor that runs one) starts without them
-        from stable_baselines3.common.save_util import load_from_zip_file
-
-        from hctrl_sumo.agents.ddqn import DoubleDQN
-
         self.masked = bool(action) and action.get("mask", "none") != "none"
         self.env_config: Mapping[str, Any] = {"action": dict(action)} if action else {}
-        self.path = Path(path)
+        self.path, self.device = Path(path), device
         if not self.path.is_file():
             raise PolicyError(f"{self.path}: model file not found")
-        try:
-            data, _, _ = load_from_zip_file(self.path, device=device, print_system_info=False)
-        except Exception as exc:  # any failure to read it means it is not a usable model
-            reason = "not a zip file" if isinstance(exc.__cause__, zipfile.BadZipFile) else " ".join(str(exc).split())
-            raise PolicyError(f"{self.path}: not a stable-baselines3 model ({reason})") from None
+        self._bytes = self.path.read_bytes()  # what the model is wherever it is loaded: a Ray actor on another node
+        spaces = _saved_spaces(self._bytes)
+        plain = spaces is not None
+        if spaces is None:  # not plainly a model: stable-baselines3's own reader says what is wrong with it
+            spaces = _spaces_read_by_sb3(self.path, device)
         for what, env_space in (("observation", observation_space), ("action", action_space)):
-            model_space = (data or {}).get(f"{what}_space")
+            model_space = spaces.get(f"{what}_space")
             if model_space != env_space:
                 raise PolicyError(
                     f"{self.path}: the model's {what} space {_one_line(model_space)} does not match "
                     f"the environment's {_one_line(env_space)}"
                 )
-        self.model = DoubleDQN.load(self.path, device=device)
-        self.identity = "sha256:" + hashlib.sha256(self.path.read_bytes()).hexdigest()
+        self.identity = "sha256:" + hashlib.sha256(self._bytes).hexdigest()
+        self._model: Any = None
+        self._loading = threading.Lock()
+        if not plain:  # loaded here, so that whatever else is wrong with the file shows before any episode
+            self.model  # noqa: B018
+
+    @property
+    def model(self) -> Any:
+        """The stable-baselines3 model, loaded at its first use: torch and stable-baselines3 are imported only where
+        the policy acts (a Ray actor handed its episodes), not where it is only checked."""
+        with self._loading:
+            if self._model is None:
+                from hctrl_sumo.agents.ddqn import DoubleDQN
+
+                self._model = DoubleDQN.load(io.BytesIO(self._bytes), device=self.device)
+            return self._model
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_model"] = state["_loading"] = None  # the file's bytes travel, the model is loaded where it acts
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._loading = threading.Lock()
 
     def reset(self, seed: int | None) -> None:
         pass
@@ -186,6 +207,35 @@ class ModelPolicy:
         tensor, _ = policy.obs_to_tensor(obs)
         with th.no_grad():
             return policy.q_net(tensor)[0].cpu().numpy()
+
+
+def _saved_spaces(data: bytes) -> dict[str, Any] | None:
+    """The observation and action spaces saved in a stable-baselines3 model file's ``data`` (JSON, each space
+    cloudpickled as ``:serialized:``), read without torch; ``None`` where the file is not plainly a whole model
+    (not a zip, a member damaged or missing, a space that does not unpickle)."""
+    import cloudpickle
+
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+            if archive.testzip() is not None or not {"data", "policy.pth"} <= set(archive.namelist()):
+                return None
+            saved = json.loads(archive.read("data"))
+        return {key: cloudpickle.loads(base64.b64decode(saved[key][":serialized:"]))
+                for key in ("observation_space", "action_space")}
+    except Exception:  # anything unexpected: the full reader decides, and names it
+        return None
+
+
+def _spaces_read_by_sb3(path: Path, device: str) -> dict[str, Any]:
+    """The spaces as stable-baselines3 reads them (importing torch); a file it cannot read is a PolicyError."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    try:
+        data, _, _ = load_from_zip_file(path, device=device, print_system_info=False)
+    except Exception as exc:  # any failure to read it means it is not a usable model
+        reason = "not a zip file" if isinstance(exc.__cause__, zipfile.BadZipFile) else " ".join(str(exc).split())
+        raise PolicyError(f"{path}: not a stable-baselines3 model ({reason})") from None
+    return data or {}
 
 
 SUMO_DRIVER_CONFIG: Mapping[str, Any] = {"ego_driver": "sumo"}

@@ -228,7 +228,7 @@ def _run_side_by_side(worker: Callable[[], None], jobs: int, scheduler: Schedule
 
 @contextlib.contextmanager
 def _engine(engine: str, address: str | None, make_env: Callable[[Mapping[str, Any]], gym.Env],
-            jobs: int | None) -> Iterator[Any]:
+            jobs: int | None, describe: Callable[[gym.Env], Any]) -> Iterator[Any]:
     """With the Ray engine: Ray connected, and the episode actors started (or taken from those kept,
     :func:`~hctrl_sumo.eval.ray_engine.kept_actors`), so that they start while the policies are checked; else
     nothing."""
@@ -239,7 +239,7 @@ def _engine(engine: str, address: str | None, make_env: Callable[[Mapping[str, A
     from hctrl_sumo.eval.ray_engine import release_actors, start_actors
 
     with ray_session(address):
-        actors = start_actors(make_env, jobs)
+        actors = start_actors(make_env, jobs, describe)
         try:
             yield actors
         finally:
@@ -313,15 +313,15 @@ def evaluate_scenario(
     if env_config:
         meta["env_config"] = dict(env_config)
     what = ("" if split == "test" else f", {split} split") + ("" if fold is None else f", fold {fold:03d}")
-    with _engine(engine, address, remote_env, jobs) as actors:
-        probe = SubprocessEnv(functools.partial(make_env, env_id, config))
-        spare.append(probe)
+    with _engine(engine, address, remote_env, jobs, controller_v_refs) as actors:
         try:
-            index = {v: i for i, v in enumerate(probe.call(controller_v_refs))}
-            named = make_policies(policies, probe.observation_space, probe.action_space, index)
+            if actors is None:  # the probe's simulator is then the first worker's
+                spare.append(SubprocessEnv(functools.partial(make_env, env_id, config)))
+                spaces = spare[0].observation_space, spare[0].action_space, spare[0].call(controller_v_refs)
+            else:  # the first actor's env, without a simulator here
+                spaces = actors.describe()
+            named = make_policies(policies, *spaces[:2], {v: i for i, v in enumerate(spaces[2])})
             check_reference(reference, named)
-            if actors is not None:  # the envs are the actors'
-                spare.pop().close()
             results = evaluate(remote_env, named, episodes, seed, out_dir, progress=progress, meta=meta,
                                title=f"{scenario}: {episodes} episodes, seed {seed}{what}",
                                jobs=available_cpus() if jobs is None and engine == "local" else jobs,

@@ -64,9 +64,12 @@ class EpisodeRunner:
             self.env = self.env_key = None
         self.make_env, self.builder = import_ray().get(builder), digest
 
-    def prepare(self, builder: Sequence[Any], digest: str) -> None:
-        """Build the env of the plain config (most policies'), before any episode: while the driver still checks
-        the policies. An env that fails to build here is built again, and its error recorded, by the episode.
+    def prepare(self, builder: Sequence[Any], digest: str, describe: Callable[[gym.Env], Any] | None = None
+                ) -> tuple[gym.Space, gym.Space, Any] | Exception | None:
+        """Build the env of the plain config (most policies'), before any episode, and say what it is: its
+        observation and action spaces and ``env.call(describe)``, for the driver to check the policies against
+        (without a simulator of its own). An env that fails to build is the error, and built again, and its error
+        recorded, by each episode.
 
         :param builder: the reference to the env builder, in a list (so that Ray hands it over unfetched).
         :param digest: the SHA-256 of the builder's pickle.
@@ -77,11 +80,14 @@ class EpisodeRunner:
         if self.env is not None and self.env_key != plain:
             close_quietly(self.env)
             self.env = None
-        if self.env is None:
-            try:
+        try:
+            if self.env is None:
                 self.env, self.env_key = self.make_env({}), plain
-            except (HctrlError, EnvironmentCrash):
-                self.env = None
+            if describe is None:
+                return None
+            return self.env.observation_space, self.env.action_space, self.env.call(describe)
+        except (HctrlError, EnvironmentCrash) as exc:
+            return exc
 
     def run(self, shared: Sequence[Any], name: str, episode: int, seed: int) -> tuple[str, EpisodeMetrics]:
         """Episode ``episode`` of policy ``name``, reset with ``seed``, with the name; a simulator that fails makes
@@ -122,7 +128,20 @@ class Actors:
     """The builder's object reference."""
     digest: str
     """The SHA-256 of the builder's pickle: an evaluation of the same builder keeps a kept actor's env."""
+    described: Any = None
+    """The first actor's :meth:`EpisodeRunner.prepare` result (a reference): what its env is."""
     released: bool = False
+
+    def describe(self) -> tuple[gym.Space, gym.Space, Any]:
+        """The plain env's observation space, action space and ``env.call(describe)`` (as :func:`start_actors` was
+        given it), from the first actor, once it has built its env.
+
+        :raises HctrlError: the env does not build (a bad config, a simulator that does not start).
+        """
+        found = import_ray().get(self.described)
+        if isinstance(found, BaseException):
+            raise found
+        return found
 
 
 class KeptActors:
@@ -182,12 +201,14 @@ def kept_actors() -> Iterator[KeptActors]:
         pool.close()
 
 
-def start_actors(make_env: Callable[[Mapping[str, Any]], gym.Env], workers: int | None = None) -> Actors:
+def start_actors(make_env: Callable[[Mapping[str, Any]], gym.Env], workers: int | None = None,
+                 describe: Callable[[gym.Env], Any] | None = None) -> Actors:
     """Start ``workers`` actors (default: the cluster's CPUs) in the connected Ray cluster, or take kept ones
     (:func:`kept_actors`), each building the env of the plain config at once, so that process start-up, imports
     and simulator start overlap the driver's own work.
 
     :param make_env: as for :func:`run_on_ray`.
+    :param describe: called in the first actor's env (``env.call``) for :meth:`Actors.describe`.
     """
     ray = import_ray()
     n = workers or cluster_cpus()
@@ -195,9 +216,9 @@ def start_actors(make_env: Callable[[Mapping[str, Any]], gym.Env], workers: int 
     handles = _keeping.take(ray, n) if _keeping is not None else []
     handles += [actor_cls.remote() for _ in range(n - len(handles))]
     ref, digest = ray.put(make_env), hashlib.sha256(cloudpickle.dumps(make_env)).hexdigest()
-    for handle in handles:
-        handle.prepare.remote([ref], digest)
-    return Actors(handles, ref, digest)
+    described = [handle.prepare.remote([ref], digest, describe if k == 0 else None)
+                 for k, handle in enumerate(handles)]
+    return Actors(handles, ref, digest, described[0])
 
 
 def release_actors(actors: Actors, reusable: bool = False) -> None:
