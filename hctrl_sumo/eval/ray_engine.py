@@ -1,12 +1,14 @@
 """Evaluation episodes on Ray: actors that each hold one simulator and run episode after episode.
 
-The driver (the ``hctrl evaluate`` process) keeps the journals: it hands out (policy, episode, seed) tasks, one at
-a time to each actor, and journals every record as it comes back, so the journals, the resume and the table are the
-local engine's. An actor fetches the env builder at its first episode and each policy at its first episode of that
-policy (they travel with each task as references, not as the actor's constructor arguments, which Ray could not
-restore when restarting the actor), and keeps its environment between episodes of the same env config. An actor is
-handed, where it can, episodes of the policies it already holds, or of one no other actor has taken yet: a model's
-policy (torch and stable-baselines3, seconds to import) is then loaded on as few actors as the work allows.
+The driver (the ``hctrl evaluate`` process) keeps the journals: it hands out (policy, episode, seed) tasks, one at a
+time to each actor, and journals every record as it comes back, so the journals, the resume and the table are the
+local engine's. It checks the policies against the first actor's env (its spaces and controller bank), so it starts
+no simulator of its own, and a model's policy travels as its file's bytes, loaded only where it acts. An actor
+fetches the env builder at its first episode and each policy at its first episode of that policy (they travel with
+each task as references, not as the actor's constructor arguments, which Ray could not restore when restarting the
+actor), and keeps its environment between episodes of the same env config. An actor is handed, where it can,
+episodes of the policies it already holds, or of one no other actor has taken yet: a model's policy (torch and
+stable-baselines3, seconds to import) is then loaded on as few actors as the work allows.
 
 An actor whose process dies (a node lost, a kill) is restarted by Ray, which runs its unfinished episode again
 there: each episode's record comes back exactly once. Ctrl-C or an error stops the actors; the episodes journaled
