@@ -79,7 +79,7 @@ def main() -> None:
     policies = args.policies or ",".join([f"hctrl:{shipped_model(args.scenario)}", *BASELINES])
     workers = [int(w) for w in args.workers.split(",")]
     n_episodes = args.episodes * len(policies.split(","))
-    phases = [("ray",)] if args.commands else [("ray",), ("ray_kept",)]
+    phases = ["ray"] if args.commands else ["ray", "ray_kept"]
     t0 = time.perf_counter()
     with ray_session(None, num_cpus=max(workers)) as ray, tempfile.TemporaryDirectory() as d:
         ray_start_s = time.perf_counter() - t0
@@ -87,7 +87,7 @@ def main() -> None:
         rows = {}
         for w in workers:
             row: dict[str, object] = {}
-            for (engine,) in phases:
+            for engine in phases:
                 # each phase its own rounds of the local engine, then the Ray one: ray_kept's idle actors hold the
                 # cluster's CPUs between its evaluations, which the actors of another Ray evaluation would wait for
                 walls: dict[str, list[float]] = {"local": [], engine: []}

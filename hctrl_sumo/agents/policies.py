@@ -174,12 +174,13 @@ class ModelPolicy:
     def model(self) -> Any:
         """The stable-baselines3 model, loaded at its first use: torch and stable-baselines3 are imported only where
         the policy acts (a Ray actor handed its episodes), not where it is only checked."""
-        with self._loading:
-            if self._model is None:
-                from hctrl_sumo.agents.ddqn import DoubleDQN
+        if self._model is None:  # the lock only until it is loaded: predict runs at every coordinator step
+            with self._loading:
+                if self._model is None:
+                    from hctrl_sumo.agents.ddqn import DoubleDQN
 
-                self._model = DoubleDQN.load(io.BytesIO(self._bytes), device=self.device)
-            return self._model
+                    self._model = DoubleDQN.load(io.BytesIO(self._bytes), device=self.device)
+        return self._model
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)

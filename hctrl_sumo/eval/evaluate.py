@@ -317,10 +317,11 @@ def evaluate_scenario(
         try:
             if actors is None:  # the probe's simulator is then the first worker's
                 spare.append(SubprocessEnv(functools.partial(make_env, env_id, config)))
-                spaces = spare[0].observation_space, spare[0].action_space, spare[0].call(controller_v_refs)
+                observations, actions, v_refs = (spare[0].observation_space, spare[0].action_space,
+                                                 spare[0].call(controller_v_refs))
             else:  # the first actor's env, without a simulator here
-                spaces = actors.describe()
-            named = make_policies(policies, *spaces[:2], {v: i for i, v in enumerate(spaces[2])})
+                observations, actions, v_refs = actors.describe()
+            named = make_policies(policies, observations, actions, {v: i for i, v in enumerate(v_refs)})
             check_reference(reference, named)
             results = evaluate(remote_env, named, episodes, seed, out_dir, progress=progress, meta=meta,
                                title=f"{scenario}: {episodes} episodes, seed {seed}{what}",

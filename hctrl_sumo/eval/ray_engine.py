@@ -275,21 +275,21 @@ def run_on_ray(
         pending.setdefault(name, deque()).append((order, episode, seed))
     holds = [env_key_of({})] * len(handles)  # the env config each actor has (or will have) an env of
     loaded: list[set[str]] = [set() for _ in handles]  # the policies each actor holds (or will hold)
-    taken: set[str] = set()  # the policies handed to any actor
     running: dict[Any, int] = {}  # a task's result -> its actor
 
-    def preference(k: int, name: str) -> int:
-        same_env = keys[name] == holds[k]
-        return 2 * same_env + (name in loaded[k] or name not in taken)
-
     def hand_out(k: int) -> None:
-        name = max(pending, key=lambda n: (preference(k, n), -pending[n][0][0]))
+        taken = set().union(*loaded)  # the policies handed to any actor
+
+        def preference(name: str) -> tuple[int, int]:
+            same_env = keys[name] == holds[k]
+            return 2 * same_env + (name in loaded[k] or name not in taken), -pending[name][0][0]
+
+        name = max(pending, key=preference)
         _, episode, seed = pending[name].popleft()
         if not pending[name]:
             del pending[name]
         holds[k] = keys[name]
         loaded[k].add(name)
-        taken.add(name)
         running[handles[k].run.remote(shared[name], name, episode, seed)] = k
 
     try:
