@@ -2,8 +2,8 @@
 
 Every error a user can cause (a bad file, key or value) is a subclass of :class:`HctrlError`. The CLI prints
 its message as one line on stderr and exits with status 2; anything else is a bug and keeps its traceback,
-except :class:`EnvironmentCrash`, a bug inside an environment's own process, which the CLI reports as one line
-naming its cause (exit status 1).
+except :class:`EnvironmentCrash`, a bug inside an environment's own process, and :class:`SimulatorFault`, SUMO
+refusing or failing on valid input, which the CLI reports as one line naming the cause (exit status 1).
 """
 
 
@@ -56,3 +56,9 @@ class EnvironmentCrash(RuntimeError):
 
     def __reduce__(self) -> tuple[type, tuple[str, str]]:  # pickled whole (from a Ray actor to the driver)
         return type(self), (self.message, self.child_traceback)
+
+
+class SimulatorFault(RuntimeError):
+    """SUMO refused or failed on valid input (a ``TraCIException`` or ``FatalTraCIError``): a defect, not a user's
+    mistake. Its message is one line naming the vehicle, the recording and the frame where known, and SUMO's own
+    message; the CLI prints it and exits with status 1."""
