@@ -16,8 +16,7 @@ STAGES = {
     "envs": 5,
     "agents": 6,
     "eval": 7,
-    "cli_args": 8,
-    "cli": 9,
+    "cli": 8,
 }
 """Each top-level module or package of ``hctrl_sumo`` by stage: one imports only from lower stages and itself."""
 MAX_LINES = 450
@@ -73,6 +72,13 @@ def test_every_module_has_a_stage_and_imports_only_from_lower_stages():
     wrong = sorted(f"{m} imports {t}" for m, targets in graph.items() for t in targets
                    if m != "hctrl_sumo" and t != "hctrl_sumo"
                    and _stage(t) != _stage(m) and STAGES[_stage(t)] >= STAGES[_stage(m)])
+    assert not wrong, wrong
+
+
+def test_the_planners_import_nothing_of_the_simulator():
+    # a controller (a user's included) plans from a Scene alone: no SUMO behind it, the box geometry below both
+    wrong = sorted(f"{m} imports {t}" for m, targets in _graph().items() for t in targets
+                   if _stage(m) == "planning" and _stage(t) == "sim")
     assert not wrong, wrong
 
 

@@ -1,4 +1,4 @@
 """The low-level controllers: reference paths, obstacle prediction, CILQR (numba kernels) and the controller bank.
 
-May import: ``sim``, ``maps``, ``dataset``, ``vehicle``, and ``errors``, ``fileio``, ``paths``, ``spec``.
+May import: ``maps``, ``dataset``, ``vehicle``, and ``errors``, ``fileio``, ``paths``, ``spec``.
 """

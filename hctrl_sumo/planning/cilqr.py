@@ -19,7 +19,7 @@ from hctrl_sumo.planning.params import BarrierParams, CostWeights, SafetyParams,
 from hctrl_sumo.planning.problem import (P_HALF_WIDTH, P_OFFSET, P_Q1_ACC, P_Q1_OBS, P_Q1_ROAD, P_Q1_SPEED,
                                          P_Q1_STEER, Problem, build_problem, make_params)
 from hctrl_sumo.planning.scene import ControlOutput, ObservationError, Scene
-from hctrl_sumo.sim.collision import overlaps
+from hctrl_sumo.vehicle.boxes import overlaps
 from hctrl_sumo.vehicle.bicycle import VehicleParams
 
 # a first-step road-edge value above this counts as broken [m]
