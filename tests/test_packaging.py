@@ -61,7 +61,8 @@ def test_every_imported_module_is_declared_and_starting_up_needs_no_extra():
     undeclared = sorted(m for m in third_party if not dists(m) & (core | extras))
     assert not undeclared, f"imported but not declared: {undeclared}"
 
-    subcommands = [m for m in graph["hctrl_sumo.cli"][1] if m.startswith("hctrl_sumo")]
+    subcommands = [m for module, (_, nested) in graph.items() if module.startswith("hctrl_sumo.cli")
+                   for m in nested if m.startswith("hctrl_sumo")]
     seen, todo, at_start = set(), [*ENTRY_POINTS, *subcommands], set()
     while todo:
         module = todo.pop()

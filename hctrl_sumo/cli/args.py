@@ -1,4 +1,4 @@
-"""The ``hctrl`` command's argument parsing: its parser class, sub-command help, and the option value types.
+"""What the ``hctrl`` sub-commands share: the parser class, sub-command help, the option value types and output.
 
 A bad value becomes argparse's one-line error (exit status 2), as every other user error does.
 """
@@ -6,6 +6,7 @@ A bad value becomes argparse's one-line error (exit status 2), as every other us
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 
@@ -116,12 +117,36 @@ def json_arg(p: argparse.ArgumentParser, what: str) -> None:
 
 def device_arg(text: str) -> str:
     """A torch device name (``--device``): checked here, so a typo is one line before any work."""
+    if text in ("auto", "cpu"):  # SB3's auto: cuda when there is one; neither needs torch (seconds to import)
+        return text
     import torch
 
-    if text == "auto":  # SB3's: cuda when there is one
-        return text
     try:
         torch.device(text)
     except RuntimeError:
         raise argparse.ArgumentTypeError(f"invalid torch device {text!r} (e.g. cpu, cuda, cuda:1, auto)") from None
     return text
+
+
+def print_json(obj: Any) -> None:
+    from hctrl_sumo.fileio import json_text
+
+    sys.stdout.write(json_text(obj) + "\n")
+
+
+def print_path(path: object, as_json: bool) -> None:
+    """The file a command wrote, on stdout: the path alone, or ``{"path": ...}`` with ``--json``."""
+    if as_json:
+        print_json({"path": str(path)})
+    else:
+        sys.stdout.write(f"{path}\n")
+
+
+def episode_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True, help="bundled scenario (intersection, roundabout) or of --dataset-dir")
+    p.add_argument("--dataset-dir", help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
+    p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
+    p.add_argument("--seed", type=seed_arg, default=0, help="the episode's reset seed, test split (default 0)")
+    p.add_argument("--duration", type=float, help="episode time limit in s (default the environment's)")
+    p.add_argument("--no-progress", action="store_true", help="no progress display")
+    json_arg(p, "the result (the file written) as one JSON object")

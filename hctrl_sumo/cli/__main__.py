@@ -1,0 +1,7 @@
+"""``python -m hctrl_sumo.cli``: the ``hctrl`` command."""
+
+import sys
+
+from hctrl_sumo.cli import main
+
+sys.exit(main())
