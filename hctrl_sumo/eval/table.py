@@ -197,15 +197,28 @@ def _table_width(table: Table) -> int:
     return sum(int(c.min_width or 0) + 2 for c in table.columns) + len(table.columns) + 1
 
 
-def _blocks(results: Mapping[str, Mapping[str, Any]], title: str | None) -> list[Text]:
-    """One block per policy: its full name on a line of its own, then its figures on three short lines."""
+def _phrase_lines(phrases: list[str], width: int, indent: str = "  ") -> list[Text]:
+    """``phrases`` joined by `` · `` after ``indent`` on lines of at most ``width`` columns: a line breaks only
+    between two phrases, so that a figure never stands apart from what it counts."""
+    lines: list[str] = []
+    for phrase in phrases:
+        if lines and cell_len(f"{lines[-1]} · {phrase}") <= width:
+            lines[-1] = f"{lines[-1]} · {phrase}"
+        else:
+            lines.append(indent + phrase)
+    return [Text(line) for line in lines]
+
+
+def _blocks(results: Mapping[str, Mapping[str, Any]], title: str | None, width: int) -> list[Text]:
+    """One block per policy: its full name on a line of its own, then its figures, phrase by phrase."""
     lines = [Text(title, style="italic")] if title else []
     for name, row in results.items():
         c = _cells(name, row)
-        lines += [Text(name, style="bold", overflow="fold"),
-                  Text(f"  return {c[1]} · collision {c[2]} · completion {c[3]}"),
-                  Text(f"  time to complete {c[4]} s · min TTC {c[5]} s · episodes (failed) {c[8]}"),
-                  Text(f"  peak decel {c[6]} m/s² · RMS jerk {c[7]} m/s³")]
+        lines.append(Text(name, style="bold", overflow="fold"))
+        lines += _phrase_lines([f"return {c[1]}", f"collision {c[2]}", f"completion {c[3]}"], width)
+        lines += _phrase_lines([f"time to complete {c[4]} s", f"min TTC {c[5]} s", f"episodes (failed) {c[8]}"],
+                               width)
+        lines += _phrase_lines([f"peak decel {c[6]} m/s²", f"RMS jerk {c[7]} m/s³"], width)
     return lines
 
 
@@ -219,14 +232,15 @@ def print_results(results: Mapping[str, Mapping[str, Any]], title: str | None = 
     """
     console = console or Console(stderr=True)
     _print_fitting(console, (console_table(results, title), compact_table(results, title)),
-                   _blocks(results, title))
+                   _blocks(results, title, console.width))
     if paired is not None:
         title = f"paired against {paired['reference']}"
         rows = _paired_rows(paired)
         blocks = [Text(title, style="italic")]
         for name, diff, counts, episodes in rows:
-            blocks += [Text(name, style="bold", overflow="fold"),
-                       Text(f"  return − reference {diff} · better / worse / tied {counts} · {episodes} episodes")]
+            blocks.append(Text(name, style="bold", overflow="fold"))
+            blocks += _phrase_lines([f"return − reference {diff}", f"better / worse / tied {counts}",
+                                     f"{episodes} episodes"], console.width)
         _print_fitting(console, (_rich_table(PAIRED_COLUMNS, rows, title),), blocks)
 
 
