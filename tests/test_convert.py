@@ -48,7 +48,8 @@ def test_report_meets_the_targets(converted) -> None:
     r = report.to_json()
     assert list(r) == [
         "map", "lanelets", "lanelets_mapped", "routing_successors", "successors_connected",
-        "max_centerline_deviation_m", "netconvert_ok", "structure_warnings", "seconds", "problems",
+        "max_centerline_deviation_m", "netconvert_ok", "structure_warnings", "seconds", "regulatory_elements",
+        "max_stop_line_deviation_m", "problems",
     ]
     lmap = load_map(osm)
     assert r["lanelets"] == len(lmap.lanelet_map.laneletLayer) > 0
@@ -143,7 +144,8 @@ def test_default_vehicles_drive_every_route(converted) -> None:
 
 
 def test_right_of_way_elements_become_yielding_connections(converted) -> None:
-    """Every way that a right_of_way element makes wait is a minor link in the SUMO junction logic."""
+    """Every way that a right_of_way element makes wait is a minor link in the SUMO junction logic (a stop link
+    at a stop junction)."""
     osm, _out, report = converted
     lmap = load_map(osm)
     topo = build_topology(lmap)
@@ -155,7 +157,9 @@ def test_right_of_way_elements_become_yielding_connections(converted) -> None:
     has_rules = any(hasattr(r, "rightOfWayLanelets") for r in lmap.lanelet_map.regulatoryElementLayer)
     assert bool(topo.prohibitions) == has_rules
     for _prohibitor, prohibited in topo.prohibitions:
-        assert states[(prohibited.from_edge, prohibited.to_edge)] == "m"
+        node = topo.edges[prohibited.from_edge].to_node
+        minor = {"priority_stop": "s", "allway_stop": "w"}.get(topo.stops.node_types.get(node, ""), "m")
+        assert states[(prohibited.from_edge, prohibited.to_edge)] == minor
 
 
 def test_roundabout_entries_yield_to_the_circle(interaction_dir: Path, tmp_path: Path) -> None:

@@ -29,6 +29,12 @@ for maps that have none) an incoming edge's priority is ``1 + n_lanes``: the wid
 among equals netconvert's priority rule decides (the straightest pair of incoming and outgoing edges is the main
 road; turning traffic yields to it). No traffic lights are guessed.
 
+Stops (:mod:`hctrl_sumo.maps.regulatory`, :mod:`hctrl_sumo.maps.sumo_stops`): the junction an ``all_way_stop``'s
+lanelets enter is an ``allway_stop`` node, one entered by the yield lanelets of ``right_of_way`` elements whose
+sign reads as STOP a ``priority_stop`` node, and a ``ref_line`` before the end of its lane moves the lane's stop
+position onto it (``stopOffset``, within :data:`~hctrl_sumo.maps.sumo_stops.STOP_LINE_TOLERANCE_M`). Every
+regulatory element is counted in the report as mapped or, with the reason, ignored.
+
 Lanelets that lanelet2's vehicle rules cannot pass (crosswalks, for instance) become lanes that allow only
 pedestrians and bicycles. Bidirectional lanelets are converted in their drawn direction only.
 
@@ -43,7 +49,8 @@ through it). All are staged and moved into ``out_dir`` only when the conversion 
 What a conversion guarantees, and its report checks on the written network: every lanelet is carried by a SUMO
 lane, every successor of lanelet2's routing graph is a SUMO connection, every centreline lies within
 :data:`MAX_CENTERLINE_DEVIATION_M` of its lanes (both ways), and netconvert says nothing about the network's
-structure (:data:`STRUCTURE_WARNINGS`). A conversion that misses one of them still writes its outputs, for
+structure (:data:`STRUCTURE_WARNINGS`), and every stop line placed lies within
+:data:`~hctrl_sumo.maps.sumo_stops.STOP_LINE_TOLERANCE_M` of where its SUMO lane stops. A conversion that misses one of them still writes its outputs, for
 inspection, and names each miss in :attr:`ConversionReport.problems`.
 """
 
@@ -51,7 +58,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +69,7 @@ from hctrl_sumo.fileio import atomic_write_json, atomic_write_text, staging_dir
 from hctrl_sumo.maps.lanelet_map import LaneletMap, load_map
 from hctrl_sumo.maps.sumo_check import check_net
 from hctrl_sumo.maps.sumo_plain import run_netconvert, write_plain
+from hctrl_sumo.maps.sumo_stops import STOP_LINE_TOLERANCE_M, stop_line_deviation
 from hctrl_sumo.maps.sumo_topology import build_topology
 
 MAX_CENTERLINE_DEVIATION_M = 0.3
@@ -92,6 +100,10 @@ class ConversionReport:
     :param seconds: wall time of the conversion, netconvert included.
     :param net: the written ``.net.xml``.
     :param lanes: the written ``.lanes.json``.
+    :param regulatory_elements: per subtype (and ``ref_line`` for the stop lines), how many were read and mapped,
+        and each one ignored with its id and why: ``{subtype: {"read", "mapped", "ignored": [{"id", "why"}]}}``.
+    :param max_stop_line_deviation_m: largest distance between a mapped stop line and where the SUMO lane
+        stops (its end less its ``stopOffset``), measured on the written network, metres.
     """
 
     map: str
@@ -105,6 +117,8 @@ class ConversionReport:
     seconds: float
     net: str
     lanes: str
+    regulatory_elements: dict[str, dict[str, Any]] = field(default_factory=dict, hash=False)
+    max_stop_line_deviation_m: float = 0.0
 
     @property
     def problems(self) -> list[str]:
@@ -118,6 +132,9 @@ class ConversionReport:
         if not self.max_centerline_deviation_m <= MAX_CENTERLINE_DEVIATION_M:
             out.append(f"a centreline is {self.max_centerline_deviation_m:.2f} m from its SUMO lanes "
                        f"(at most {MAX_CENTERLINE_DEVIATION_M} m)")
+        if not self.max_stop_line_deviation_m <= STOP_LINE_TOLERANCE_M:
+            out.append(f"a stop line is {self.max_stop_line_deviation_m:.2f} m from where its SUMO lane stops "
+                       f"(at most {STOP_LINE_TOLERANCE_M} m)")
         if self.structure_warnings:
             out.append(f"netconvert: {self.structure_warnings[0]}"
                        + (f" (and {len(self.structure_warnings) - 1} more)" if len(self.structure_warnings) > 1 else ""))
@@ -127,7 +144,8 @@ class ConversionReport:
         """The ``hctrl convert --json`` object."""
         keys = (
             "map", "lanelets", "lanelets_mapped", "routing_successors", "successors_connected",
-            "max_centerline_deviation_m", "netconvert_ok", "structure_warnings", "seconds",
+            "max_centerline_deviation_m", "netconvert_ok", "structure_warnings", "seconds", "regulatory_elements",
+            "max_stop_line_deviation_m",
         )
         out = {k: asdict(self)[k] for k in keys}
         out["structure_warnings"] = list(self.structure_warnings)
@@ -157,6 +175,7 @@ def convert_map(osm_path: str | Path, out_dir: str | Path) -> ConversionReport:
             first_error = next((x for x in lines if x.startswith("Error")), lines[-1])
             raise MapError(f"{osm_path}: netconvert failed: {first_error}")
         check = check_net(topo, net_path)
+        stop_deviation = stop_line_deviation(net_path, topo.stops.stop_lines)
         atomic_write_text(stage / f"{stem}.netconvert.log", messages + "\n")
         atomic_write_json(stage / f"{stem}.lanes.json", {str(k): v for k, v in sorted(check.lanes.items())})
     pairs = successor_pairs(lmap)
@@ -172,6 +191,8 @@ def convert_map(osm_path: str | Path, out_dir: str | Path) -> ConversionReport:
         seconds=round(time.perf_counter() - started, 3),
         net=str(out / f"{stem}.net.xml"),
         lanes=str(out / f"{stem}.lanes.json"),
+        regulatory_elements=topo.stops.tally.to_json(),
+        max_stop_line_deviation_m=round(stop_deviation, 4),
     )
 
 

@@ -47,7 +47,7 @@ def write_plain(topo: Topology, folder: Path, stem: str) -> tuple[Path, Path, Pa
     nod, edg, con = (folder / f"{stem}.{kind}.xml" for kind in ("nod", "edg", "con"))
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<nodes>"]
     for node in topo.nodes.values():
-        kind = "priority" if node.incoming and node.outgoing else "dead_end"
+        kind = topo.stops.node_types.get(node.id, "priority") if node.incoming and node.outgoing else "dead_end"
         lines.append(
             f'    <node id="{node.id}" x="{node.x:.3f}" y="{node.y:.3f}" type="{kind}" shape={_shape(node.shape())}/>'
         )
@@ -64,10 +64,13 @@ def write_plain(topo: Topology, folder: Path, stem: str) -> tuple[Path, Path, Pa
         for p in e.lanes:
             allow = "" if topo.lanelets[p.lanelet].vehicles else ' allow="pedestrian bicycle"'
             speed = curve_speed(np.round(p.centerline, 3), topo.lanelets[p.lanelet].speed)  # the shape as written
-            lines.append(
-                f'        <lane index="{p.lane}" width="{p.width:.3f}" speed="{speed:.3f}"{allow} '
-                f'shape={_shape(p.centerline)}/>'
-            )
+            lane = (f'        <lane index="{p.lane}" width="{p.width:.3f}" speed="{speed:.3f}"{allow} '
+                    f'shape={_shape(p.centerline)}')
+            offset = topo.stops.stop_offsets.get((e.id, p.lane))
+            if offset is None:
+                lines.append(lane + "/>")
+            else:  # where the lane's vehicles stop: its stop line, this far before the lane's end
+                lines.extend((lane + ">", f'            <stopOffset value="{offset:.3f}"/>', "        </lane>"))
         lines.append("    </edge>")
     lines.append("</edges>")
     atomic_write_text(edg, "\n".join(lines) + "\n")

@@ -35,7 +35,7 @@ def right_of_way(
     rules = []
     for reg in {r.id: r for ll in lmap.lanelet_map.laneletLayer for r in ll.regulatoryElements}.values():
         if hasattr(reg, "rightOfWayLanelets"):
-            rules.append(({x.id for x in reg.rightOfWayLanelets()}, {x.id for x in reg.yieldLanelets()}))
+            rules.append((reg.id, {x.id for x in reg.rightOfWayLanelets()}, {x.id for x in reg.yieldLanelets()}))
     ups = {eid: upstream(eid) for eid in edges}
     by_node: dict[str, list[Connection]] = defaultdict(list)
     for c in connections:
@@ -51,15 +51,17 @@ def right_of_way(
     rows: dict[str, int] = defaultdict(int)
     yields: dict[str, int] = defaultdict(int)
     pairs: set[tuple[int, int]] = set()
+    applied: set[int] = set()
     for node_id, cons in by_node.items():
         if not nodes[node_id].junction:
             continue
         named = [set(c.lanelets) | ups[c.from_edge] for c in cons]
-        for row, yld in rules:
+        for reg_id, row, yld in rules:
             r_idx = [i for i, ls in enumerate(named) if ls & row]
             y_idx = [i for i, ls in enumerate(named) if ls & yld and not ls & row]
             if not r_idx or not y_idx:
                 continue
+            applied.add(reg_id)
             for i in r_idx:
                 rows[cons[i].from_edge] += 1
             for j in y_idx:
@@ -72,4 +74,4 @@ def right_of_way(
     kept = [
         (c, d) for c in connections for d in connections if (id(c), id(d)) in pairs and (id(d), id(c)) not in pairs
     ]
-    return kept
+    return kept, applied

@@ -20,9 +20,11 @@ import numpy as np
 from hctrl_sumo.errors import MapError
 from hctrl_sumo.maps import sumo_geometry as geo
 from hctrl_sumo.maps.lanelet_map import LaneletMap
+from hctrl_sumo.maps.regulatory import read_elements
 from hctrl_sumo.maps.sumo_junctions import SAMPLE_STEP_M, LaneletGeometry, Piece, pieces_and_nodes
 from hctrl_sumo.maps.sumo_nodes import Node
 from hctrl_sumo.maps.sumo_right_of_way import right_of_way
+from hctrl_sumo.maps.sumo_stops import StopControl, stop_control
 
 @dataclass
 class Edge:
@@ -54,6 +56,7 @@ class Topology:
     connections: list[Connection]
     duplicate_connections: int
     prohibitions: list[tuple[Connection, Connection]]
+    stops: StopControl
 
 
 def _xy(linestring) -> np.ndarray:
@@ -182,8 +185,10 @@ def build_topology(lmap: LaneletMap) -> Topology:
             nodes[edge.from_node].ends.append(p.centerline)
             nodes[edge.to_node].ends.append(p.centerline[::-1])
     connections, duplicates = _connections(geoms, pieces)
-    prohibitions = right_of_way(lmap, nodes, edges, connections, conflicts)
-    return Topology(geoms, pieces, nodes, edges, connections, duplicates, prohibitions)
+    prohibitions, applied = right_of_way(lmap, nodes, edges, connections, conflicts)
+    piece_node = {p.key: node_of(p.start_key) for plist in pieces.values() for p in plist if p.junction}
+    stops = stop_control(read_elements(lmap), geoms, pieces, nodes, edges, piece_node, applied)
+    return Topology(geoms, pieces, nodes, edges, connections, duplicates, prohibitions, stops)
 
 
 def _connections(geoms: dict[int, LaneletGeometry], pieces: dict[int, list[Piece]]) -> tuple[list[Connection], int]:
