@@ -13,11 +13,11 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from hctrl_sumo.cli import convert, demo, evaluate, plot, render, replay, scenarios, sweep, train
+from hctrl_sumo.cli import benchmark, convert, demo, evaluate, plot, render, replay, scenarios, sweep, train
 from hctrl_sumo.cli.args import Parser, one_line
 from hctrl_sumo.errors import EnvironmentCrash, HctrlError, SimulatorFault
 
-COMMANDS = (convert, train, evaluate, sweep, demo, replay, scenarios, plot, render)
+COMMANDS = (convert, train, evaluate, sweep, benchmark, demo, replay, scenarios, plot, render)
 """The sub-command modules, in the order ``hctrl --help`` lists them."""
 
 
