@@ -27,6 +27,10 @@ class SpecError(HctrlError):
     """A malformed TOML spec (controller bank, training run, ...)."""
 
 
+class ControllerError(HctrlError):
+    """A bank member's controller that cannot be found or built, or that does not keep the ``Controller`` contract."""
+
+
 class ConfigError(HctrlError):
     """A bad environment config key or value."""
 

@@ -274,7 +274,7 @@ def test_missing_required_key_names_it(case: SpecCase, data: st.DataObject) -> N
 
 def test_every_bundled_spec_has_required_keys() -> None:
     """The generated-missing-key test above has something to remove for the bank and scenario specs."""
-    assert [x.dotted for x in CASES[0].leaves if x.required][:2] == ["bank.planner", "bank.dt"]
+    assert [x.dotted for x in CASES[0].leaves if x.required][:2] == ["bank.dt", "bank.horizon"]
     assert "scenario.map" in [x.dotted for x in CASES[2].leaves if x.required]
 
 

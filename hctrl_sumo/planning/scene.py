@@ -1,4 +1,5 @@
-"""What a low-level controller sees and returns at one 0.1 s step, and the interface every controller has.
+"""What a low-level controller sees and returns at one 0.1 s step (the interface every controller has is
+:mod:`hctrl_sumo.planning.controller`'s ``Controller``).
 
 All positions are metres in the map's projected frame, headings rad counter-clockwise from the x axis, and
 every vehicle (ego and obstacles) is described by its centre.
@@ -8,7 +9,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
 
 import numba
 import numpy as np
@@ -223,26 +223,3 @@ class ControlOutput:
     cost: float
     controls: np.ndarray | None = None
     iterations: int = 0
-
-
-@runtime_checkable
-class Controller(Protocol):
-    """A low-level controller: observation in, action out, replanned every step."""
-
-    name: str
-
-    def reset(self) -> None:
-        """Forget the previous plan and control (a new episode)."""
-
-    def memory(self) -> Any:
-        """What the controller carries from one replan to the next, for :meth:`recall`."""
-
-    def recall(self, memory: Any) -> None:
-        """Go back to a :meth:`memory`: a plan made between the two leaves no trace."""
-
-    def act(self, scene: Scene, warm_start: np.ndarray | None = None) -> ControlOutput:
-        """Plan from ``scene`` and return the action to apply now.
-
-        :param warm_start: optional (H, 2) controls to start the solve from (e.g. another controller's plan
-            shifted by one step); without it the controller's own previous plan, shifted, is used.
-        """
