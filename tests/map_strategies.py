@@ -5,13 +5,15 @@ for a recording made on it, say); each strategy of the same name draws those par
 returns them as a :class:`MapSpec`, whose :meth:`MapSpec.write` writes the ``.osm``. The maps are tagged as the
 INTERACTION maps and the bundled ones (``maps/build_maps.py``, whose builder they use): ``lanelet`` relations
 ``subtype=road, one_way=yes, location=urban`` with one ``speed_limit``, boundaries ``line_thin``, ``curbstone`` or
-``virtual``, ``right_of_way`` elements where a lanelet yields; right-hand traffic, projected with
+``virtual``, ``right_of_way`` elements where a lanelet yields (with a STOP sign, ``usR1-1``, where it stops), an
+``all_way_stop`` whose lanelets end at their ``ref_line`` stop lines; right-hand traffic, projected with
 ``UtmProjector(Origin(0, 0))`` so that the x/y of the map lie around (100, 100) m.
 
 - :func:`roundabouts`: 3-5 arms, 1-3 ring lanes, entries merging into and exits leaving the outer ring lane,
   with ring pieces between an entry and the next exit as short as 1 m, and right-turn bypasses;
 - :func:`intersections`: 3-5 arms, a turning lanelet from every arm to every other, curved so that some
-  turning lanelets cross each other more than once;
+  turning lanelets cross each other more than once; no rule, a major road, STOP signs on the minor arms, or an
+  all-way stop, with stop lines at the arms' ends or some metres before them;
 - :func:`ramps`: a road of 1-2 lanes with on- and off-ramps on its right, merges and diverges a few metres apart.
 """
 
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import math
 import sys
+import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +29,7 @@ from typing import Any
 
 import lanelet2.io
 import numpy as np
+from lanelet2.core import AllWayStop, AttributeMap, LaneletWithStopLine
 from hypothesis import assume
 from hypothesis import strategies as st
 from lanelet2.projection import UtmProjector
@@ -33,6 +37,9 @@ from lanelet2.projection import UtmProjector
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "maps"))
 from build_maps import _MapBuilder  # noqa: E402
 
+#: Tag on a ``right_of_way`` element naming the sign it refers to; :meth:`MapSpec.write` turns it into the
+#: ``refers`` member, which lanelet2's Python constructor of the element does not take.
+REFERS_TAG = "hctrl:refers"
 CENTRE = np.array([100.0, 100.0])
 """Centre of every generated map, metres."""
 STEP_M = 1.5
@@ -61,6 +68,12 @@ class MapSpec:
         :returns: ``path``.
         """
         lanelet2.io.write(str(path), self.build(), UtmProjector(lanelet2.io.Origin(0.0, 0.0)))
+        tree = ET.parse(path)
+        for rel in tree.getroot().iter("relation"):
+            for tag in [t for t in rel.findall("tag") if t.get("k") == REFERS_TAG]:
+                rel.remove(tag)
+                rel.insert(0, ET.Element("member", {"type": "way", "ref": tag.get("v"), "role": "refers"}))
+        tree.write(path, encoding="UTF-8", xml_declaration=True)
         return Path(path)
 
 
@@ -274,8 +287,13 @@ def turning_centrelines(angles: list[float], near: float, width: float,
     return out
 
 
+#: Length of each arm's leg, metres.
+LEG_M = 30.0
+
+
 def build_intersection(angles: list[float], near: float, width: float,
-                       arms: dict[tuple[int, int], tuple[float, float]], major: tuple[int, int] | None):
+                       arms: dict[tuple[int, int], tuple[float, float]], major: tuple[int, int] | None,
+                       control: str = "yield", stop_back: float = 0.0):
     """An intersection: a leg per arm, a turning lanelet from each arm to each other.
 
     :param angles: direction of each arm from the centre, radians.
@@ -283,27 +301,54 @@ def build_intersection(angles: list[float], near: float, width: float,
     :param width: lane width, metres.
     :param arms: (from arm, to arm) -> the turning curve's two control arms, as fractions of its chord.
     :param major: two arms whose turning lanelets have right of way over the others' (``right_of_way``), or none.
+    :param control: ``yield`` (the ``major`` rule as it is), ``stop`` (its yielding arms also stop: a ``usR1-1``
+        sign, and a ``ref_line`` across the arm's incoming lanelet) or ``all_way_stop`` (one element over every
+        arm's incoming lanelet, each with its ``ref_line``; ``major`` is not used).
+    :param stop_back: distance of the stop lines before the incoming lanelets' ends, metres.
     """
     b = _MapBuilder(speed_limit="50kmh")
-    for a in angles:
-        _leg(b, a, near, 30.0, width)
+    incoming = [_leg(b, a, near, LEG_M, width)[0] for a in angles]
     turns = {}
     for (i, j), centre in turning_centrelines(angles, near, width, arms).items():
         turns[(i, j)] = _lane(b, centre, width, -_unit(angles[i]), _unit(angles[j]))
-    if major is not None:
+
+    def stop_line(arm: int):
+        u = _unit(angles[arm])
+        at = CENTRE + (near + stop_back) * u
+        return b.line(np.array([at, at + width * _left(u)]), "stop_line")
+
+    def sign(arm: int):
+        u = _unit(angles[arm])
+        at = CENTRE + (near + stop_back) * u + (width + 1.0) * _left(u)
+        line = b.line(np.array([at, at + 0.6 * u]), "traffic_sign", "usR1-1")
+        b.map.add(line)
+        return line
+
+    if control == "all_way_stop":
+        attrs = AttributeMap({"type": "regulatory_element", "subtype": "all_way_stop"})
+        stops = [LaneletWithStopLine(ll, stop_line(k)) for k, ll in enumerate(incoming)]
+        element = AllWayStop(b._next("regulatory"), attrs, stops, [sign(k) for k in range(len(angles))])
+        for ll in incoming:
+            ll.addRegulatoryElement(element)
+        b.map.add(element)
+    elif major is not None:
         for i in range(len(angles)):
             if i in major:
                 continue
             yielding = [ll for (f, _), ll in turns.items() if f == i]
             priority = [ll for (f, _), ll in turns.items() if f in major and any(b.conflicting(ll, y) for y in yielding)]
             if priority:
-                b.right_of_way(priority, yielding, None)
+                b.right_of_way(priority, yielding, stop_line(i) if control == "stop" else None)
+                if control == "stop":
+                    element = max(b.map.regulatoryElementLayer, key=lambda r: r.id)
+                    element.attributes[REFERS_TAG] = str(sign(i).id)
     return b.map
 
 
 @st.composite
 def intersections(draw: st.DrawFn) -> MapSpec:
-    """Intersections of 3-5 arms in which two turning lanelets cross each other at least twice."""
+    """Intersections of 3-5 arms in which two turning lanelets cross each other at least twice; yield, STOP signs
+    or an all-way stop, stop lines at the arms' ends or 1-8 m before."""
     n = draw(st.integers(3, 5))
     base = 2.0 * math.pi / n
     angles = [k * base + draw(st.floats(-0.2, 0.2) if n < 5 else st.floats(-0.1, 0.1))
@@ -316,7 +361,10 @@ def intersections(draw: st.DrawFn) -> MapSpec:
     keys = sorted(lines)
     assume(max(_crossings(lines[a], lines[c]) for a in keys for c in keys if a < c) >= 2)
     major = draw(st.one_of(st.none(), st.just((0, n // 2))))
-    spec = MapSpec("intersection", {"angles": angles, "near": near, "width": width, "arms": arms, "major": major})
+    control = draw(st.sampled_from(["yield", "stop", "all_way_stop"]))
+    stop_back = draw(st.one_of(st.just(0.0), st.floats(1.0, 8.0)))
+    spec = MapSpec("intersection", {"angles": angles, "near": near, "width": width, "arms": arms, "major": major,
+                                    "control": control, "stop_back": stop_back})
     assume(well_formed(spec.build()))
     return spec
 

@@ -79,6 +79,8 @@ def write_plain(topo: Topology, folder: Path, stem: str) -> tuple[Path, Path, Pa
     for c in topo.connections:
         # A way from one lane straight into the next (a plain node) has no shape of its own: netconvert's is a point.
         shape = f" shape={_shape(c.shape)}" if len(c.shape) >= 2 else ""
+        seen = topo.stops.visibility(c.from_edge, c.from_lane)
+        shape += f' visibility="{seen:.3f}"' if seen is not None else ""
         speed = curve_speed(np.round(c.shape, 3), min(topo.lanelets[lid].speed for lid in c.lanelets))
         lines.append(
             f"    <connection from={quoteattr(c.from_edge)} to={quoteattr(c.to_edge)} fromLane=\"{c.from_lane}\" "

@@ -8,7 +8,8 @@ on the way through the stop point: the lane that carries it, or the lane after i
 the stop point lies inside a junction area, the lanes that enter that area on the way to it.
 
 - A stop point on its approach lane more than :data:`STOP_LINE_TOLERANCE_M` before the lane's end becomes the
-  lane's ``stopOffset`` (SUMO's vehicles stop there, not at the junction's border). One inside the junction area
+  lane's ``stopOffset`` (SUMO's vehicles stop there, not at the junction's border), and where that is farther
+  back than :data:`SUMO_VISIBILITY_M` the lane's connections see their foes from there. One inside the junction area
   farther than that from its border cannot be reached by SUMO's stop position and is named as ignored, as is one
   upstream of the approach lane.
 - A junction node that an ``all_way_stop``'s lanelets enter is an ``allway_stop`` node: every approach stops,
@@ -39,6 +40,11 @@ if TYPE_CHECKING:  # the topology module calls this one
 
 #: A stop point this close to its approach lane's end is at the end; also the accuracy of a moved stop position, m.
 STOP_LINE_TOLERANCE_M = 0.3
+#: How far before a junction SUMO's vehicles see its foes unless a connection says otherwise (its ``visibility``),
+#: metres; a vehicle stops for a stop link no farther back than that, so a stop line farther back widens it.
+SUMO_VISIBILITY_M = 4.5
+#: A widened visibility reaches this far past its stop line, metres.
+VISIBILITY_MARGIN_M = 0.5
 #: Spacing of the centreline points searched for a stop line, metres.
 _SEARCH_STEP_M = 0.05
 #: A moved stop position keeps this far from its lane's start (SUMO measures a stop from the lane's end), metres.
@@ -72,6 +78,12 @@ class StopControl:
     stop_offsets: dict[tuple[str, int], float]
     stop_lines: list[StopLine]
     tally: Tally
+
+    def visibility(self, edge: str, lane: int) -> float | None:
+        """The ``visibility`` of the connections from a lane whose stop line lies farther back than SUMO's
+        default one (module docstring), metres; None where the default serves."""
+        offset = self.stop_offsets.get((edge, lane), 0.0)
+        return offset + VISIBILITY_MARGIN_M if offset + VISIBILITY_MARGIN_M > SUMO_VISIBILITY_M else None
 
 
 @dataclass(frozen=True)
