@@ -2,45 +2,138 @@
 
 Also the one place JSON text is made (:func:`json_text`), for files and for ``--json`` output alike: it is
 strict JSON, with ``null`` where a number is undefined, never ``NaN`` or ``Infinity``.
+
+A file or folder that cannot be written or read is an :class:`~hctrl_sumo.errors.OutputError` (or the reader's own
+error class) naming the path and the system's reason (``no space left on device``, ``read-only file system``, ...):
+:func:`check_folder` and :func:`check_file` find an unwritable output before long work starts (a probe write),
+:func:`check_input` an input that exists but cannot be read; a write that fails half-way leaves the file as it was
+(:func:`atomic_open`, :func:`append_whole`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import math
 import os
 import shutil
+import stat
 import tempfile
+import threading
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
 
 from hctrl_sumo.errors import OutputError
 
+WRITE_FAILURES = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO, errno.EROFS})
+"""What writing into a file already open can fail with: the file system's fault, never the caller's code."""
 
-def _make_folder(folder: Path) -> None:
-    """Create ``folder`` and its parents; a file in the way (or no permission) is an :class:`OutputError`."""
+
+def os_reason(exc: OSError) -> str:
+    """The system's reason for ``exc``, in lower case (``no space left on device``, ``permission denied``)."""
+    text = exc.strerror or str(exc) or type(exc).__name__
+    return text[0].lower() + text[1:]
+
+
+def unwritable(path: str | os.PathLike[str], exc: OSError) -> OutputError:
+    """The :class:`OutputError` of ``path`` that could not be written because of ``exc``."""
+    return OutputError(f"{path}: cannot be written ({os_reason(exc)})")
+
+
+def make_folder(folder: str | os.PathLike[str]) -> Path:
+    """Create ``folder`` and its parents; a file in the way, or a folder that cannot be made, is an
+    :class:`OutputError` naming it and why."""
+    path = Path(folder)
     try:
-        folder.mkdir(parents=True, exist_ok=True)
+        path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        why = "a file is in the way" if isinstance(exc, (FileExistsError, NotADirectoryError)) else exc.strerror
-        raise OutputError(f"{folder}: cannot create the folder ({why})") from None
+        why = "a file is in the way" if isinstance(exc, (FileExistsError, NotADirectoryError)) else os_reason(exc)
+        raise OutputError(f"{path}: cannot create the folder ({why})") from None
+    return path
 
 
-def check_folder(out: str | os.PathLike[str]) -> Path:
-    """``out`` as a path, refused with :class:`OutputError` when it, or a folder above it, is a file.
-
-    Nothing is created: call it before long work whose results go to ``out``.
-    """
-    target = Path(out)
+def _existing_folder(target: Path) -> Path:
+    """The nearest of ``target`` and the folders above it that exists; a file there is an :class:`OutputError`."""
     for p in (target, *target.parents):
-        if p.exists():
+        try:
+            exists = p.exists()
+        except OSError as exc:
+            raise unwritable(target, exc) from None
+        if exists:
             if not p.is_dir():
                 where = "" if p == target else f" {p}"
                 raise OutputError(f"{target}:{where} is a file, not a folder")
-            break
+            return p
+    return Path.cwd()
+
+
+def _probe(folder: Path, target: Path) -> None:
+    """Write a small file into ``folder`` and remove it: what the file system says is ``target``'s error."""
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".hctrl-probe.", dir=folder)
+    except OSError as exc:
+        raise unwritable(target, exc) from None
+    try:
+        os.write(fd, bytes(512))  # a block of data: an empty file fits on a full disk
+        os.fsync(fd)
+    except OSError as exc:
+        raise unwritable(target, exc) from None
+    finally:
+        os.close(fd)
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+
+
+def check_folder(out: str | os.PathLike[str]) -> Path:
+    """``out`` as a path, once results can be written there: call it before long work whose files go to ``out``.
+
+    A file at ``out`` or above it, or a folder where a file cannot be written (a read-only file system, a full
+    disk, no permission, a place where no file can be made), is an :class:`OutputError` naming ``out`` and the
+    system's reason. A probe file is written into ``out``, or where it does not exist yet into the nearest folder
+    above it, and removed: nothing is left, ``out`` is not created.
+    """
+    target = Path(out)
+    _probe(_existing_folder(target), target)
     return target
+
+
+def check_file(out: str | os.PathLike[str]) -> Path:
+    """``out`` as a path, once a file can be written there (as :func:`check_folder`, for its folder); a folder at
+    ``out`` is an :class:`OutputError`."""
+    target = Path(out)
+    if target.is_dir():
+        raise OutputError(f"{target}: is a folder, not a file")
+    _probe(_existing_folder(target.parent), target)
+    return target
+
+
+def check_input(path: str | os.PathLike[str], error: type[Exception], what: str = "file") -> Path:
+    """``path`` as a path, once it is a regular file that can be read: else ``error`` naming it and why.
+
+    A missing path is ``<path>: <what> not found``; a folder, a FIFO, a device or a socket is named as such (a FIFO
+    is never opened: reading one waits for a writer); a file that cannot be opened or read gives the system's
+    reason (``permission denied``, ``input/output error``).
+    """
+    p = Path(path)
+    try:
+        mode = p.stat().st_mode
+    except FileNotFoundError:
+        raise error(f"{p}: {what} not found") from None
+    except OSError as exc:
+        raise error(f"{p}: cannot be read ({os_reason(exc)})") from None
+    if stat.S_ISDIR(mode):
+        raise error(f"{p}: is a folder, not a {what}")
+    if not stat.S_ISREG(mode):
+        kind = "a FIFO" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "a device"
+        raise error(f"{p}: is {kind}, not a {what}")
+    try:
+        with p.open("rb") as fh:
+            fh.read(1)
+    except OSError as exc:
+        raise error(f"{p}: cannot be read ({os_reason(exc)})") from None
+    return p
 
 
 def _umask() -> int:
@@ -53,25 +146,77 @@ def _umask() -> int:
 def atomic_open(path: str | os.PathLike[str], mode: str = "w", **kwargs: Any) -> Iterator[IO[Any]]:
     """Open a temporary file next to ``path``; on success it replaces ``path``, on error it is removed.
 
+    A write that fails for the file system's reason (:data:`WRITE_FAILURES`, e.g. a full disk) is an
+    :class:`OutputError` naming ``path``; ``path`` is left as it was.
+
     :param path: the final file.
     :param mode: ``"w"`` (text) or ``"wb"`` (binary).
     """
     target = Path(path)
     if target.is_dir():
         raise OutputError(f"{target}: is a folder, not a file")
-    _make_folder(target.parent)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    make_folder(target.parent)
     try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; the result gets the usual permissions
-        with os.fdopen(fd, mode, **kwargs) as fh:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    except OSError as exc:
+        raise unwritable(target, exc) from None
+    fh: IO[Any] | None = None
+    try:
+        try:
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; the result gets the usual permissions
+            fh = os.fdopen(fd, mode, **kwargs)
+        except OSError as exc:
+            os.close(fd)
+            raise unwritable(target, exc) from None
+        try:
             yield fh
+        except OSError as exc:
+            if exc.errno in WRITE_FAILURES:
+                raise unwritable(target, exc) from None
+            raise
+        try:
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, target)
+            fh.close()
+            os.replace(tmp, target)
+        except OSError as exc:
+            raise unwritable(target, exc) from None
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+        if fh is not None:
+            with contextlib.suppress(OSError):  # what is still buffered cannot be written either
+                fh.close()
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+_APPENDING = threading.Lock()
+
+
+def append_whole(path: str | os.PathLike[str], data: bytes, sync: bool = True) -> None:
+    """Append ``data`` to ``path`` whole or not at all: a write cut short (a full disk) is undone, the file
+    keeps what it held, and the failure is an :class:`OutputError` naming ``path``.
+
+    :param sync: on disk when this returns (``fsync``).
+    """
+    with _APPENDING:  # the length to go back to is only known while no one else appends
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        except OSError as exc:
+            raise unwritable(path, exc) from None
+        try:
+            size = os.fstat(fd).st_size
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+            if sync:
+                os.fsync(fd)
+        except OSError as exc:
+            with contextlib.suppress(OSError):  # giving blocks back works on a full disk
+                os.ftruncate(fd, size)
+            raise unwritable(path, exc) from None
+        finally:
+            os.close(fd)
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
@@ -117,20 +262,30 @@ def atomic_copy(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Non
 def staging_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
     """A temporary folder beside ``out`` whose files are moved into ``out`` only if the block succeeds.
 
-    On failure the staging folder is removed and ``out`` is left as it was (not created if it did not exist).
+    On failure the staging folder is removed and ``out`` is left as it was (not created if it did not exist); a
+    file that cannot be written in it is an :class:`OutputError` naming the file's place in ``out``.
     """
     target = Path(out)
     if target.exists() and not target.is_dir():
         raise OutputError(f"{target}: is a file, not a folder")
-    _make_folder(target.parent)
-    stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".staging", dir=target.parent))
+    make_folder(target.parent)
     try:
-        yield stage
-        _make_folder(target)
-        for item in stage.iterdir():
-            dest = target / item.name
-            if dest.is_dir() and not dest.is_symlink():
-                shutil.rmtree(dest)
-            os.replace(item, dest)
+        stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".staging", dir=target.parent))
+    except OSError as exc:
+        raise unwritable(target, exc) from None
+    try:
+        try:
+            yield stage
+        except OutputError as exc:  # named by where it was going, not by the staging folder the user never sees
+            raise OutputError(str(exc).replace(str(stage), str(target))) from None
+        make_folder(target)
+        try:
+            for item in stage.iterdir():
+                dest = target / item.name
+                if dest.is_dir() and not dest.is_symlink():
+                    shutil.rmtree(dest)
+                os.replace(item, dest)
+        except OSError as exc:
+            raise unwritable(target, exc) from None
     finally:
         shutil.rmtree(stage, ignore_errors=True)

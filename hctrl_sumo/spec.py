@@ -22,15 +22,14 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from hctrl_sumo.errors import SpecError
+from hctrl_sumo.fileio import check_input
 
 T = TypeVar("T")
 
 
 def read_toml(path: str | Path, error: type[Exception] = SpecError) -> dict[str, Any]:
-    """Read a TOML file, turning a missing or malformed file into ``error`` naming the file."""
-    p = Path(path)
-    if not p.is_file():
-        raise error(f"{p}: file not found")
+    """Read a TOML file, turning a missing, unreadable or malformed file into ``error`` naming the file."""
+    p = check_input(path, error)
     try:
         with p.open("rb") as fh:
             return tomllib.load(fh)

@@ -9,14 +9,15 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parent.parent / "hctrl_sumo"
 STAGES = {
     "": 0, "errors": 0,
-    "fileio": 1, "paths": 1, "spec": 1, "cluster": 1,
-    "maps": 2, "dataset": 2, "vehicle": 2,
-    "sim": 3,
-    "planning": 4,
-    "envs": 5,
-    "agents": 6,
-    "eval": 7,
-    "cli": 8,
+    "fileio": 1,
+    "paths": 2, "spec": 2, "cluster": 2,
+    "maps": 3, "dataset": 3, "vehicle": 3,
+    "sim": 4,
+    "planning": 5,
+    "envs": 6,
+    "agents": 7,
+    "eval": 8,
+    "cli": 9,
 }
 """Each top-level module or package of ``hctrl_sumo`` by stage: one imports only from lower stages and itself."""
 MAX_LINES = 450

@@ -25,7 +25,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback,
 
 from hctrl_sumo.agents.masking import MaskedDoubleDQN
 from hctrl_sumo.errors import SimulationError
-from hctrl_sumo.fileio import atomic_open, atomic_write_json, atomic_write_text
+from hctrl_sumo.fileio import atomic_open, atomic_write_json, atomic_write_text, make_folder
 
 EVAL_COLUMNS = ("timesteps", "episodes", "failed", "mean_return", "std_return", "completion_rate", "collision_rate",
                 "mean_length")
@@ -51,7 +51,7 @@ def save_checkpoint(model: DQN, folder: Path, name_prefix: str = CHECKPOINT_PREF
 
     A process killed at any moment leaves ``latest.json`` naming a complete pair; older pairs are removed after.
     """
-    folder.mkdir(parents=True, exist_ok=True)
+    make_folder(folder)
     n = model.num_timesteps
     names = {"model": f"{name_prefix}_{n}_steps.zip", "replay_buffer": f"{name_prefix}_replay_buffer_{n}_steps.pkl"}
     save_model(model, folder / names["model"])
@@ -192,7 +192,7 @@ class SeededEvalCallback(EvalCallback):
 
     def _init_callback(self) -> None:
         # SB3's warns when the training env is not a DummyVecEnv; ours are SubprocVecEnv by design
-        self.log_dir.mkdir(parents=True, exist_ok=True)
+        make_folder(self.log_dir)
         if self.callback_on_new_best is not None:
             self.callback_on_new_best.init_callback(self.model)
 

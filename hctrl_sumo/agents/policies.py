@@ -25,6 +25,7 @@ import base64
 import hashlib
 import io
 import json
+import pickle
 import threading
 import zipfile
 from collections.abc import Mapping
@@ -35,6 +36,7 @@ import gymnasium as gym
 import numpy as np
 
 from hctrl_sumo.errors import PolicyError
+from hctrl_sumo.fileio import check_input, os_reason
 
 
 @runtime_checkable
@@ -142,7 +144,8 @@ class ModelPolicy:
     ``identity`` is the file's SHA-256, so that episodes journaled for another model under the same path are
     not taken for this one's.
 
-    :raises PolicyError: a missing or unreadable file, or spaces that do not match (one line).
+    :raises PolicyError: a missing or unreadable file, or spaces that do not match (one line); where the file's
+        spaces are sound, weights that do not load are one at its first action (:attr:`model`).
     """
 
     def __init__(self, path: str | Path, observation_space: gym.Space, action_space: gym.Space,
@@ -150,9 +153,11 @@ class ModelPolicy:
         self.masked = bool(action) and action.get("mask", "none") != "none"
         self.env_config: Mapping[str, Any] = {"action": dict(action)} if action else {}
         self.path, self.device = Path(path), device
-        if not self.path.is_file():
-            raise PolicyError(f"{self.path}: model file not found")
-        self._bytes = self.path.read_bytes()  # what the model is wherever it is loaded: a Ray actor on another node
+        check_input(self.path, PolicyError, "model file")
+        try:  # what the model is wherever it is loaded: a Ray actor on another node
+            self._bytes = self.path.read_bytes()
+        except OSError as exc:
+            raise PolicyError(f"{self.path}: cannot be read ({os_reason(exc)})") from None
         spaces = _saved_spaces(self._bytes)
         plain = spaces is not None
         if spaces is None:  # not plainly a model: stable-baselines3's own reader says what is wrong with it
@@ -173,13 +178,21 @@ class ModelPolicy:
     @property
     def model(self) -> Any:
         """The stable-baselines3 model, loaded at its first use: torch and stable-baselines3 are imported only where
-        the policy acts (a Ray actor handed its episodes), not where it is only checked."""
+        the policy acts (a Ray actor handed its episodes), not where it is only checked.
+
+        :raises PolicyError: its network's weights do not load (a damaged ``policy.pth``, a network of other
+            shapes), naming the file and the cause.
+        """
         if self._model is None:  # the lock only until it is loaded: predict runs at every coordinator step
             with self._loading:
                 if self._model is None:
                     from hctrl_sumo.agents.ddqn import DoubleDQN
 
-                    self._model = DoubleDQN.load(io.BytesIO(self._bytes), device=self.device)
+                    try:
+                        self._model = DoubleDQN.load(io.BytesIO(self._bytes), device=self.device)
+                    except _LOAD_FAILURES as exc:
+                        raise PolicyError(f"{self.path}: its network's weights do not load "
+                                          f"({_load_cause(exc)})") from None
         return self._model
 
     def __getstate__(self) -> dict[str, Any]:
@@ -208,6 +221,19 @@ class ModelPolicy:
         tensor, _ = policy.obs_to_tensor(obs)
         with th.no_grad():
             return policy.q_net(tensor)[0].cpu().numpy()
+
+
+_LOAD_FAILURES = (RuntimeError, ValueError, KeyError, TypeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile)
+"""What torch and stable-baselines3 raise on weights they cannot read or that do not fit the network."""
+
+
+def _load_cause(exc: Exception) -> str:
+    """The first line of a load failure that says what is wrong (torch's headline names only the network)."""
+    lines = [" ".join(line.split()) for line in str(exc).splitlines() if line.strip()]
+    if len(lines) > 1 and lines[0].startswith("Error(s) in loading state_dict"):
+        lines = lines[1:]
+    text = lines[0] if lines else type(exc).__name__
+    return text if len(text) <= 200 else text[:197] + "..."
 
 
 def _saved_spaces(data: bytes) -> dict[str, Any] | None:
@@ -261,8 +287,7 @@ def check_policy_name(name: str) -> None:
         raise PolicyError(f"policy '{name}': unknown action mask '{mask}' (expected one of "
                           f"{', '.join(f'{model}+{m}:{what}' for m in MODES)})")
     if model == "hctrl" and arg:
-        if not Path(arg).is_file():
-            raise PolicyError(f"{arg}: model file not found")
+        check_input(arg, PolicyError, "model file")
     elif name == ALL_FIXED:
         return
     elif model == "cilqr" and arg:

@@ -32,7 +32,6 @@ import gymnasium as gym
 import torch
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
@@ -42,9 +41,10 @@ from hctrl_sumo.agents.ddqn import DoubleDQN, DuelingDQNPolicy
 from hctrl_sumo.agents.env_factory import SubprocessEnv, make_env
 from hctrl_sumo.agents.exploration import with_held_exploration
 from hctrl_sumo.agents.masking import MaskedDoubleDQN, masked_kwargs
+from hctrl_sumo.agents.monitor import StopOnOutputError, WholeLineMonitor
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
 from hctrl_sumo.errors import ConfigError, SimulationError
-from hctrl_sumo.fileio import atomic_write_json, atomic_write_text, check_folder, json_text
+from hctrl_sumo.fileio import atomic_write_json, atomic_write_text, check_folder, check_input, json_text, make_folder
 
 ALGOS: dict[str, type[DQN]] = {"ddqn": DoubleDQN, "dqn": DQN}
 
@@ -76,7 +76,7 @@ class RestartOnSimulationError(gym.Wrapper):
 
 
 def _worker_env(env_id: str, config: Mapping[str, Any] | None, monitor_file: str) -> gym.Env:
-    return Monitor(RestartOnSimulationError(lambda: make_env(env_id, config)), filename=monitor_file)
+    return WholeLineMonitor(RestartOnSimulationError(lambda: make_env(env_id, config)), monitor_file)
 
 
 EnvChoice = tuple[str, Mapping[str, Any] | None]
@@ -85,7 +85,7 @@ EnvChoice = tuple[str, Mapping[str, Any] | None]
 
 def _vec_env(envs: Sequence[EnvChoice], n_envs: int, monitor_prefix: Path) -> VecEnv:
     """``n_envs`` envs, env ``rank`` of ``envs[rank % len(envs)]`` (one scenario after the other)."""
-    monitor_prefix.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(monitor_prefix.parent)
     fns = [
         (lambda rank=rank: _worker_env(*envs[rank % len(envs)], f"{monitor_prefix}.env{rank}"))
         for rank in range(n_envs)
@@ -210,8 +210,8 @@ def train(
     """
     if timesteps <= 0 or n_envs <= 0:
         raise ConfigError(f"timesteps and n_envs must be positive, got {timesteps} and {n_envs}")
-    if init is not None and not Path(init).is_file():  # before any folder or simulator is made
-        raise ConfigError(f"{init}: model file not found")
+    if init is not None:  # before any folder or simulator is made
+        check_input(init, ConfigError, "model file")
     out = check_folder(out_dir)
     ckpt_dir = out / "checkpoints"
     if spec.action_mask != "none":
@@ -273,7 +273,8 @@ def train(
             atomic_write_text(out / "run.toml", run_spec_toml(spec))
             atomic_write_json(out / "run.json", record)
             atomic_write_text(out / "command.txt", command + "\n")
-        callbacks: list[BaseCallback] = [AtomicCheckpointCallback(spec.checkpoint_every, ckpt_dir)]
+        callbacks: list[BaseCallback] = [StopOnOutputError(),
+                                         AtomicCheckpointCallback(spec.checkpoint_every, ckpt_dir)]
         if evaluation is not None:
             callbacks.append(evaluation)
         model.learn(timesteps - start, callback=callbacks, reset_num_timesteps=checkpoint is None,

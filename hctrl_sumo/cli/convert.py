@@ -13,8 +13,10 @@ def _cmd_convert(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from hctrl_sumo.errors import MapError
+    from hctrl_sumo.fileio import check_folder
     from hctrl_sumo.maps.convert import convert_folder, convert_map
 
+    check_folder(args.out)  # before the first map: an --out that cannot be written is said at once
     if Path(args.map).is_dir():
         return _convert_folder(convert_folder(args.map, args.out), args.json)
     report = convert_map(args.map, args.out)

@@ -10,8 +10,10 @@ from hctrl_sumo.cli.args import Parser, add_command, json_arg, print_json, seed_
 
 
 def _cmd_scenarios_generate(args: argparse.Namespace) -> int:
+    from hctrl_sumo.fileio import check_folder
     from hctrl_sumo.sim.generate import generate_scenario
 
+    check_folder(args.out)  # before the recording is matched to routes
     g = generate_scenario(args.scenario, args.out, dataset_dir=args.dataset_dir, track_file=args.track_file,
                           seed=args.seed)
     if args.json:

@@ -24,6 +24,7 @@ import pandas as pd
 
 from hctrl_sumo.dataset.bounds import Extent, normalise_angle, out_of_range
 from hctrl_sumo.errors import TrackFileError
+from hctrl_sumo.fileio import check_input
 
 FRAME_MS = 100
 """Milliseconds between two frames of an INTERACTION recording."""
@@ -232,9 +233,7 @@ def load_tracks(path: str | os.PathLike[str], extent: Extent | None = None) -> T
     :param extent: the bounding box (xmin, ymin, xmax, ymax) of the map the tracks belong to, when known:
         positions must lie within :data:`~hctrl_sumo.dataset.bounds.POSITION_MARGIN_M` of it.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise TrackFileError(f"{p}: track file not found")
+    p = check_input(path, TrackFileError, "track file")
     kind, columns = _kind_for(p, _read_header(p))
     # pandas makes extra fields on the first row an index that shifts every column (or, with index_col=False,
     # drops them): that row is counted here, later rows by pandas.

@@ -37,8 +37,10 @@ def run_demo(out_dir: str | Path, episodes: int = 20, seed: int = 0, scenarios: 
     from hctrl_sumo.eval.evaluate import evaluate_scenario
     from hctrl_sumo.eval.figures import demo_figures
 
+    from hctrl_sumo.fileio import check_folder
+
     models = {s: shipped_model(s) for s in scenarios}  # every model checked before any output
-    out = Path(out_dir)
+    out = check_folder(out_dir)
     summary: dict[str, Any] = {}
     for scenario in scenarios:
         policies = ",".join([f"hctrl:{models[scenario]}", *BASELINES])

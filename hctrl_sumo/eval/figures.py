@@ -31,7 +31,7 @@ from matplotlib.patches import Polygon
 
 from hctrl_sumo.dataset.scenario import load_scenario
 from hctrl_sumo.errors import ConfigError
-from hctrl_sumo.fileio import atomic_open
+from hctrl_sumo.fileio import atomic_open, check_file, check_input
 from hctrl_sumo.eval.map_lines import MapLines, box_corners, draw_map, map_lines
 from hctrl_sumo.eval.rollout import EpisodeRecord, rollout_policies
 
@@ -57,16 +57,18 @@ def display_name(name: str) -> str:
 
 
 def check_figure_path(out: str | Path, suffixes: Sequence[str] = FIGURE_SUFFIXES) -> Path:
-    """``out`` as a path, checked to end with one of ``suffixes``.
+    """``out`` as a path, checked to end with one of ``suffixes`` and to be writable
+    (:func:`~hctrl_sumo.fileio.check_file`).
 
     :raises ConfigError: another suffix, or ``out`` is a folder.
+    :raises OutputError: no file can be written there (the path and the system's reason).
     """
     path = Path(out)
     if path.suffix.lower() not in suffixes:
         raise ConfigError(f"{path}: output must end with {', '.join(suffixes)}")
     if path.is_dir():
         raise ConfigError(f"{path}: is a folder, not a file")
-    return path
+    return check_file(path)
 
 
 def _save(fig: Figure, out: Path, dpi: int = 110) -> Path:
@@ -287,6 +289,7 @@ def read_evaluations(run_dir: str | Path) -> dict[str, np.ndarray]:
     path = root / "evaluations.csv"
     if not path.is_file():
         raise ConfigError(f"{path}: not found (the run has not evaluated yet, or is not a training run folder)")
+    check_input(path, ConfigError)
     with path.open(newline="", encoding="utf-8") as fh:
         reader = csv.DictReader(fh)
         missing = [c for c in TRAINING_COLUMNS if c not in (reader.fieldnames or [])]

@@ -1,5 +1,5 @@
 """A policy's evaluation journal: one JSON line per finished episode, flushed to disk, so a killed evaluation
-resumes where it stopped.
+resumes where it stopped. A line is appended whole or not at all: a full disk leaves the journal as it was.
 
 ``out_dir/episodes/<policy>.jsonl`` starts with a header line naming the policy, the seed of episode 0, what
 identifies the policy beyond its name (a model file's hash) and what identifies the episodes (scenario, split,
@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import re
 from collections.abc import Mapping
 from pathlib import Path
@@ -18,7 +17,7 @@ from typing import Any
 
 from hctrl_sumo.errors import ConfigError
 from hctrl_sumo.eval.metrics import EpisodeMetrics
-from hctrl_sumo.fileio import atomic_write_text, json_text
+from hctrl_sumo.fileio import append_whole, atomic_write_text, json_text, make_folder
 
 JOURNAL_DIR = "episodes"
 
@@ -100,6 +99,7 @@ class Journal:
 
         :raises ConfigError: the journal belongs to another policy, model, seed or set of episodes.
         """
+        make_folder(self.path.parent)
         if not resume and self.path.exists():
             self.path.unlink()
         done = read_journal(self.path, self.name, self.seed, self.identity, self.episodes_of)
@@ -109,14 +109,14 @@ class Journal:
         return done
 
     def append(self, record: EpisodeMetrics) -> None:
-        """Journal a finished episode (on disk when this returns)."""
+        """Journal a finished episode (on disk when this returns).
+
+        :raises OutputError: the line cannot be written (a full disk): the journal keeps the lines before it.
+        """
         self._append(record.to_json())
 
     def _append(self, obj: Mapping[str, Any]) -> None:
-        with self.path.open("a", encoding="utf-8") as fh:
-            fh.write(json_text(obj) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
+        append_whole(self.path, (json_text(obj) + "\n").encode("utf-8"))
 
     def sort(self) -> None:
         """Rewrite the episode lines in episode order (atomically; untouched when already in order): episodes

@@ -19,23 +19,25 @@ from PIL import Image, ImageDraw, ImageFont
 from hctrl_sumo.errors import ConfigError
 from hctrl_sumo.eval.figures import display_name
 from hctrl_sumo.eval.rollout import EpisodeRecord, rollout_policies
-from hctrl_sumo.fileio import atomic_open
+from hctrl_sumo.fileio import atomic_open, check_file
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
 TEXT_BAND_PX = 46  # height of the dark band at the top of each frame that carries the text
 
 
 def check_video_path(out: str | Path) -> Path:
-    """``out`` as a path, checked to end with ``.gif`` or ``.mp4``.
+    """``out`` as a path, checked to end with ``.gif`` or ``.mp4`` and to be writable
+    (:func:`~hctrl_sumo.fileio.check_file`).
 
     :raises ConfigError: another suffix, or ``out`` is a folder.
+    :raises OutputError: no file can be written there (the path and the system's reason).
     """
     path = Path(out)
     if path.suffix.lower() not in VIDEO_SUFFIXES:
         raise ConfigError(f"{path}: video output must end with {' or '.join(VIDEO_SUFFIXES)}")
     if path.is_dir():
         raise ConfigError(f"{path}: is a folder, not a file")
-    return path
+    return check_file(path)
 
 
 def frame_caption(trace: EpisodeRecord, k: int) -> tuple[str, str]:

@@ -21,6 +21,7 @@ import lanelet2.routing
 import lanelet2.traffic_rules
 
 from hctrl_sumo.errors import MapError
+from hctrl_sumo.fileio import check_input
 
 MAX_LANELET_LENGTH_M = 10_000.0
 """Longest lanelet boundary accepted (m); longer ones come from misplaced nodes and would make conversion crawl."""
@@ -90,9 +91,7 @@ def load_map(path: str | Path) -> LaneletMap:
         lanelets, or a lanelet lacks a boundary or is longer than :data:`MAX_LANELET_LENGTH_M` (one line naming
         the file and the problem).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise MapError(f"{path}: map file not found")
+    path = check_input(path, MapError, "map file")
     projector = lanelet2.projection.UtmProjector(lanelet2.io.Origin(0, 0))
     try:
         lanelet_map, errors = lanelet2.io.loadRobust(str(path), projector)

@@ -17,7 +17,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from hctrl_sumo.errors import MapError
-from hctrl_sumo.fileio import atomic_write_json
+from hctrl_sumo.fileio import atomic_write_json, check_input
 
 
 @dataclass(frozen=True)
@@ -72,9 +72,7 @@ def _converter_digest() -> str:
 
 def network_key(osm_path: str | os.PathLike[str]) -> str:
     """The cache key of a map: a digest of its bytes and of the converter's source files."""
-    p = Path(osm_path)
-    if not p.is_file():
-        raise MapError(f"{p}: map file not found")
+    p = check_input(osm_path, MapError, "map file")
     h = hashlib.sha256(p.read_bytes())
     h.update(_converter_digest().encode())
     return h.hexdigest()[:20]

@@ -248,7 +248,7 @@ def record_scenario(
     """
     from hctrl_sumo.dataset.scenario import RecordingSpec, load_scenario, track_file_name
     from hctrl_sumo.errors import ScenarioError
-    from hctrl_sumo.fileio import atomic_write_json, json_text
+    from hctrl_sumo.fileio import atomic_write_json, check_folder, json_text
     from hctrl_sumo.sim.network import network_for
 
     sc = load_scenario(scenario)
@@ -261,7 +261,7 @@ def record_scenario(
     if count < 1 or not 0 < duration_s < float("inf"):  # NaN too; inf would record for ever
         raise ScenarioError(f"scenario '{sc.name}': count must be >= 1 and duration a finite number > 0 s, "
                             f"got {count} and {duration_s}")
-    out = Path(out_dir) if out_dir is not None else sc.recordings_dir
+    out = check_folder(out_dir if out_dir is not None else sc.recordings_dir)
     net = network_for(sc.map_path)
     demand = DemandSpec(entry_flow_veh_h=rec.entry_flow_veh_h, warmup_s=rec.warmup_s)
     files = []
