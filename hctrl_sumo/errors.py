@@ -50,8 +50,8 @@ class PolicyError(HctrlError):
 class EnvironmentCrash(RuntimeError):
     """An unexpected exception (a bug, not a user's mistake) inside an environment's child process.
 
-    Its message is one line: the exception and where it was raised. :attr:`child_traceback` holds the child's
-    full traceback.
+    Its message is one line: the exception and where it was raised. Its attribute ``child_traceback`` holds the
+    child's full traceback.
     """
 
     def __init__(self, message: str, child_traceback: str) -> None:

@@ -2,7 +2,8 @@
 
 :func:`build_problem` crops and resamples the reference path and the road edges around the ego, predicts the
 obstacles and sizes their keep-out ellipses, so that both solvers see exactly the same numbers.
-:func:`evaluate` is the problem's objective and constraints in plain numpy, used to compare the solvers.
+:func:`objective` and :func:`constraint_values` are the problem's objective and constraints in plain numpy,
+used to compare the solvers.
 See :mod:`hctrl_sumo.planning.params` for the problem's statement.
 """
 
