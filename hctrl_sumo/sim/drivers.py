@@ -12,9 +12,9 @@ vehicle type from what it did itself:
   converter bounds on curves, :mod:`hctrl_sumo.maps.curve_speed`), so that SUMO drives it at ``min(maxSpeed, speedFactor * lane speed)``:
   its own speed on the straight and its own speed on the ring or through a turn;
 - ``accel``: the :data:`ACCEL_PERCENTILE` th percentile of its recorded acceleration over the frames in which it
-  sped up (faster than :data:`SPEEDING_UP_M_S2`; the recording's median where a track never did for
-  :data:`MIN_SPEEDING_UP_S`), over the share of ``accel`` a dawdling Krauss driver reaches
-  (:data:`KRAUSS_ACCEL_SHARE`), ``decel`` the percentile of its braking (speeds smoothed over :data:`SMOOTHING_S`);
+  sped up (faster than :data:`SPEEDING_UP_M_S2`), over the share of ``accel`` a dawdling Krauss driver reaches
+  (:data:`KRAUSS_ACCEL_SHARE`); a track that never sped up from well below its top speed (:data:`START_SHARE`)
+  gets at least the median of the tracks that did, ``decel`` the percentile of its braking (speeds smoothed over :data:`SMOOTHING_S`);
 
 Each is clipped to :data:`LIMITS`. A track with less than :data:`MIN_FREE_S` of free driving, or shorter than
 :data:`MIN_TRACK_S`, says too little about its driver: it gets the parameters of a vehicle drawn from the
@@ -58,6 +58,10 @@ measured as a track's acceleration is (:data:`ACCEL_PERCENTILE` th percentile wh
 accel 1.5 and 2.4 m/s^2 from a standstill, three seeds each. A recording shows the acceleration its driver
 reached, so ``accel`` is the measured one over this share: otherwise SUMO's drivers speed up 15 % slower than
 they were recorded to."""
+START_SHARE = 0.5
+"""A track that sped up from below this share of its top speed (from a queue, a yield line, a turn) shows its
+driver's acceleration; SR and FT drivers that did so accelerate at a median 1.6-1.8 m/s^2, those that only cruised
+show 1.2-1.4, below what they would do from a stop."""
 SUMO_ACCEL_M_S2 = 2.6
 """SUMO's default passenger-car acceleration, for a recording in which no vehicle ever sped up."""
 SMOOTHING_S = 0.9
@@ -217,6 +221,11 @@ def _acceleration(speed: np.ndarray, window: int) -> np.ndarray:
     return np.gradient(_smooth(speed, window), FRAME_S) if speed.shape[0] > 1 else np.zeros(1)
 
 
+def _started(speed: np.ndarray, acc: np.ndarray) -> bool:
+    """Whether a track sped up from below :data:`START_SHARE` of its top speed for :data:`MIN_SPEEDING_UP_S`."""
+    return bool(((acc > SPEEDING_UP_M_S2) & (speed < START_SHARE * speed.max())).sum() * FRAME_S >= MIN_SPEEDING_UP_S)
+
+
 def _clip(name: str, value: float) -> float:
     lo, hi = LIMITS[name]
     return float(np.clip(value, lo, hi))
@@ -238,10 +247,14 @@ def calibrate_drivers(tracks: Tracks, net: Any, seed: int = 0) -> dict[int, Driv
     window = max(int(round(SMOOTHING_S / FRAME_S)), 1)
     acc = {tid: _acceleration(speed[tracks.track_rows(tid)], window) for tid in tracks.track_ids.tolist()}
     # Krauss accelerates at ``accel`` (less its dawdling) whenever it is slower than it wants: the recorded
-    # acceleration while the vehicle sped up, and for a track that never did (it cruised), the recording's typical one.
+    # acceleration while the vehicle sped up. Only a start from well below its top speed shows what a driver
+    # accelerates at; a track that only cruised shows the little it needed, so it gets at least the typical start.
     ups = {tid: float(np.percentile(a[a > SPEEDING_UP_M_S2], ACCEL_PERCENTILE)) / KRAUSS_ACCEL_SHARE
            for tid, a in acc.items() if (a > SPEEDING_UP_M_S2).sum() * FRAME_S >= MIN_SPEEDING_UP_S}
-    typical = float(np.median(list(ups.values()))) if ups else SUMO_ACCEL_M_S2
+    started = {tid for tid in ups if _started(speed[tracks.track_rows(tid)], acc[tid])}
+    floor = float(np.median([ups[tid] for tid in started])) if started else 0.0
+    typical = floor or (float(np.median(list(ups.values()))) if ups else SUMO_ACCEL_M_S2)
+    ups = {tid: up if tid in started else max(up, floor) for tid, up in ups.items()}
     own: dict[int, tuple[float, float, float, float]] = {}
     out: dict[int, Driver] = {}
     for tid in tracks.track_ids.tolist():
