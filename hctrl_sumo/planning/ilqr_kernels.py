@@ -137,37 +137,56 @@ N_OBS_COLUMNS = 9
 
 
 @numba.njit(cache=True)
-def pack_obstacles(obs_xy: np.ndarray, obs_cs: np.ndarray, obs_ab: np.ndarray, q2: float) -> np.ndarray:
-    """The obstacles step by step, (H+1, M, 9): centre, heading's cos and sin, ``1/a^2``, ``1/b^2``, ``a``,
-    ``b``, and the squared distance beyond which the barrier of steepness ``q2`` is below its cutoff.
+def pack_obstacles(obs_xy: np.ndarray, obs_cs: np.ndarray, obs_ab: np.ndarray, q2: float, z0: np.ndarray,
+                   prm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The obstacles the ego starting at ``z0`` can reach, step by step: a table (H+1, M, 9) whose step ``k``
+    holds ``counts[k]`` rows (centre, heading's cos and sin, ``1/a^2``, ``1/b^2``, ``a``, ``b``, and the squared
+    distance beyond which the barrier of steepness ``q2`` is below its cutoff), and ``counts`` (H+1,).
 
-    One step's obstacles lie next to each other in memory, and the per-solve constants are computed once.
     Beyond that reach ``q2 g <= -BARRIER_CUTOFF`` holds with a margin (g <= 1 - d^2 / max(a, b)^2), so the
-    barrier would be skipped anyway; testing the distance first only saves work."""
+    barrier would be skipped anyway. An obstacle is left out of step ``k`` when it is beyond that reach of every
+    point the ego's circles can be at: the ego's centre moves at most ``v0 t + accel_max t^2 / 2`` in ``t``
+    (speed never grows faster, and a step's chord is no longer than its arc), its circles ``offset`` from it. So
+    what is left out costs nothing under any controls, and one step's obstacles lie next to each other."""
     m, steps = obs_xy.shape[0], obs_xy.shape[1]
     out = np.empty((steps, m, N_OBS_COLUMNS))
+    counts = np.zeros(steps, dtype=np.int64)
+    reach = np.empty(m)
     for j in range(m):
         a, b = obs_ab[j, 0], obs_ab[j, 1]
-        reach2 = max(a, b) ** 2 * (1.0 + BARRIER_CUTOFF / q2) * (1.0 + 1e-6) if q2 > 0.0 else np.inf
-        for k in range(steps):
-            out[k, j, O_X] = obs_xy[j, k, 0]
-            out[k, j, O_Y] = obs_xy[j, k, 1]
-            out[k, j, O_COS] = obs_cs[j, k, 0]
-            out[k, j, O_SIN] = obs_cs[j, k, 1]
-            out[k, j, O_IA2] = 1.0 / (a * a)
-            out[k, j, O_IB2] = 1.0 / (b * b)
-            out[k, j, O_A] = a
-            out[k, j, O_B] = b
-            out[k, j, O_REACH2] = reach2
-    return out
+        reach[j] = max(a, b) ** 2 * (1.0 + BARRIER_CUTOFF / q2) * (1.0 + 1e-6) if q2 > 0.0 else np.inf
+    v0 = max(z0[2], 0.0)
+    for k in range(steps):
+        t = k * prm[P_DT]
+        ego_reach = v0 * t + 0.5 * prm[P_ACCEL_MAX] * t * t + prm[P_OFFSET]
+        n = 0
+        for j in range(m):
+            dx = obs_xy[j, k, 0] - z0[0]
+            dy = obs_xy[j, k, 1] - z0[1]
+            far = ego_reach + math.sqrt(reach[j])
+            if dx * dx + dy * dy > far * far * (1.0 + 1e-9) + 1e-9:
+                continue
+            a, b = obs_ab[j, 0], obs_ab[j, 1]
+            out[k, n, O_X] = obs_xy[j, k, 0]
+            out[k, n, O_Y] = obs_xy[j, k, 1]
+            out[k, n, O_COS] = obs_cs[j, k, 0]
+            out[k, n, O_SIN] = obs_cs[j, k, 1]
+            out[k, n, O_IA2] = 1.0 / (a * a)
+            out[k, n, O_IB2] = 1.0 / (b * b)
+            out[k, n, O_A] = a
+            out[k, n, O_B] = b
+            out[k, n, O_REACH2] = reach[j]
+            n += 1
+        counts[k] = n
+    return out, counts
 
 
 @numba.njit(cache=True)
-def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs: np.ndarray, left: np.ndarray,
-               right: np.ndarray, derive: bool, lx: np.ndarray, lxx: np.ndarray, gz: np.ndarray, hints: np.ndarray,
-               track: bool, worst: np.ndarray) -> tuple[float, float]:
+def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs: np.ndarray, counts: np.ndarray,
+               left: np.ndarray, right: np.ndarray, derive: bool, lx: np.ndarray, lxx: np.ndarray, gz: np.ndarray,
+               hints: np.ndarray, track: bool, worst: np.ndarray) -> tuple[float, float]:
     """(objective, barrier) cost of state ``z`` at step ``k``; with ``derive`` adds gradient/Hessian to lx, lxx.
-    ``obs`` is the :func:`pack_obstacles` table. ``hints`` (5,) are the polyline search hints (see
+    ``obs``, ``counts`` are the :func:`pack_obstacles` table. ``hints`` (5,) are the polyline search hints (see
     :func:`start_hints`), updated for the next step. With ``track``, ``worst`` (the ``KIND_*`` order) is raised
     to this state's speed, obstacle and road constraint values as :func:`max_constraints` computes them, except
     for obstacles beyond the barrier's reach (their values are below ``-BARRIER_CUTOFF / q2``, far from 0)."""
@@ -227,7 +246,7 @@ def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs: np
         dcx = -side * off * s  # d(circle centre)/d(heading)
         dcy = side * off * c
         ok = obs[k]
-        for j in range(ok.shape[0]):
+        for j in range(counts[k]):
             o = ok[j]
             rx = cx - o[O_X]
             ry = cy - o[O_Y]
@@ -338,15 +357,16 @@ def _dyn(z: np.ndarray, u: np.ndarray, prm: np.ndarray, out: np.ndarray) -> None
 def total_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndarray, obs_xy: np.ndarray,
                obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray) -> tuple[float, float]:
     """(objective, barrier) cost of a trajectory Z (H+1, 6), U (H, 2)."""
-    return trajectory_cost(Z, U, prm, path, pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS]), left, right,
-                           False, np.empty(5))
+    obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS], Z[0], prm)
+    return trajectory_cost(Z, U, prm, path, obs, counts, left, right, False, np.empty(5))
 
 
 @numba.njit(cache=True)
 def trajectory_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndarray, obs: np.ndarray,
-                    left: np.ndarray, right: np.ndarray, track: bool, worst: np.ndarray) -> tuple[float, float]:
-    """:func:`total_cost` on the :func:`pack_obstacles` table ``obs``; with ``track`` it also fills ``worst``
-    (5,) with what :func:`max_constraints` returns, in the same pass (where that is above
+                    counts: np.ndarray, left: np.ndarray, right: np.ndarray, track: bool,
+                    worst: np.ndarray) -> tuple[float, float]:
+    """:func:`total_cost` on the :func:`pack_obstacles` table ``obs``, ``counts``; with ``track`` it also fills
+    ``worst`` (5,) with what :func:`max_constraints` returns, in the same pass (where that is above
     ``-BARRIER_CUTOFF / q2``; a kind with every value below it may be left at -1e300), enough to tell whether
     any constraint is broken."""
     H = U.shape[0]
@@ -366,8 +386,8 @@ def trajectory_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndar
     jb = 0.0
     for k in range(H + 1):
         if k > 0:
-            t, b = state_cost(Z[k], k, prm, path, obs, left, right, False, dummy6, dummy66, dummy6, hints, track,
-                              worst)
+            t, b = state_cost(Z[k], k, prm, path, obs, counts, left, right, False, dummy6, dummy66, dummy6, hints,
+                              track, worst)
             jt += t
             jb += b
         if k < H:
@@ -516,7 +536,7 @@ def best_guess(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray
     Returns the controls (clipped to the limits) and whether they break no constraint."""
     H = warm.shape[0]
     Z = np.empty((H + 1, NX))
-    obs = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS])
+    obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS], z0, prm)
     worst = np.empty(5)
     best = warm.copy()
     best_cost = 1e300
@@ -533,7 +553,7 @@ def best_guess(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray
         else:
             U = pursuit_guess(z0, prm, path, H, lookahead_time, lookahead_min, 0.0, 1e3)
         rollout(z0, U, prm, Z)
-        jt, jb = trajectory_cost(Z, U, prm, path, obs, left, right, True, worst)
+        jt, jb = trajectory_cost(Z, U, prm, path, obs, counts, left, right, True, worst)
         feasible = np.max(worst) <= 0.0
         if (feasible and not best_feasible) or (feasible == best_feasible and jt + jb < best_cost):
             best_cost = jt + jb
@@ -552,9 +572,9 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
     U = U_init.copy()
     Z = np.empty((H + 1, NX))
     rollout(z0, U, prm, Z)
-    obs = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS])
+    obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS], z0, prm)
     unused = np.empty(5)
-    jt, jb = trajectory_cost(Z, U, prm, path, obs, left, right, False, unused)
+    jt, jb = trajectory_cost(Z, U, prm, path, obs, counts, left, right, False, unused)
     J = jt + jb
     if not math.isfinite(J):
         return Z, U, jt, jb, 0, STATUS_NONFINITE
@@ -598,7 +618,8 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
             start_hints(z0, prm, path, left, right, hints)
             for k in range(H + 1):
                 if k > 0:
-                    state_cost(Z[k], k, prm, path, obs, left, right, True, lx[k], lxx[k], gz, hints, False, unused)
+                    state_cost(Z[k], k, prm, path, obs, counts, left, right, True, lx[k], lxx[k], gz, hints, False,
+                               unused)
                 if k < H:
                     control_cost(Z[k], U[k], prm, True, lx[k], lxx[k], lu[k], luu[k], lux[k])
                     advance_jac(Z[k, 0], Z[k, 1], Z[k, 2], Z[k, 3], U[k, 0], U[k, 1], prm[P_WHEELBASE],
@@ -716,7 +737,7 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
                     Un[k, i] = acc
                 _clip_control(Un[k], prm)
                 _dyn(Zn[k], Un[k], prm, Zn[k + 1])
-            nt, nb = trajectory_cost(Zn, Un, prm, path, obs, left, right, False, unused)
+            nt, nb = trajectory_cost(Zn, Un, prm, path, obs, counts, left, right, False, unused)
             Jn = nt + nb
             expected = -(alpha * dV1 + alpha * alpha * dV2)
             if math.isfinite(Jn) and Jn < J and (J - Jn) > 1e-4 * expected:
