@@ -17,8 +17,9 @@ from hctrl_sumo.dataset.scenario import load_scenario
 from hctrl_sumo.dataset.tracks import load_tracks
 from hctrl_sumo.fileio import json_text
 from hctrl_sumo.sim.network import network_for
-from hctrl_sumo.sim.reactive import lane_index_for, run_reactive
+from hctrl_sumo.sim.reactive import lane_index_for
 from hctrl_sumo.sim.replay import run_replay
+from hctrl_sumo.sim.runner import run_reactive
 
 
 def main(argv: list[str] | None = None) -> int:

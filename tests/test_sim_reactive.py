@@ -14,8 +14,9 @@ from hctrl_sumo.paths import MAPS_DIR
 from hctrl_sumo.sim.matching import LaneIndex, match_route
 from hctrl_sumo.sim.network import network_for
 from hctrl_sumo.sim.generate import routes_xml
-from hctrl_sumo.sim.reactive import ReactiveTraffic, lane_index_for, plan_departures, routes_for, run_reactive
+from hctrl_sumo.sim.reactive import ReactiveTraffic, lane_index_for, plan_departures, routes_for
 from hctrl_sumo.sim.replay import vehicle_id
+from hctrl_sumo.sim.runner import run_reactive
 from hctrl_sumo.sim.session import SumoSession
 
 

@@ -63,7 +63,7 @@ def routes_xml(departures: list[Departure], prefix: str = "rec") -> str:
             f'departPos="{d.pos:.3f}" departSpeed="{d.speed:.3f}" arrivalPos="{d.arrival_pos:.3f}">')
         lines.append(f"        <route edges={quoteattr(' '.join(d.edges))}/>")
         if d.exit_s is not None:
-            lines.append(f'        <stop lane={quoteattr(f"{d.edges[-1]}_{d.exit_lane}")} endPos="{d.arrival_pos:.3f}" '
+            lines.append(f'        <stop lane={quoteattr(f"{d.edges[-1]}_{d.exit_lane}")} endPos="{d.exit_pos:.3f}" '
                          f'duration="0" until="{d.exit_s:.1f}"/>')
         lines.append("    </vehicle>")
     lines.append("</routes>")

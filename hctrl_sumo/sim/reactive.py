@@ -18,8 +18,8 @@ recorded queueing. The protocol is the replay's::
 
 from __future__ import annotations
 
+import math
 import os
-import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,8 +32,8 @@ from hctrl_sumo.sim.coords import centre_to_front
 from hctrl_sumo.sim.drivers import Driver, calibrate_drivers
 from hctrl_sumo.sim.matching import LaneIndex, MatchedRoute, matched_routes
 from hctrl_sumo.sim.network import NetworkFiles
-from hctrl_sumo.sim.replay import VEHICLE_PREFIX, RunReport, bare_steps_per_s, check_frames, vehicle_id
-from hctrl_sumo.sim.session import SumoSession
+from hctrl_sumo.sim.replay import VEHICLE_PREFIX, simulator_fault, vehicle_id
+from hctrl_sumo.sim.session import SumoSession, sumo_errors
 
 _DEFAULT_DECEL = 4.5
 """SUMO's default comfortable deceleration of a passenger car (m/s^2), for a vehicle with no calibrated driver."""
@@ -53,6 +53,10 @@ HOLD_AHEAD_M = 1.0
 """A trip of one edge is held only where it leaves the recording this far (m) or more ahead of its departure:
 SUMO stops a vehicle only ahead of where it is."""
 
+INSERT_DECEL_SHARE = 0.9
+"""A departure moved back before a link its vehicle yields at leaves it room to stop at this share of its
+``decel`` (SUMO's insertion check brakes at ``decel`` itself; the margin keeps rounding from refusing it)."""
+
 MIN_RATIO_TRIP_S = 2.0
 """Recorded trips shorter than this (s; a vehicle that leaves soon after the start) are left out of the
 travel-time ratios, where one step of 0.1 s would move the ratio by 5 % or more."""
@@ -70,7 +74,8 @@ class Departure:
     :param stood_s: how long it was recorded under :data:`STANDING_M_S` on that trip (s).
     :param exit_s: the time (s) it left the recorded area in a queue (:data:`QUEUED_EXIT_M_S`), before which
         SUMO holds it at the end of its trip (``None``: it left freely, or the recording ended first).
-    :param exit_lane: the lane index on its last edge where it left.
+    :param exit_lane: the lane index on its last edge where it left. :param exit_pos: where on that lane SUMO
+        holds it (m): its arrival position, inside the lane's length as the network gives it.
     """
 
     track_id: int
@@ -87,6 +92,7 @@ class Departure:
     stood_s: float = 0.0
     exit_s: float | None = None
     exit_lane: int = 0
+    exit_pos: float = 0.0
 
 
 def match_tracks(index: LaneIndex, tracks: Tracks) -> dict[int, MatchedRoute | None]:
@@ -124,22 +130,38 @@ def plan_departure(tracks: Tracks, index: LaneIndex, tid: int, route: MatchedRou
     first_edge = index.net.getEdge(edges[0])
     pos = min(pos, first_edge.getLength())
     decel, factor = (_DEFAULT_DECEL, 0.8) if driver is None else (driver.decel, driver.speed_factor)
-    braking = _insertion_speed(_full_net(index), edges, lane, pos, decel, factor)
     top = first_edge.getLanes()[lane].getSpeed()
     # SUMO refuses a departure faster than the vehicle's own top speed on its lane (speed factor times the lane's).
     top = top if driver is None else min(factor * top, driver.max_speed)
-    speed = min(float(np.hypot(t.vx[r0], t.vy[r0])), 0.95 * top, 0.95 * float(braking))
+    recorded = min(float(np.hypot(t.vx[r0], t.vy[r0])), 0.95 * top)
+    lead = 0
+    if first > start_frame and recorded > 0.0:
+        # SUMO inserts a vehicle only where it can still stop before a link it yields at: one recorded past that
+        # point (a track that begins at the stop line or inside the junction) departs as far back as it needs to
+        # stop from its recorded speed, as much earlier as it takes to drive that far.
+        yield_m = _insertion_speed(_full_net(index), edges, lane, pos, decel, factor)[1]
+        back = min(recorded ** 2 / (2.0 * INSERT_DECEL_SHARE * decel) - yield_m, pos)
+        if back > 0.0:
+            lead = min(int(np.ceil(back / (recorded * FRAME_S))), first - start_frame)
+            pos -= min(back, lead * recorded * FRAME_S)
+    cap, yield_m = _insertion_speed(_full_net(index), edges, lane, pos, decel, factor)
+    braking = min(cap, float(np.sqrt(2.0 * decel * max(yield_m, 0.0))))
+    speed = min(recorded, 0.95 * float(braking))
     arrival = route.arrival_pos if len(edges) > 1 else max(route.arrival_pos, pos)
     trip = slice(r0, s.start + last - f0 + 1)
     stood = float((np.hypot(t.vx[trip], t.vy[trip]) < STANDING_M_S).sum() * FRAME_S)
     end = s.start + last - f0
-    exit_s, exit_lane = None, 0
-    # Left the recorded area in a queue (the recording goes on after it): held to the time it left.
-    if (int(t.frame_id[s.stop - 1]) < t.last_frame and np.hypot(t.vx[end], t.vy[end]) < QUEUED_EXIT_M_S
-            and last > first and (len(edges) > 1 or arrival >= pos + HOLD_AHEAD_M)):
-        exit_s, exit_lane = last * FRAME_S, _lane_at(t, index, end, edges[-1])
-    return Departure(int(tid), first, tuple(edges), lane, pos, speed, arrival, (last - first) * FRAME_S,
-                     float(t.length[r0]), float(t.width[r0]), driver, stood, exit_s, exit_lane)
+    exit_s, exit_lane, exit_pos = None, 0, 0.0
+    # Left the recorded area in a queue (the recording goes on after it): held to the time it left, on the lane it
+    # left by, no farther than that lane's end (the lanes of an edge differ in length; SUMO refuses a stop past it).
+    if int(t.frame_id[s.stop - 1]) < t.last_frame and np.hypot(t.vx[end], t.vy[end]) < QUEUED_EXIT_M_S and last > first:
+        exit_lane = _lane_at(t, index, end, edges[-1])
+        length = index.net.getEdge(edges[-1]).getLanes()[exit_lane].getLength()
+        exit_pos = min(arrival, math.floor(length * 1000.0) / 1000.0)
+        if len(edges) > 1 or exit_pos >= pos + HOLD_AHEAD_M:
+            exit_s = last * FRAME_S
+    return Departure(int(tid), first - lead, tuple(edges), lane, pos, speed, arrival, (last - first + lead) * FRAME_S,
+                     float(t.length[r0]), float(t.width[r0]), driver, stood, exit_s, exit_lane, exit_pos)
 
 
 def _lane_at(t: Tracks, index: LaneIndex, row: int, edge: str) -> int:
@@ -152,10 +174,11 @@ def _lane_at(t: Tracks, index: LaneIndex, row: int, edge: str) -> int:
 
 
 def _insertion_speed(net: Any, edges: tuple[str, ...] | list[str], lane: int, pos: float, decel: float,
-                     factor: float, horizon_m: float = 150.0) -> float:
-    """The highest speed SUMO inserts a vehicle at, at ``pos`` on lane ``lane`` of ``edges[0]``: one from which it
-    can brake, within ``decel``, to each lane's speed ahead on its route (times its speed ``factor``) by that
-    lane's start, and to a stop before a link it has to yield at (one that is not major)."""
+                     factor: float, horizon_m: float = 150.0) -> tuple[float, float]:
+    """How fast SUMO inserts a vehicle at ``pos`` on lane ``lane`` of ``edges[0]``: the highest speed from which
+    it can brake, within ``decel``, to each lane's speed ahead on its route (times its speed ``factor``) by that
+    lane's start, and the distance (m) to the first link it has to yield at (one that is not major; inf where
+    none is within ``horizon_m``), before which it must be able to stop."""
     cur = net.getEdge(edges[0]).getLanes()[lane]
     dist = cur.getLength() - pos - 0.5
     cap = np.inf
@@ -168,12 +191,15 @@ def _insertion_speed(net: Any, edges: tuple[str, ...] | list[str], lane: int, po
             break
         link = links[0]
         if link.getState() != "M":
-            return min(cap, float(np.sqrt(2.0 * decel * max(dist, 0.0))))
-        for ahead in ([net.getLane(link.getViaLaneID())] if link.getViaLaneID() else []) + [link.getToLane()]:
+            return cap, dist
+        via = link.getViaLaneID()
+        # a network read without its internal lanes has no via lane: the junction's length is left out
+        vias = [net.getLane(via)] if via and net.hasEdge(via.rsplit("_", 1)[0]) else []
+        for ahead in vias + [link.getToLane()]:
             cap = min(cap, float(np.sqrt((factor * ahead.getSpeed()) ** 2 + 2.0 * decel * max(dist, 0.0))))
             dist += ahead.getLength()
         cur = link.getToLane()
-    return cap
+    return cap, np.inf
 
 
 def plan_departures(tracks: Tracks, index: LaneIndex, routes: dict[int, MatchedRoute | None],
@@ -268,33 +294,48 @@ class ReactiveTraffic:
         self._held: dict[int, list[str]] = {}
 
     def apply(self, frame: int) -> None:
-        """Add the vehicles departing at ``frame`` (call before the step that shows it)."""
+        """Add the vehicles departing at ``frame`` (call before the step that shows it).
+
+        :raises SimulatorFault: SUMO refused one of them (the vehicle, the recording, the frame, SUMO's message).
+        """
         for dep in self.departures.get(int(frame), []):
             if dep.track_id in self.excluded:
                 continue
             vid = vehicle_id(dep.track_id, self.prefix)
-            rid = f"{vid}_route"
-            self.session.add_route(rid, dep.edges)
-            self.session.add_vehicle(vid, rid, depart_lane=dep.lane, depart_pos=round(dep.pos, 3),
-                                     depart_speed=round(dep.speed, 3), arrival_pos=round(dep.arrival_pos, 3),
-                                     length=dep.length, width=dep.width,
-                                     driver=None if dep.driver is None else dep.driver.params())
-            self.inserted[vid] = dep
-            if dep.exit_s is not None:
-                # A stop where it left the recording, until the time it left.
-                self.session.api.vehicle.setStop(vid, dep.edges[-1], dep.arrival_pos, dep.exit_lane, duration=0.0,
-                                                 until=dep.exit_s)
-                self._held.setdefault(int(round(dep.exit_s / FRAME_S)), []).append(vid)
+            try:
+                self._insert(vid, dep)
+            except sumo_errors() as exc:
+                raise simulator_fault(self.tracks, frame, exc, vid) from None
         self.release_holds(frame)
+
+    def _insert(self, vid: str, dep: Departure) -> None:
+        rid = f"{vid}_route"
+        self.session.add_route(rid, dep.edges)
+        self.session.add_vehicle(vid, rid, depart_lane=dep.lane, depart_pos=round(dep.pos, 3),
+                                 depart_speed=round(dep.speed, 3), arrival_pos=round(dep.arrival_pos, 3),
+                                 length=dep.length, width=dep.width,
+                                 driver=None if dep.driver is None else dep.driver.params())
+        self.inserted[vid] = dep
+        if dep.exit_s is not None:
+            # A stop where it left the recording, until the time it left.
+            self.session.api.vehicle.setStop(vid, dep.edges[-1], dep.exit_pos, dep.exit_lane, duration=0.0,
+                                             until=dep.exit_s)
+            self._held.setdefault(int(round(dep.exit_s / FRAME_S)), []).append(vid)
 
     def release_holds(self, frame: int) -> None:
         """Lift the exit stop of each held vehicle whose recorded exit is ``frame`` and that has not reached it yet
         (or is still waiting to be inserted): it is as late as the recording already, and a SUMO stop would halt
         it (:meth:`apply` calls this; call it alone for the frames after the last one whose departures are added)."""
         v = self.session.api.vehicle
-        for vid in self._held.pop(int(frame), []):
-            if vid not in self.arrived_at and not v.isStopped(vid) and v.getStops(vid):
-                v.replaceStop(vid, 0, "")
+        held = self._held.pop(int(frame), [])
+        # one taken out of the simulation (by the environment round an ego, say) has no stop left to lift
+        known = set(self.session.vehicle_ids()) | set(self.session.pending_ids()) if held else set()
+        for vid in held:
+            try:
+                if vid in known and not v.isStopped(vid) and v.getStops(vid):
+                    v.replaceStop(vid, 0, "")
+            except sumo_errors() as exc:
+                raise simulator_fault(self.tracks, frame, exc, vid) from None
 
     def observe(self) -> None:
         """Record departures and arrivals of the last step (call after each step)."""
@@ -358,42 +399,3 @@ class ReactiveTraffic:
         out = summary(list(self.inserted))
         out["routes"] = {name: summary(groups[name]) for name in sorted(groups)}
         return out
-
-
-def run_reactive(net_file: str | os.PathLike[str], tracks: Tracks, frames: tuple[int, int] | None = None,
-                 seed: int = 0) -> RunReport:
-    """Run the recorded demand with SUMO's drivers over ``frames`` (then on until every inserted vehicle has
-    arrived or passed its deadline) and report collisions, how many arrived within twice their recorded time and
-    how SUMO's travel times compare with the recorded ones, overall and per route (:meth:`ReactiveTraffic.trips`)."""
-    a, b = check_frames(tracks, frames)
-    index = lane_index_for(net_file)
-    pairs: set[frozenset[str]] = set()
-    teleports = 0
-    with SumoSession(net_file, seed=seed, begin=(a - 1) * FRAME_S) as sim:
-        traffic = ReactiveTraffic(sim, tracks, index, start_frame=a)
-        frame = a
-        t0 = time.perf_counter()
-        while True:
-            if frame <= b:
-                traffic.apply(frame)
-            else:
-                traffic.release_holds(frame)
-            sim.step()
-            traffic.observe()
-            pairs.update(frozenset((c.collider, c.victim)) for c in sim.collisions())
-            teleports += len(sim.teleported_ids())
-            if frame >= b:
-                waiting = [v for v in traffic.inserted if v not in traffic.arrived_at]
-                if not waiting or sim.time > max(traffic.deadline(v) for v in waiting):
-                    break
-            frame += 1
-        steps = frame - a + 1
-        elapsed = time.perf_counter() - t0
-    trips = traffic.trips()
-    routes = trips.pop("routes")
-    trips.pop("vehicles")
-    return RunReport(
-        "reactive", steps, len(traffic.inserted), {"median": None, "max": None}, 0, len(pairs),
-        steps / max(elapsed, 1e-9), bare_steps_per_s(str(net_file), steps, seed),
-        {**trips, "unmatched_tracks": len(traffic.unmatched), "teleports": teleports, "routes": routes},
-    )

@@ -19,13 +19,14 @@ from __future__ import annotations
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from hctrl_sumo.dataset.tracks import Tracks
-from hctrl_sumo.errors import SimulationError
+from hctrl_sumo.errors import SimulationError, SimulatorFault
 from hctrl_sumo.sim.coords import centre_to_front, front_to_centre, psi_to_sumo_angle
-from hctrl_sumo.sim.session import SumoSession
+from hctrl_sumo.sim.session import SumoSession, sumo_errors
 
 VEHICLE_PREFIX = "rec"
 """SUMO ids of recorded vehicles are ``rec<track_id>``."""
@@ -114,7 +115,7 @@ class ReplayTraffic:
             return False
         try:
             api.vehicle.setRoute(vid, list(edges[list(edges).index(edge):]))
-        except self.session._errors():
+        except sumo_errors():
             return False
         self.session.release_speed(vid)
         if driver:
@@ -211,6 +212,14 @@ def bare_steps_per_s(net_file: str, steps: int, seed: int = 0) -> float:
         return steps / max(time.perf_counter() - t0, 1e-9)
 
 
+def simulator_fault(tracks: Tracks, frame: int, exc: BaseException, vehicle: str | None = None) -> SimulatorFault:
+    """SUMO's refusal or failure on valid input as one line: the vehicle (where known), the recording, the frame
+    and SUMO's own message."""
+    who = f"vehicle {vehicle} of " if vehicle else ""
+    said = " ".join(str(exc).split()) or type(exc).__name__
+    return SimulatorFault(f"SUMO failed on {who}recording {Path(str(tracks.path)).name}, frame {frame}: {said}")
+
+
 def check_frames(tracks: Tracks, frames: tuple[int, int] | None) -> tuple[int, int]:
     """The frame window ``(first, last)`` to run, checked against the recording (default: all of it)."""
     if frames is None:
@@ -239,18 +248,22 @@ def run_replay(net_file: str, tracks: Tracks, frames: tuple[int, int] | None = N
         if pedestrians is not None:
             groups.append(ReplayTraffic(sim, pedestrians))
         t0 = time.perf_counter()
-        for frame in range(a, b + 1):
-            for traffic in groups:
-                traffic.apply(frame)
-            sim.step()
-            for traffic in groups:
-                err, miss = traffic.position_errors(frame)
-                errors.append(err)
-                missing += miss
-                present = traffic.present.values()
-                off_road += sum(1 for lane in sim.lane_ids(present) if not lane)
-                seen.update(present)
-            pairs.update(frozenset((c.collider, c.victim)) for c in sim.collisions())
+        frame = a
+        try:
+            for frame in range(a, b + 1):
+                for traffic in groups:
+                    traffic.apply(frame)
+                sim.step()
+                for traffic in groups:
+                    err, miss = traffic.position_errors(frame)
+                    errors.append(err)
+                    missing += miss
+                    present = traffic.present.values()
+                    off_road += sum(1 for lane in sim.lane_ids(present) if not lane)
+                    seen.update(present)
+                pairs.update(frozenset((c.collider, c.victim)) for c in sim.collisions())
+        except sumo_errors() as exc:
+            raise simulator_fault(tracks, frame, exc) from None
         elapsed = time.perf_counter() - t0
     steps = b - a + 1
     all_err = np.concatenate(errors) if errors else np.empty(0)

@@ -189,7 +189,7 @@ class SumoSession:
         """Define a route (a connected edge sequence)."""
         try:
             self.api.route.add(route_id, list(edges))
-        except self._errors() as exc:
+        except sumo_errors() as exc:
             raise SimulationError(f"route {route_id}: {exc}") from None
 
     def has_route(self, route_id: str) -> bool:
@@ -230,7 +230,7 @@ class SumoSession:
                 api.vehicle.setLength(veh_id, float(length))
             if width is not None:
                 api.vehicle.setWidth(veh_id, float(width))
-        except self._errors() as exc:
+        except sumo_errors() as exc:
             raise SimulationError(f"vehicle {veh_id}: {exc}") from None
         self.set_driver(veh_id, driver or {})
 
@@ -242,7 +242,7 @@ class SumoSession:
                 if setter is None:
                     raise SimulationError(f"vehicle {veh_id}: unknown driver parameter '{key}' (expected one of: {', '.join(_DRIVER_SETTERS)})")
                 getattr(self.api.vehicle, setter)(veh_id, float(value))
-        except self._errors() as exc:
+        except sumo_errors() as exc:
             raise SimulationError(f"vehicle {veh_id}: {exc}") from None
 
     def remove_vehicle(self, veh_id: str, missing_ok: bool = False) -> None:
@@ -256,7 +256,7 @@ class SumoSession:
                 self.api.vehicle.unsubscribe(veh_id)
                 self._subscribed.discard(veh_id)
             self.api.vehicle.remove(veh_id)
-        except self._errors() as exc:
+        except sumo_errors() as exc:
             if not missing_ok:
                 raise SimulationError(f"vehicle {veh_id}: {exc}") from None
 
@@ -375,14 +375,6 @@ class SumoSession:
         edge, pos, lane = self.api.simulation.convertRoad(float(x), float(y), False, vclass)
         return str(edge), float(pos), int(lane)
 
-    def _errors(self) -> tuple[type[BaseException], ...]:
-        libsumo = _libsumo()
-        if self._api is libsumo:
-            return (libsumo.TraCIException,)
-        from traci.main import TraCIException  # importing libsumo rebinds traci.exceptions.TraCIException
-
-        return (TraCIException,)
-
 
 def _libsumo() -> Any:
     """libsumo, imported without its pyarrow version warning, which it prints on stdout, where --json output goes:
@@ -390,6 +382,14 @@ def _libsumo() -> Any:
     with contextlib.redirect_stdout(io.StringIO()):
         import libsumo
     return libsumo
+
+
+def sumo_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions SUMO raises through libsumo and traci (``TraCIException``, ``FatalTraCIError``)."""
+    libsumo = _libsumo()
+    from traci.main import FatalTraCIError, TraCIException  # importing libsumo rebinds traci.exceptions'
+
+    return libsumo.TraCIException, libsumo.FatalTraCIError, TraCIException, FatalTraCIError
 
 
 TRACI_START_TIMEOUT_S = 60.0
