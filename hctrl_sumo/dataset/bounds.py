@@ -26,7 +26,7 @@ is normalised into it, beyond it the value is refused."""
 POSITION_MARGIN_M = 100.0
 """How far (m) outside the map's extent (the bounding box of its roads) a position may lie."""
 MAX_ABS_POSITION_M = 1e7
-"""Largest |x| or |y| (m) where the map is not known: a projected frame on Earth is no larger."""
+"""Largest ``|x|`` or ``|y|`` (m) where the map is not known: a projected frame on Earth is no larger."""
 
 Extent = tuple[float, float, float, float]
 """A map's bounding box in its projected x/y: (xmin, ymin, xmax, ymax), m."""

@@ -2,7 +2,7 @@
 
 As nuPlan's ``AbstractPlanner`` is for its planners, a handful of methods make a controller:
 
-- ``name`` (str): the member's name; the bank sets it from the spec's ``name`` before :meth:`initialize`.
+- ``name`` (str): the member's name; the bank sets it from the spec's ``name`` before :meth:`Controller.initialize`.
 - ``initialize(setup)``: once, before the first episode, with the bank's vehicle, step, horizon and the member's
   reference speed (:class:`MemberSetup`).
 - ``reset()``: a new episode starts: forget the previous plan.
