@@ -1,21 +1,26 @@
 """Shared fixtures: the real INTERACTION folders (skip without HCTRL_INTERACTION_DIR, HCTRL_INTERACTION_SR_DIR);
 every command's JSON output checked with a strict parser (no NaN or Infinity); the tally of generated bad inputs
-printed at the end of every run that generated some."""
+printed at the end of every run that generated some. numpy is held at x86-64-v3 first (``numpy_level``), so the
+reference tests compare exactly on any x86-64 CPU."""
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-from collections.abc import Iterator
-from pathlib import Path
-from typing import Any
+import numpy_level
 
-import pytest
-from _pytest.capture import CaptureFixture
+numpy_level.pin()
 
-from strategies import TallyReport
+import json  # noqa: E402
+import os  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Iterator  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import pytest  # noqa: E402
+from _pytest.capture import CaptureFixture  # noqa: E402
+
+from strategies import TallyReport  # noqa: E402
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -8,6 +8,10 @@ fixed sequence of controller choices. ``tests/data/reference_episodes.npz`` hold
 
 from __future__ import annotations
 
+import numpy_level
+
+numpy_level.pin()  # before numpy loads: the data are compared exactly (see numpy_level)
+
 import warnings
 from pathlib import Path
 

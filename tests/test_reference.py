@@ -7,6 +7,10 @@ The recorded outputs are in ``tests/data/reference/``; ``python tests/test_refer
 
 from __future__ import annotations
 
+import numpy_level
+
+numpy_level.pin()  # before numpy loads: the data are compared exactly (see numpy_level)
+
 import json
 import math
 import sys
