@@ -10,6 +10,7 @@ obstacle's, or a road edge), is reported as a controller failure.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -64,6 +65,29 @@ def first_step_failure(problem: Problem, states: np.ndarray) -> str | None:
     return None
 
 
+_last_problem: list = [None]
+"""The last problem built and what it was built from (see :func:`shared_problem`)."""
+
+
+def shared_problem(controller: "CilqrController", scene: Scene, u_prev: np.ndarray) -> Problem:
+    """``controller``'s problem for ``scene``: the last one built, with this controller's parameters, when it was
+    built from the same scene and control for the same vehicle, safety, solver, step and horizon (every member
+    of a bank planning from one state: only their parameters differ), else a new one."""
+    refs = (scene.path, scene.left_bound, scene.right_bound, scene.predicted)
+    shared = (controller.vehicle, controller.safety, controller.solver, controller.dt, controller.horizon)
+    key = (scene.ego.tobytes(), scene.obstacles.tobytes(),
+           None if scene.yaw_rates is None else np.asarray(scene.yaw_rates).tobytes(), u_prev.tobytes())
+    last = _last_problem[0]
+    if (last is not None and all(a is b for a, b in zip(last[0], refs)) and last[2] == key
+            and all(a is b or a == b for a, b in zip(last[1], shared))):
+        return dataclasses.replace(last[3], prm=controller.prm)
+    problem = build_problem(scene, controller.v_ref, u_prev, controller.vehicle, controller.weights,
+                            controller.barrier, controller.safety, controller.solver, controller.dt,
+                            controller.horizon, controller.prm)
+    _last_problem[0] = (refs, shared, key, problem)
+    return problem
+
+
 def check_warm_start(warm_start: np.ndarray | None, horizon: int) -> np.ndarray | None:
     """Validate a warm start (H', 2) and bring it to ``horizon`` steps (it is used as given, not shifted)."""
     if warm_start is None:
@@ -104,6 +128,11 @@ class CilqrController:
         self._scale = np.ones(len(_BARRIER_SCALE))
 
     @property
+    def prm(self) -> np.ndarray:
+        """The flat parameters of this controller's problems (:func:`hctrl_sumo.planning.problem.make_params`)."""
+        return self._prm
+
+    @property
     def last_controls(self) -> np.ndarray | None:
         """The controls (H, 2) of the last plan, or None (before the first plan or after a failed solve)."""
         return self._controls
@@ -126,8 +155,7 @@ class CilqrController:
     def problem(self, scene: Scene, u_prev: np.ndarray | None = None) -> Problem:
         """The local problem this controller solves for ``scene``."""
         prev = self._u_prev if u_prev is None else np.asarray(u_prev, dtype=np.float64)
-        return build_problem(scene, self.v_ref, prev, self.vehicle, self.weights, self.barrier, self.safety,
-                             self.solver, self.dt, self.horizon, self._prm)
+        return shared_problem(self, scene, prev)
 
     def initial_guess(self, problem: Problem, warm: np.ndarray | None) -> np.ndarray:
         """The controls to start from: among ``warm`` (H, 2) and three path-following guesses (pure pursuit with

@@ -358,15 +358,17 @@ def total_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndarray, 
                obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray) -> tuple[float, float]:
     """(objective, barrier) cost of a trajectory Z (H+1, 6), U (H, 2)."""
     obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS], Z[0], prm)
-    return trajectory_cost(Z, U, prm, path, obs, counts, left, right, False, np.empty(5))
+    start = np.zeros(5, dtype=np.int64)
+    start_hints(Z[0], prm, path, left, right, start)
+    return trajectory_cost(Z, U, prm, path, obs, counts, left, right, start, False, np.empty(5))
 
 
 @numba.njit(cache=True)
 def trajectory_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndarray, obs: np.ndarray,
-                    counts: np.ndarray, left: np.ndarray, right: np.ndarray, track: bool,
+                    counts: np.ndarray, left: np.ndarray, right: np.ndarray, start: np.ndarray, track: bool,
                     worst: np.ndarray) -> tuple[float, float]:
-    """:func:`total_cost` on the :func:`pack_obstacles` table ``obs``, ``counts``; with ``track`` it also fills
-    ``worst`` (5,) with what :func:`max_constraints` returns, in the same pass (where that is above
+    """:func:`total_cost` on the :func:`pack_obstacles` table ``obs``, ``counts``, from the search hints
+    ``start`` of ``Z[0]`` (:func:`start_hints`); with ``track`` it also fills ``worst`` (5,) with what :func:`max_constraints` returns, in the same pass (where that is above
     ``-BARRIER_CUTOFF / q2``; a kind with every value below it may be left at -1e300), enough to tell whether
     any constraint is broken."""
     H = U.shape[0]
@@ -375,8 +377,7 @@ def trajectory_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndar
         for k in range(H):
             worst[KIND_ACCEL] = max(worst[KIND_ACCEL], U[k, 0] - prm[P_ACCEL_MAX], -prm[P_BRAKE_MAX] - U[k, 0])
             worst[KIND_STEER] = max(worst[KIND_STEER], abs(U[k, 1]) - prm[P_STEER_MAX])
-    hints = np.zeros(5, dtype=np.int64)
-    start_hints(Z[0], prm, path, left, right, hints)
+    hints = start.copy()
     dummy6 = np.zeros(NX)
     dummy66 = np.zeros((NX, NX))
     dummy2 = np.zeros(NU)
@@ -528,6 +529,48 @@ def pursuit_guess(z0: np.ndarray, prm: np.ndarray, path: np.ndarray, H: int, loo
 
 
 @numba.njit(cache=True)
+def trial(z0: np.ndarray, Z: np.ndarray, U: np.ndarray, K: np.ndarray, kff: np.ndarray, alpha: float,
+          prm: np.ndarray, path: np.ndarray, obs: np.ndarray, counts: np.ndarray, left: np.ndarray,
+          right: np.ndarray, start: np.ndarray, J: float, need: float, Zn: np.ndarray, Un: np.ndarray,
+          hints: np.ndarray, gz: np.ndarray) -> tuple[float, float, bool]:
+    """One forward pass of step ``alpha`` from (Z, U) with gains K, kff into (Zn, Un), costed as it goes, the
+    terms added in :func:`trajectory_cost`'s order. Every term is non-negative, so the sum so far only grows:
+    once it leaves no decrease of more than ``need`` below ``J``, the step cannot be accepted and the pass stops.
+    Returns (objective, barrier, whether the pass went to the end); the costs are whole only then."""
+    H = U.shape[0]
+    hints[:] = start
+    d6 = np.zeros(NX)
+    d66 = np.zeros((NX, NX))
+    d2 = np.zeros(NU)
+    d22 = np.zeros((NU, NU))
+    d26 = np.zeros((NU, NX))
+    jt = 0.0
+    jb = 0.0
+    Zn[0, :] = z0
+    for k in range(H + 1):
+        if k > 0:
+            t, b = state_cost(Zn[k], k, prm, path, obs, counts, left, right, False, d6, d66, gz, hints, False, d6)
+            jt += t
+            jb += b
+        if k < H:
+            for i in range(NU):
+                acc = U[k, i] + alpha * kff[k, i]
+                for j in range(NX):
+                    acc += K[k, i, j] * (Zn[k, j] - Z[k, j])
+                Un[k, i] = acc
+            _clip_control(Un[k], prm)
+            t, b = control_cost(Zn[k], Un[k], prm, False, d6, d66, d2, d22, d26)
+            jt += t
+            jb += b
+        p = jt + jb
+        if p >= J or J - p <= need:
+            return jt, jb, False
+        if k < H:
+            _dyn(Zn[k], Un[k], prm, Zn[k + 1])
+    return jt, jb, True
+
+
+@numba.njit(cache=True)
 def best_guess(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray, path: np.ndarray,
                obs_xy: np.ndarray, obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray,
                lookahead_time: float, lookahead_min: float, speed_gain: float) -> tuple[np.ndarray, bool]:
@@ -538,6 +581,8 @@ def best_guess(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray
     Z = np.empty((H + 1, NX))
     obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS], z0, prm)
     worst = np.empty(5)
+    start = np.zeros(5, dtype=np.int64)
+    start_hints(z0, prm, path, left, right, start)
     best = warm.copy()
     best_cost = 1e300
     best_feasible = False
@@ -553,7 +598,7 @@ def best_guess(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray
         else:
             U = pursuit_guess(z0, prm, path, H, lookahead_time, lookahead_min, 0.0, 1e3)
         rollout(z0, U, prm, Z)
-        jt, jb = trajectory_cost(Z, U, prm, path, obs, counts, left, right, True, worst)
+        jt, jb = trajectory_cost(Z, U, prm, path, obs, counts, left, right, start, True, worst)
         feasible = np.max(worst) <= 0.0
         if (feasible and not best_feasible) or (feasible == best_feasible and jt + jb < best_cost):
             best_cost = jt + jb
@@ -574,7 +619,9 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
     rollout(z0, U, prm, Z)
     obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS], z0, prm)
     unused = np.empty(5)
-    jt, jb = trajectory_cost(Z, U, prm, path, obs, counts, left, right, False, unused)
+    start = np.zeros(5, dtype=np.int64)
+    start_hints(z0, prm, path, left, right, start)
+    jt, jb = trajectory_cost(Z, U, prm, path, obs, counts, left, right, start, False, unused)
     J = jt + jb
     if not math.isfinite(J):
         return Z, U, jt, jb, 0, STATUS_NONFINITE
@@ -615,7 +662,7 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
             lu[:] = 0.0
             luu[:] = 0.0
             lux[:] = 0.0
-            start_hints(z0, prm, path, left, right, hints)
+            hints[:] = start
             for k in range(H + 1):
                 if k > 0:
                     state_cost(Z[k], k, prm, path, obs, counts, left, right, True, lx[k], lxx[k], gz, hints, False,
@@ -728,19 +775,11 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
         alpha = 1.0
         accepted = False
         for _ in range(ls_steps):
-            Zn[0, :] = z0
-            for k in range(H):
-                for i in range(NU):
-                    acc = U[k, i] + alpha * kff[k, i]
-                    for j in range(NX):
-                        acc += K[k, i, j] * (Zn[k, j] - Z[k, j])
-                    Un[k, i] = acc
-                _clip_control(Un[k], prm)
-                _dyn(Zn[k], Un[k], prm, Zn[k + 1])
-            nt, nb = trajectory_cost(Zn, Un, prm, path, obs, counts, left, right, False, unused)
-            Jn = nt + nb
             expected = -(alpha * dV1 + alpha * alpha * dV2)
-            if math.isfinite(Jn) and Jn < J and (J - Jn) > 1e-4 * expected:
+            nt, nb, whole = trial(z0, Z, U, K, kff, alpha, prm, path, obs, counts, left, right, start, J,
+                                  1e-4 * expected, Zn, Un, hints, gz)
+            Jn = nt + nb
+            if whole and math.isfinite(Jn) and Jn < J and (J - Jn) > 1e-4 * expected:
                 accepted = True
                 break
             alpha *= 0.5
