@@ -295,6 +295,8 @@ def test_stage_regressions(tmp_path: Path, argv: list[str]) -> None:
     ("durration = 5.0\n", "unknown key 'durration'"),
     ("duration = -5.0\n", "config.duration: expected a positive value"),
     ("[reward]\nbonus = 1.0\n", "config.reward: unknown key 'bonus'"),
+    ("[reward]\ntime = 0.1\n", "config.reward.time: expected a value <= 0.0, got 0.1"),
+    ('[reward]\ntime = "fast"\n', "config.reward.time: expected a number, got 'fast'"),
     ('[observation]\ntime = "yes"\n', "config.observation.time: expected true or false"),
     ("observation = 3\n", "config.observation: expected a table"),
     ("duration = \n", "not valid TOML"),

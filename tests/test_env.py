@@ -126,8 +126,9 @@ def test_reward_terms_add_up_and_progress_is_monotone(interaction_dir):
     assert all(b >= a for a, b in zip(progress, progress[1:]))
     for _, reward, info in trace[1:]:
         assert reward == pytest.approx(sum(info["rewards"].values()))
-        assert set(info["rewards"]) == {"progress", "completion", "collision", "failure", "offroad", "switch"}
-        assert info["rewards"]["switch"] == 0.0  # the paper's reward has no switching cost
+        assert set(info["rewards"]) == {"progress", "completion", "collision", "failure", "offroad", "switch",
+                                        "time"}
+        assert info["rewards"]["switch"] == info["rewards"]["time"] == 0.0  # the paper's reward prices neither
         assert len(info["substeps"]["t"]) <= 10
     assert sum(info["rewards"]["progress"] for _, _, info in trace[1:]) == pytest.approx(10.0 * progress[-1])
 
@@ -348,6 +349,29 @@ def test_switch_cost_is_paid_on_each_change_of_controller_and_changes_nothing_el
     assert paid == [0.0, 0.0, -0.5, 0.0, -0.5]  # the first choice is no switch
     env.reset(seed=5)
     assert env.step(2)[4]["rewards"]["switch"] == 0.0  # nor is the first choice after a reset
+    env.close()
+    paper.close()
+
+
+def test_time_price_is_paid_per_second_driven_and_changes_nothing_else():
+    bundled("roundabout")
+    env = gym.make("hctrl/Roundabout-v0", config={"split": "test", "reward": {"time": -0.2}})
+    paper = SubprocessEnv(functools.partial(make_env, "hctrl/Roundabout-v0", {"split": "test"}))  # one SUMO a process
+    env.reset(seed=3)
+    paper.reset(seed=3)
+    paid, driven = [], []
+    for _ in range(60):
+        obs, reward, terminated, truncated, info = env.step(8)
+        base_obs, base_reward, *_ = paper.step(8)
+        assert np.array_equal(obs, base_obs)
+        assert reward == pytest.approx(base_reward - 0.2 * len(info["substeps"]["t"]) * 0.1)
+        assert reward == pytest.approx(sum(info["rewards"].values()))
+        paid.append(info["rewards"]["time"])
+        driven.append(len(info["substeps"]["t"]))
+        if terminated or truncated:
+            break
+    assert terminated and driven[-1] < 10  # the last step ended part-way: only its seconds are priced
+    assert sum(paid) == pytest.approx(-0.2 * info["substeps"]["t"][-1])  # the price of the episode's duration
     env.close()
     paper.close()
 

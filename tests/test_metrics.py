@@ -115,7 +115,7 @@ def test_tables_in_three_formats(tmp_path):
     rows = list(csv.DictReader(io.StringIO((tmp_path / "results.csv").read_text())))
     assert [r["policy"] for r in rows] == ["hctrl:m.zip", "cilqr:9"] and float(rows[1]["collision_rate"]) == 1.0
     md = (tmp_path / "results.md").read_text().splitlines()
-    assert len(md) == 4 and md[2].startswith("| hctrl:m.zip | 0.50 | 0.00 [0.00, 0.66] | 0.50 [0.09, 0.91] | 9.0 |")
+    assert len(md[:md.index("")]) == 4 and md[2].startswith("| hctrl:m.zip | 0.50 | 0.00 [0.00, 0.66] | 0.50 [0.09, 0.91] | 9.0 |")
     buf = io.StringIO()
     Console(file=buf, width=250).print(console_table(results))
     row = next(line for line in buf.getvalue().splitlines() if "cilqr:9" in line)
@@ -189,7 +189,7 @@ def test_evaluate_end_to_end_with_a_trained_model(tmp_path):
     assert len(md[:md.index("")]) == 2 + 5  # header, rule, one row per policy
     # then every policy against the better of the two fixed controllers, and the best of them per episode
     best = max(("cilqr:0", "cilqr:4"), key=lambda n: results[n]["avg_return"])
-    assert md[8] == f"### Paired against {best} (same episodes)" and len(md[10:]) == 2 + 5 + 1
+    assert md[8] == f"### Paired against {best} (same episodes)" and len(md[10:md.index("", 10)]) == 2 + 5 + 1
 
     # the same command again reuses every journaled episode and writes the same tables
     before = (out / "results.json").read_bytes()
@@ -321,7 +321,7 @@ def test_evaluation_killed_half_way_resumes_without_redoing_episodes(tmp_path):
     ("policies", "message"),
     [
         ("hctrl:missing/model.zip,random", "hctrl: error: missing/model.zip: model file not found"),
-        ("cilqr:3,greedy", "hctrl: error: unknown policy 'greedy' (expected hctrl:PATH, hctrl+MODE:PATH, cilqr:K, cilqr+MODE:K, cilqr:all, random or sumo)"),
+        ("cilqr:3,greedy", "hctrl: error: unknown policy 'greedy' (expected hctrl:PATH, hctrl+MODE:PATH, cilqr:K, cilqr+MODE:K, cilqr:all, fixed:NAME, fixed:K, random or sumo)"),
         ("random,random", "hctrl: error: policy 'random' given twice"),
     ],
 )
@@ -506,7 +506,7 @@ def test_evaluate_scenario_refuses_a_non_positive_jobs_before_any_output(tmp_pat
     assert not out.exists()
 
 
-@pytest.mark.parametrize("width", [80, 120, 250])
+@pytest.mark.parametrize("width", [80, 120, 300])
 def test_printed_table_never_cuts_a_policy_name(width):
     """At 80 columns (a file, a pipe, a small terminal) the names used to be cut to 'hctrl…' and 'cilqr…'."""
     names = ["hctrl:/home/someone/experiments/roundabout/seed-2/model.zip", "cilqr:3", "cilqr:9", "random", "sumo"]
@@ -518,7 +518,7 @@ def test_printed_table_never_cuts_a_policy_name(width):
     assert "…" not in buf.getvalue() and max(map(len, lines)) <= width
     for name in names:
         assert any(name in line.split("│")[1 if "│" in line else 0].strip().split(" ") for line in lines), name
-    shown = {80: "collision 0.50 [0.09, 0.91]", 120: "results.md", 250: "Min TTC median / min (s)"}[width]
+    shown = {80: "collision 0.50 [0.09, 0.91]", 120: "results.md", 300: "Discounted return (γ = 0.95)"}[width]
     assert shown in buf.getvalue()  # one block per policy; fewer columns; the whole table
     short = {n: results[n] for n in names[1:]}
     buf = io.StringIO()

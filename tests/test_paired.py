@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from hctrl_sumo.agents.policies import make_policies
 from hctrl_sumo.cli import main
 from hctrl_sumo.errors import PolicyError
 from hctrl_sumo.eval.evaluate import evaluate
+from hctrl_sumo.eval.journal import journal_path
 from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, failed_episode
 from hctrl_sumo.eval.paired import (ORACLE_NAME, bootstrap_interval, default_reference, paired_comparison,
                                     paired_row)
@@ -153,3 +155,126 @@ def test_evaluate_cli_bank_against_a_reference_on_real_episodes(tmp_path, capsys
     assert rc == 2 and capsys.readouterr().err == (
         "hctrl: error: reference 'sumo' is not one of the policies evaluated (cilqr:9, random)\n")
     assert not (tmp_path / "bad").exists()
+
+
+# ---- what training maximises, and the time to complete ----
+
+OLD_CSV_COLUMNS = [
+    "policy", "episodes", "failed", "avg_return", "std_return", "collision_rate", "collision_ci_low",
+    "collision_ci_high", "completion_rate", "completion_ci_low", "completion_ci_high", "mean_time_to_complete",
+    "min_ttc_median", "min_ttc_min", "peak_decel_mean", "peak_decel_max", "rms_jerk_mean", "paired_reference",
+    "return_diff", "return_diff_ci_low", "return_diff_ci_high", "better", "worse", "tied", "paired_episodes",
+]
+"""The columns ``results.csv`` had before the discounted return and the paired time to complete: kept, in order."""
+
+
+def _done(i: int, rewards: list[float], completed: bool) -> EpisodeMetrics:
+    """An episode of ``len(rewards)`` one-second steps, completed half-way through its last one, or a collision."""
+    duration = len(rewards) - 0.5
+    return EpisodeMetrics(episode=i, seed=i, reason="completed" if completed else "collision",
+                          episode_return=float(sum(rewards)), steps=len(rewards), crashed=not completed,
+                          completed=completed, duration=duration, time_to_complete=duration if completed else None,
+                          progress=1.0 if completed else 0.3, rewards=tuple(float(r) for r in rewards))
+
+
+def _write_journal(out, name: str, records: list[EpisodeMetrics], keep_rewards: bool = True) -> None:
+    lines = [json.dumps({"policy": name, "seed": 0, "identity": None, "episodes_of": None})]
+    for record in records:
+        data = record.to_json()
+        if not keep_rewards:  # a record as journaled before the per-step rewards were kept
+            del data["rewards"]
+        lines.append(json.dumps(data))
+    path = journal_path(out, name)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(line + "\n" for line in lines))
+
+
+def test_a_policy_that_completes_as_safely_and_sooner_is_seen_in_the_discounted_return_and_the_time(tmp_path):
+    # both collect 15 (progress 10, completion 5) in episodes 0 and 2: the same return; the fast one in 3 steps
+    # (2.5 s), the slow one in 5 (4.5 s); in episode 1 the fast one collides
+    fast, slow = [3.0, 3.0, 9.0], [2.0, 2.0, 2.0, 2.0, 7.0]
+    out = tmp_path / "eval"
+    _write_journal(out, "cilqr:9", [_done(0, fast, True), _done(1, [3.0, -20.0], False), _done(2, fast, True)])
+    _write_journal(out, "cilqr:3", [_done(i, slow, True) for i in range(3)])
+    _write_journal(out, "cilqr:6", [_done(i, slow, True) for i in range(3)], keep_rewards=False)
+    policies = make_policies("cilqr:9,cilqr:3,cilqr:6", *_spaces(), {9.0: 0, 3.0: 1, 6.0: 2})
+    evaluate(lambda cfg: pytest.fail("every episode is journaled"), policies, 3, 0, out, progress=False,
+             reference="cilqr:3")
+
+    data = json.loads((out / "results.json").read_text())
+    g = 0.95  # no model evaluated: the default run spec's gamma
+    d_fast = 3.0 + 3.0 * g + 9.0 * g**2
+    d_slow = 2.0 + 2.0 * g + 2.0 * g**2 + 2.0 * g**3 + 7.0 * g**4
+    d_crash = 3.0 - 20.0 * g
+    fast_row = data["policies"]["cilqr:9"]
+    assert (fast_row["gamma"], fast_row["discounted_missing"]) == (g, 0)
+    assert fast_row["avg_discounted_return"] == pytest.approx((2 * d_fast + d_crash) / 3)
+    assert data["policies"]["cilqr:3"]["avg_discounted_return"] == pytest.approx(d_slow)
+    paired = data["paired"]["policies"]["cilqr:9"]
+    assert (paired["mean_diff"], paired["better"], paired["worse"], paired["tied"]) == (-32.0 / 3, 0, 1, 2)
+    disc = paired["discounted_return"]
+    assert disc["gamma"] == g and (disc["episodes"], disc["better"], disc["worse"], disc["missing"]) == (3, 2, 1, 0)
+    assert disc["mean_diff"] == pytest.approx((2 * (d_fast - d_slow) + d_crash - d_slow) / 3)
+    assert disc["ci_low"] <= disc["mean_diff"] <= disc["ci_high"]
+    time = paired["time_to_complete"]  # on the two episodes both completed: 2 s sooner in each
+    assert (time["mean_diff"], time["ci_low"], time["ci_high"]) == (-2.0, -2.0, -2.0)
+    assert (time["episodes"], time["sooner"], time["later"], time["policy_only"], time["reference_only"]) == (
+        2, 2, 0, 0, 1)
+    # journaled without per-step rewards: no discounted return is made up, and the table says so
+    old = data["policies"]["cilqr:6"]
+    assert old["avg_discounted_return"] is None and old["discounted_missing"] == 3 and old["avg_return"] == 15.0
+    old_paired = data["paired"]["policies"]["cilqr:6"]
+    assert old_paired["discounted_return"]["episodes"] == 0 and old_paired["discounted_return"]["missing"] == 3
+    assert old_paired["discounted_return"]["mean_diff"] is None
+    assert old_paired["time_to_complete"]["episodes"] == 3 and old_paired["time_to_complete"]["tied"] == 3
+    # the oracle: per episode the highest discounted return and the shortest completion among the fixed ones
+    oracle = data["paired"]["oracle"]
+    assert oracle["discounted_return"]["missing"] == 3  # one of them (cilqr:6) has no per-step rewards
+    assert (oracle["time_to_complete"]["mean_diff"], oracle["time_to_complete"]["episodes"]) == (-4.0 / 3, 3)
+
+    with (out / "results.csv").open() as fh:
+        header, *rows = list(csv.reader(fh))
+    assert header[:len(OLD_CSV_COLUMNS)] == OLD_CSV_COLUMNS
+    row = dict(zip(header, rows[0]))
+    assert (row["policy"], float(row["gamma"]), float(row["time_diff"]), row["sooner"], row["both_completed"],
+            row["completed_reference_only"]) == ("cilqr:9", g, -2.0, "2", "2", "1")
+    assert float(row["discounted_return_diff"]) == pytest.approx(disc["mean_diff"])
+    md = (out / "results.md").read_text()
+    assert "| Discounted return (γ = 0.95) − reference [95% CI] |" in md
+    dl, dh = f"{disc['ci_low']:.2f}", f"{disc['ci_high']:.2f}"
+    assert (f"| cilqr:9 | -10.67 [{paired['ci_low']:.2f}, {paired['ci_high']:.2f}] | 0 / 1 / 2 | 3 | "
+            f"{disc['mean_diff']:.2f} [{dl}, {dh}] | 2 / 1 / 0 | -2.00 [-2.00, -2.00] | 2 / 0 / 0 | 2 (0 / 1) |") in md
+    assert "| cilqr:6 | 0.00 [0.00, 0.00] | 0 / 0 / 3 | 3 | - [-, -] | 0 / 0 / 0 |" in md
+    assert "Not derivable (episodes journaled without their per-step rewards, shown as -): cilqr:6 (3 of 3)" in md
+
+
+def test_evaluate_cli_reports_the_models_discounted_return_and_time_to_complete(tmp_path, capsys):
+    out, model = tmp_path / "eval", Path(__file__).resolve().parents[1] / "models" / "roundabout" / "model.zip"
+    rc = main(["evaluate", "--scenario", "roundabout", "--policies", f"hctrl:{model},cilqr:4,cilqr:9",
+               "--episodes", "2", "--seed", "3", "--reference", "cilqr:9", "--out", str(out), "--json",
+               "--no-progress", "--jobs", "2"])
+    printed = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    records = {}
+    for name in printed["policies"]:
+        lines = journal_path(out, name).read_text().splitlines()[1:]
+        records[name] = [EpisodeMetrics.from_json(json.loads(line)) for line in lines]
+    gamma = 0.9  # models/roundabout/run.toml's, saved in the model
+    assert {row["gamma"] for row in printed["policies"].values()} == {gamma}
+    ref = records["cilqr:9"]
+    for name, row in printed["paired"]["policies"].items():
+        mine = records[name]
+        assert all(len(e.rewards) == e.steps and sum(e.rewards) == pytest.approx(e.episode_return) for e in mine)
+        disc = row["discounted_return"]
+        want = np.mean([sum(r * gamma**k for k, r in enumerate(e.rewards))
+                        - sum(r * gamma**k for k, r in enumerate(b.rewards)) for e, b in zip(mine, ref)])
+        assert (disc["gamma"], disc["episodes"]) == (gamma, 2) and disc["mean_diff"] == pytest.approx(want)
+        time = row["time_to_complete"]
+        both = [(e, b) for e, b in zip(mine, ref) if e.completed and b.completed]
+        assert time["episodes"] == len(both)
+        assert time["policy_only"] == sum(e.completed and not b.completed for e, b in zip(mine, ref))
+        if both:
+            assert time["mean_diff"] == pytest.approx(np.mean([e.time_to_complete - b.time_to_complete
+                                                               for e, b in both]))
+    assert sum(row["time_to_complete"]["episodes"] for row in printed["paired"]["policies"].values()) > 2
+    assert "Discounted return (γ = 0.9) − reference [95% CI]" in (out / "results.md").read_text()

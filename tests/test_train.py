@@ -300,7 +300,7 @@ def test_a_guarded_controller_gives_way_to_the_nearest_one_the_mask_leaves():
         ("cilqr:5", "policy 'cilqr:5': no controller with v_ref 5 m/s in the bank (0, 2, 4)"),
         ("cilqr:fast", "policy 'cilqr:fast': expected cilqr:<reference speed in m/s>"),
         ("greedy", "unknown policy 'greedy' (expected hctrl:PATH, hctrl+MODE:PATH, cilqr:K, "
-         "cilqr+MODE:K, cilqr:all, random or sumo)"),
+         "cilqr+MODE:K, cilqr:all, fixed:NAME, fixed:K, random or sumo)"),
         ("random,random", "policy 'random' given twice"),
         (" , ", "no policies given"),
         ("hctrl:/nonexistent/model.zip", "/nonexistent/model.zip: model file not found"),

@@ -18,6 +18,7 @@ from typing import Any
 import cloudpickle
 import gymnasium as gym
 
+from hctrl_sumo.agents.policies import BankIndex
 from hctrl_sumo.dataset.scenario import dataset_spec_names, load_scenario
 from hctrl_sumo.envs.config import load_env_config  # noqa: F401  (the commands read --env-config from here)
 from hctrl_sumo.errors import ConfigError, EnvironmentCrash, HctrlError, ScenarioError, SimulationError
@@ -90,6 +91,24 @@ def controller_v_refs(env: gym.Env) -> tuple[float, ...]:
     if bank is None:
         raise ConfigError(f"environment {env.spec.id if env.spec else env!r} has no controller bank")
     return tuple(float(v) for v in bank.spec.v_refs)
+
+
+def controller_index(env: gym.Env) -> BankIndex:
+    """Action index by the names the policies give a coordinator env's controllers: each CILQR or IPOPT member's
+    reference speed (m/s; the first member of a speed) and every member's name; with the bank's names and digest.
+
+    :raises ConfigError: the env has no controller bank.
+    """
+    bank = getattr(env.unwrapped, "bank", None)
+    if bank is None:
+        raise ConfigError(f"environment {env.spec.id if env.spec else env!r} has no controller bank")
+    index = BankIndex()
+    index.record = {"names": list(bank.names), "digest": bank.digest}
+    for k, member in enumerate(bank.members):
+        if member.kind in ("cilqr", "ipopt"):
+            index.setdefault(float(member.v_ref), k)
+    index.update({member.name: k for k, member in enumerate(bank.members)})
+    return index
 
 
 def make_env(env_id: str, config: Mapping[str, Any] | None = None, **kwargs: Any) -> gym.Env:

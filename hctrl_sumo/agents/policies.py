@@ -11,7 +11,10 @@ Policy names as written on the command line:
 - ``cilqr+MODE:K`` the controller with reference speed K m/s while the env's action mask (:data:`MODES`) leaves it,
                   else the one the mask leaves whose reference speed is nearest K (the slower of two as near): a
                   fixed controller with the mask's rule-based fallback, the anchor a masked coordinator must beat;
-- ``cilqr:all``   every controller of the bank, each alone (``cilqr:K`` for each K of the bank, in bank order);
+- ``cilqr:all``   every controller of the bank, each alone (``cilqr:K`` for each K of the bank, in bank order; in a
+                  bank of other members than one planner per reference speed, ``fixed:NAME`` for each member);
+- ``fixed:NAME``  the bank's member named NAME (its ``[[bank.member]]`` name, e.g. ``fixed:idm``), alone;
+- ``fixed:K``     the bank's K-th member (from 0), alone;
 - ``random``      a uniformly drawn controller at every coordinator step;
 - ``sumo``        the ego driven by SUMO's default driver models: the env drives (config ``ego_driver = "sumo"``)
                   and the action is ignored.
@@ -140,6 +143,9 @@ class ModelPolicy:
     :param device: torch device for inference.
     :param action: the env's ``[action]`` keys the policy needs (:data:`MODES`); with a ``mask``, the argmax of
         the Q-values is taken among the controllers ``info["action_mask"]`` leaves, else over all of them.
+    :param bank: the env's bank (``names`` and ``digest``, as :func:`~hctrl_sumo.planning.bank.bank_record`); a
+        model that recorded another is refused (one trained before models recorded theirs is checked by its
+        spaces alone).
 
     ``identity`` is the file's SHA-256, so that episodes journaled for another model under the same path are
     not taken for this one's.
@@ -149,7 +155,8 @@ class ModelPolicy:
     """
 
     def __init__(self, path: str | Path, observation_space: gym.Space, action_space: gym.Space,
-                 device: str = "cpu", action: Mapping[str, Any] | None = None) -> None:
+                 device: str = "cpu", action: Mapping[str, Any] | None = None,
+                 bank: Mapping[str, Any] | None = None) -> None:
         self.masked = bool(action) and action.get("mask", "none") != "none"
         self.env_config: Mapping[str, Any] = {"action": dict(action)} if action else {}
         self.path, self.device = Path(path), device
@@ -162,6 +169,10 @@ class ModelPolicy:
         plain = spaces is not None
         if spaces is None:  # not plainly a model: stable-baselines3's own reader says what is wrong with it
             spaces = _spaces_read_by_sb3(self.path, device)
+        trained = spaces.get("bank")
+        if bank and isinstance(trained, Mapping) and trained.get("digest") != bank["digest"]:
+            raise PolicyError(f"{self.path}: the model was trained with the bank {_bank_line(trained)}, the "
+                              f"environment has {_bank_line(bank)}")
         for what, env_space in (("observation", observation_space), ("action", action_space)):
             model_space = spaces.get(f"{what}_space")
             if model_space != env_space:
@@ -236,6 +247,17 @@ def _load_cause(exc: Exception) -> str:
     return text if len(text) <= 200 else text[:197] + "..."
 
 
+def _bank_line(bank: Mapping[str, Any]) -> str:
+    return f"{', '.join(map(str, bank.get('names', ())))} ({str(bank.get('digest', ''))[:19]})"
+
+
+class BankIndex(dict):
+    """Action index by the names the policies give a bank's controllers (reference speeds of its planners, member
+    names), with the bank's :attr:`record` (``names`` and ``digest``) that a model is checked against."""
+
+    record: Mapping[str, Any] | None = None
+
+
 def _saved_spaces(data: bytes) -> dict[str, Any] | None:
     """The observation and action spaces saved in a stable-baselines3 model file's ``data`` (JSON, each space
     cloudpickled as ``:serialized:``), read without torch; ``None`` where the file is not plainly a whole model
@@ -247,8 +269,9 @@ def _saved_spaces(data: bytes) -> dict[str, Any] | None:
             if archive.testzip() is not None or not {"data", "policy.pth"} <= set(archive.namelist()):
                 return None
             saved = json.loads(archive.read("data"))
-        return {key: cloudpickle.loads(base64.b64decode(saved[key][":serialized:"]))
-                for key in ("observation_space", "action_space")}
+        spaces = {key: cloudpickle.loads(base64.b64decode(saved[key][":serialized:"]))
+                  for key in ("observation_space", "action_space")}
+        return {**spaces, "bank": saved.get("bank")}
     except Exception:  # anything unexpected: the full reader decides, and names it
         return None
 
@@ -295,9 +318,11 @@ def check_policy_name(name: str) -> None:
             float(arg)
         except ValueError:
             raise PolicyError(f"policy '{name}': expected {kind}:<reference speed in m/s>") from None
+    elif kind == "fixed" and arg:
+        return
     elif name not in ("random", "sumo"):
         raise PolicyError(f"unknown policy '{name}' (expected hctrl:PATH, hctrl+MODE:PATH, cilqr:K, cilqr+MODE:K, "
-                          "cilqr:all, random or sumo)")
+                          "cilqr:all, fixed:NAME, fixed:K, random or sumo)")
 
 
 def split_policy_names(names: str) -> list[str]:
@@ -319,7 +344,7 @@ def make_policy(
     name: str,
     observation_space: gym.Space,
     action_space: gym.Space,
-    controller_index: Mapping[float, int],
+    controller_index: Mapping[float | str, int],
     device: str = "cpu",
 ) -> FixedPolicy | GuardedFixedPolicy | RandomPolicy | EnvDriverPolicy | ModelPolicy:
     """The policy a command-line name stands for (see the module docstring).
@@ -328,8 +353,9 @@ def make_policy(
         ``cilqr:all``: see :func:`make_policies`).
     :param observation_space: the env's observation space (a model is checked against it).
     :param action_space: the env's action space, ``Discrete(n)`` over the controller bank.
-    :param controller_index: the bank's reference speed (m/s) -> action index.
-    :raises PolicyError: an unknown name, an unknown v_ref, a bad model.
+    :param controller_index: the bank's reference speeds (m/s, of its planners) and member names -> action index
+        (:func:`~hctrl_sumo.agents.env_factory.controller_index`).
+    :raises PolicyError: an unknown name, an unknown v_ref or member, a bad model.
     """
     check_policy_name(name)
     if name == ALL_FIXED:
@@ -337,16 +363,26 @@ def make_policy(
     kind, _, arg = name.partition(":")
     model, _, mode = kind.partition("+")
     if model == "hctrl":
-        return ModelPolicy(arg, observation_space, action_space, device=device, action=MODES[mode] if mode else None)
+        return ModelPolicy(arg, observation_space, action_space, device=device, action=MODES[mode] if mode else None,
+                           bank=getattr(controller_index, "record", None))
+    speeds = {k: i for k, i in controller_index.items() if not isinstance(k, str)}
     if model == "cilqr":
         v_ref = float(arg)
-        if v_ref not in controller_index:
-            known = ", ".join(f"{v:g}" for v in sorted(controller_index))
+        if v_ref not in speeds:
+            known = ", ".join(f"{v:g}" for v in sorted(speeds))
             raise PolicyError(f"policy '{name}': no controller with v_ref {v_ref:g} m/s in the bank ({known})")
         if mode:
-            return GuardedFixedPolicy(controller_index[v_ref], sorted(controller_index, key=controller_index.get),
-                                      mode)
-        return FixedPolicy(controller_index[v_ref])
+            return GuardedFixedPolicy(speeds[v_ref], sorted(speeds, key=speeds.get), mode)
+        return FixedPolicy(speeds[v_ref])
+    if kind == "fixed":
+        members = {k: i for k, i in controller_index.items() if isinstance(k, str)}
+        if arg in members:
+            return FixedPolicy(members[arg])
+        n = int(action_space.n) if isinstance(action_space, gym.spaces.Discrete) else 0
+        if arg.isdigit() and int(arg) < n:
+            return FixedPolicy(int(arg))
+        raise PolicyError(f"policy '{name}': no member {arg!r} in the bank (its members: "
+                          f"{', '.join(sorted(members, key=members.get))}; or fixed:0 to fixed:{n - 1})")
     if name == "random":
         if not isinstance(action_space, gym.spaces.Discrete):
             raise PolicyError(f"policy 'random': needs a Discrete action space, got {_one_line(action_space)}")
@@ -358,17 +394,22 @@ def make_policies(
     names: str,
     observation_space: gym.Space,
     action_space: gym.Space,
-    controller_index: Mapping[float, int],
+    controller_index: Mapping[float | str, int],
     device: str = "cpu",
 ) -> dict[str, FixedPolicy | GuardedFixedPolicy | RandomPolicy | EnvDriverPolicy | ModelPolicy]:
     """Policies for a comma-separated list of names, keyed by the name as written; ``cilqr:all`` becomes
-    ``cilqr:K`` for each controller of the bank (a controller also named on its own is evaluated once).
+    ``cilqr:K`` for each controller of the bank, or ``fixed:NAME`` for each member of a bank that is not one
+    planner per reference speed (a controller also named on its own is evaluated once).
 
     :raises PolicyError: an empty list, a repeated name, or any bad name (see :func:`make_policy`).
     """
+    speeds = [k for k in sorted(controller_index, key=controller_index.get) if not isinstance(k, str)]
+    members = [k for k in sorted(controller_index, key=controller_index.get) if isinstance(k, str)]
+    # the paper's kind of bank keeps its cilqr:K names (tables and journals read them)
+    every = [f"cilqr:{v:g}" for v in speeds] if not members or len(speeds) == len(members) else [
+        f"fixed:{m}" for m in members]
     expanded: list[str] = []
     for n in split_policy_names(names):
-        expanded += [f"cilqr:{v:g}" for v in sorted(controller_index, key=controller_index.get)] \
-            if n == ALL_FIXED else [n]
+        expanded += every if n == ALL_FIXED else [n]
     return {n: make_policy(n, observation_space, action_space, controller_index, device=device)
             for n in dict.fromkeys(expanded)}

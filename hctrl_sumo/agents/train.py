@@ -43,8 +43,10 @@ from hctrl_sumo.agents.exploration import with_held_exploration
 from hctrl_sumo.agents.masking import MaskedDoubleDQN, masked_kwargs
 from hctrl_sumo.agents.monitor import StopOnOutputError, WholeLineMonitor
 from hctrl_sumo.agents.runspec import RunSpec, load_run_spec, run_spec_toml
+from hctrl_sumo.envs.config import EnvConfig
 from hctrl_sumo.errors import ConfigError, SimulationError
 from hctrl_sumo.fileio import atomic_write_json, atomic_write_text, check_folder, check_input, json_text, make_folder
+from hctrl_sumo.planning.bank import bank_record
 
 ALGOS: dict[str, type[DQN]] = {"ddqn": DoubleDQN, "dqn": DQN}
 
@@ -255,6 +257,8 @@ def train(
                 policy = DuelingDQNPolicy if spec.dueling else "MlpPolicy"
                 model = cls(policy, venv, tensorboard_log=str(out / "tb"), seed=seed, device=device,
                             **_algo_kwargs(spec))
+                # saved in the model's file: evaluation refuses it in an env with another bank, naming both
+                model.bank = bank_record((env_config or {}).get("controllers", EnvConfig().controllers))
                 if init is not None:
                     _start_from(model, Path(init))
             else:

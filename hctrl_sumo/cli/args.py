@@ -45,6 +45,32 @@ def add_command(sub: Any, name: str, what: str, example: str) -> argparse.Argume
 ENV_CONFIG_HELP = ("TOML of env config keys, e.g. duration, [reward], [observation] controller = true "
                    "(a model is evaluated with the env config it was trained with)")
 
+BANK_HELP = ("controller-bank spec TOML: [[bank.member]] tables of cilqr, ipopt, idm, sumo or a class of your own "
+             "(default: the bundled cilqr9, the paper's nine CILQR planners)")
+
+
+def bank_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--bank", metavar="FILE.toml", help=BANK_HELP)
+
+
+def with_bank(overrides: dict[str, Any] | None, bank: str | None) -> dict[str, Any] | None:
+    """The env config ``overrides`` with ``--bank``'s spec, loaded here first: a malformed bank is one line (exit
+    status 2) before any environment starts.
+
+    :raises ConfigError: ``--bank`` and an ``--env-config`` that also names a bank.
+    """
+    if bank is None:
+        return overrides
+    from hctrl_sumo.errors import ConfigError
+    from hctrl_sumo.planning.bank import load_bank, resolve_bank_path
+
+    if overrides and "controllers" in overrides:
+        raise ConfigError(f"--bank {bank} and the env config's controllers = {overrides['controllers']!r}: give one")
+    load_bank(bank)
+    # absolute: environments in other processes, or on other nodes, read it from where they run
+    return {**(overrides or {}), "controllers": str(resolve_bank_path(bank).resolve())}
+
+
 MAX_SEED = 2**31 - 1
 """Largest seed: SUMO reads --seed as a 32-bit int; numpy, gymnasium and torch take any seed from 0 up to it."""
 

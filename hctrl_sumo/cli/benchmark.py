@@ -10,6 +10,7 @@ from hctrl_sumo.cli.args import (
     ENV_CONFIG_HELP,
     JOBS_HELP,
     add_command,
+    bank_arg,
     engine_args,
     jobs_arg,
     json_arg,
@@ -17,6 +18,7 @@ from hctrl_sumo.cli.args import (
     positive_int,
     print_json,
     seed_arg,
+    with_bank,
 )
 from hctrl_sumo.cluster import check_engine
 
@@ -27,7 +29,7 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     from hctrl_sumo.eval.benchmark import run_benchmark
     from hctrl_sumo.eval.benchmark_summary import map_rows, score_rows
 
-    overrides = load_env_config(args.env_config) if args.env_config else None
+    overrides = with_bank(load_env_config(args.env_config) if args.env_config else None, args.bank)
     summary = run_benchmark(args.dataset_dir, args.out, maps=args.maps, policies=args.policies,
                             episodes=args.episodes, agents=args.agents.split(","), seed=args.seed,
                             env_config=overrides, jobs=args.jobs, engine=args.engine, address=args.address,
@@ -69,6 +71,7 @@ def register(sub: Any) -> None:
     p.add_argument("--seed", type=seed_arg, default=0,
                    help="episode i of every evaluation is reset with seed + i; the episode figures use seed (default 0)")
     p.add_argument("--env-config", metavar="FILE", help=ENV_CONFIG_HELP)
+    bank_arg(p)
     p.add_argument("--jobs", type=jobs_arg, help=JOBS_HELP)
     engine_args(p, "the episodes")
     json_arg(p, "the summary (benchmark.json) as one JSON object")

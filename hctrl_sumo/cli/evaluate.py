@@ -10,12 +10,14 @@ from hctrl_sumo.cli.args import (
     FOLD_HELP,
     JOBS_HELP,
     add_command,
+    bank_arg,
     engine_args,
     fold_arg,
     jobs_arg,
     json_arg,
     print_json,
     seed_arg,
+    with_bank,
 )
 from hctrl_sumo.cluster import check_engine
 
@@ -25,7 +27,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from hctrl_sumo.envs.config import load_env_config
     from hctrl_sumo.eval.evaluate import evaluate_scenario
 
-    overrides = load_env_config(args.env_config) if args.env_config else None
+    overrides = with_bank(load_env_config(args.env_config) if args.env_config else None, args.bank)
     result = evaluate_scenario(args.scenario, args.dataset_dir, args.policies, args.episodes, args.seed, args.out,
                                agents=args.agents, progress=not args.no_progress, split=args.split,
                                env_config=overrides, jobs=args.jobs, reference=args.reference, fold=args.fold,
@@ -55,6 +57,7 @@ def register(sub: Any) -> None:
     p.add_argument("--seed", type=seed_arg, default=0, help="episode i is reset with seed + i (default 0)")
     p.add_argument("--out", required=True, help="folder for results.{md,csv,json} and episodes/ journals")
     p.add_argument("--env-config", metavar="FILE", help=ENV_CONFIG_HELP)
+    bank_arg(p)
     p.add_argument("--split", choices=("test", "train"), default="test",
                    help="test recordings (default; Table I), or training recordings: where to choose between "
                         "models or planner settings, so that test only reports the choice")

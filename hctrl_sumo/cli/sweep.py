@@ -6,7 +6,8 @@ import argparse
 import sys
 from typing import Any
 
-from hctrl_sumo.cli.args import ENV_CONFIG_HELP, add_command, engine_args, json_arg, positive_int, print_json, seed_arg
+from hctrl_sumo.cli.args import (ENV_CONFIG_HELP, add_command, bank_arg, engine_args, json_arg, positive_int,
+                                 print_json, seed_arg, with_bank)
 from hctrl_sumo.cluster import check_engine
 
 
@@ -16,7 +17,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from hctrl_sumo.agents.runspec import load_run_spec
     from hctrl_sumo.eval.sweep import run_sweep
 
-    overrides = load_env_config(args.env_config) if args.env_config else None
+    overrides = with_bank(load_env_config(args.env_config) if args.env_config else None, args.bank)
     summary = run_sweep(env_id_for(args.scenario, args.dataset_dir),
                         env_config_for(args.scenario, args.dataset_dir, args.agents, overrides),
                         load_run_spec(args.spec), args.grid, args.seeds, args.timesteps, args.out,
@@ -38,6 +39,7 @@ def register(sub: Any) -> None:
     p.add_argument("--agents", choices=("replay", "reactive"), help="recorded traffic replayed or SUMO-driven")
     p.add_argument("--spec", help="the run spec the grid's values are set on (default: the documented defaults)")
     p.add_argument("--env-config", metavar="FILE", help=ENV_CONFIG_HELP)
+    bank_arg(p)
     p.add_argument("--grid", action="append", required=True, metavar="KEY=V1,V2",
                    help="run spec key and its values (repeat for a product grid), e.g. learning_rate=1e-4,5e-4")
     p.add_argument("--seeds", required=True, help="training seeds of every grid point: A-B, A or A,B,C")

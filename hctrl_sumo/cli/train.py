@@ -10,11 +10,13 @@ from hctrl_sumo.cli.args import (
     ENV_CONFIG_HELP,
     FOLD_HELP,
     add_command,
+    bank_arg,
     device_arg,
     fold_arg,
     json_arg,
     print_json,
     seed_arg,
+    with_bank,
 )
 
 
@@ -31,7 +33,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     command = shlex.join(["hctrl", *sys.argv[1:]])
     progress = not (args.no_progress or args.json)
     if args.resume:
-        for given, option in ((args.env_config, "--env-config"), (args.set, "--set"), (args.spec, "--spec")):
+        for given, option in ((args.env_config, "--env-config"), (args.set, "--set"), (args.spec, "--spec"),
+                              (args.bank, "--bank")):
             if given:
                 raise ConfigError(f"hctrl train --resume keeps the run's spec and env config; drop {option}")
         path = resume(args.resume, progress=progress, timesteps=args.timesteps, command=command,
@@ -44,7 +47,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if args.algo:
             spec = dataclasses.replace(spec, algo=args.algo)
         spec = with_overrides(spec, args.set or ())
-        overrides = load_env_config(args.env_config) if args.env_config else None
+        overrides = with_bank(load_env_config(args.env_config) if args.env_config else None, args.bank)
         envs = scenario_envs(args.scenario, args.dataset_dir, args.agents, overrides, args.fold)
         path = train(*envs[0], spec, args.timesteps, args.n_envs, args.seed, args.out, progress=progress,
                      command=command, more_envs=envs[1:], device=args.device, init=args.init)
@@ -75,6 +78,7 @@ def register(sub: Any) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="one run spec key for this run, checked like the spec file (repeatable), e.g. gamma=0.9")
     p.add_argument("--env-config", metavar="FILE", help=ENV_CONFIG_HELP)
+    bank_arg(p)
     p.add_argument("--algo", choices=("ddqn", "dqn"), help="override the spec's algorithm")
     p.add_argument("--fold", metavar="K", type=fold_arg, help=FOLD_HELP)
     p.add_argument("--timesteps", type=int, help="total coordinator steps (with --resume: a new total)")

@@ -32,9 +32,10 @@ class ObservationConfig:
 
     type: str = field(default=COORDINATOR, metadata={"doc": "Coordinator, or a highway-env observation type"})
     vehicles_count: int = field(default=8, metadata={"positive": True, "doc": "k nearest vehicles observed"})
-    perception_distance: float = field(default=50.0, metadata={"positive": True, "doc": "m; farther are unseen"})
-    position_scale: float = field(default=50.0, metadata={"positive": True, "doc": "m per unit of x, y"})
-    speed_scale: float = field(default=10.0, metadata={"positive": True, "doc": "m/s per unit of speed"})
+    perception_distance: float = field(default=50.0, metadata={
+        "positive": True, "doc": "farther vehicles are unseen [m]"})
+    position_scale: float = field(default=50.0, metadata={"positive": True, "doc": "one unit of observed x, y [m]"})
+    speed_scale: float = field(default=10.0, metadata={"positive": True, "doc": "one unit of observed speed [m/s]"})
     goals: tuple[str, ...] = field(default=("left", "right", "straight"),
                                    metadata={"choices": TASK_NAMES, "doc": "the goal one-hot's order"})
     controller: bool = field(default=False, metadata={"doc": "append the driving controller's one-hot"})
@@ -47,7 +48,8 @@ class ObservationConfig:
 class ActionConfig:
     """The coordinator's action: the index of a controller of the bank."""
 
-    type: str = field(default="ControllerBank", metadata={"choices": ("ControllerBank",)})
+    type: str = field(default="ControllerBank", metadata={
+        "choices": ("ControllerBank",), "doc": "one discrete action per controller of the bank"})
     mask: str = field(default="none", metadata={
         "choices": ("none", "failure", "plan"),
         "doc": "which controllers action_masks() and info['action_mask'] rule out (envs/plans.py's MASKS)"})
@@ -55,7 +57,8 @@ class ActionConfig:
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Reward weights: ``progress`` is paid for the whole route; the rest once, where it happens."""
+    """Reward weights: ``progress`` is paid for the whole route; ``time`` for each second the step took; the rest
+    once, where it happens."""
 
     progress: float = field(default=10.0, metadata={"doc": "for the whole route (start to completion)"})
     completion: float = field(default=5.0, metadata={"doc": "bonus on completing the route"})
@@ -63,16 +66,20 @@ class RewardConfig:
     failure: float = field(default=-20.0, metadata={"doc": "on a controller failure"})
     offroad: float = field(default=-20.0, metadata={"doc": "on leaving the road"})
     switch: float = field(default=0.0, metadata={"doc": "each change of controller (0: the paper's reward)"})
+    time: float = field(default=0.0, metadata={
+        "max": 0.0, "doc": "per second driven, a price on time (<= 0; 0: the paper's reward)"})
 
 
 @dataclass(frozen=True)
 class NoiseConfig:
     """Standard deviations of the ego's start perturbation."""
 
-    lateral_std: float = field(default=0.2, metadata={"non_negative": True, "doc": "m, clipped to +-0.4 m"})
-    longitudinal_std: float = field(default=1.0, metadata={"non_negative": True, "doc": "m, folded forward"})
-    heading_std: float = field(default=0.03, metadata={"non_negative": True, "doc": "rad"})
-    speed_std: float = field(default=0.5, metadata={"non_negative": True, "doc": "m/s"})
+    lateral_std: float = field(default=0.2, metadata={
+        "non_negative": True, "doc": "lateral offset, clipped to +-0.4 m [m]"})
+    longitudinal_std: float = field(default=1.0, metadata={
+        "non_negative": True, "doc": "along the route, folded forward [m]"})
+    heading_std: float = field(default=0.03, metadata={"non_negative": True, "doc": "heading [rad]"})
+    speed_std: float = field(default=0.5, metadata={"non_negative": True, "doc": "start speed [m/s]"})
 
 
 @dataclass(frozen=True)
@@ -88,9 +95,11 @@ class EnvConfig:
     controllers: str = field(default="cilqr9", metadata={"doc": "controller-bank spec (path or bundled name)"})
     ego_driver: str = field(default="cilqr", metadata={
         "choices": ("cilqr", "sumo"), "doc": "the chosen controller drives, or SUMO's driver (action ignored)"})
-    simulation_frequency: float = field(default=10.0, metadata={"positive": True, "doc": "Hz"})
-    policy_frequency: float = field(default=1.0, metadata={"positive": True, "doc": "Hz (one choice a second)"})
-    duration: float = field(default=50.0, metadata={"positive": True, "doc": "s, the time limit"})
+    simulation_frequency: float = field(default=10.0, metadata={
+        "positive": True, "doc": "simulation steps a second [Hz]"})
+    policy_frequency: float = field(default=1.0, metadata={
+        "positive": True, "doc": "coordinator choices a second [Hz]"})
+    duration: float = field(default=50.0, metadata={"positive": True, "doc": "the episode's time limit [s]"})
     tasks: tuple[str, ...] = field(default=("left", "right", "straight"),
                                    metadata={"choices": TASK_NAMES, "non_empty": True, "doc": "tasks to draw"})
     observation: ObservationConfig = ObservationConfig()
@@ -98,26 +107,34 @@ class EnvConfig:
     reward: RewardConfig = RewardConfig()
     ego_noise: NoiseConfig = NoiseConfig()
     planner_obstacles: int = field(default=8, metadata={"positive": True, "doc": "nearest vehicles a controller sees"})
-    offroad_distance: float = field(default=3.0, metadata={"positive": True, "doc": "m from the centreline"})
-    completion_distance: float = field(default=2.0, metadata={"positive": True, "doc": "m before the route's end"})
+    offroad_distance: float = field(default=3.0, metadata={
+        "positive": True, "doc": "off the road this far from the route centreline [m]"})
+    completion_distance: float = field(default=2.0, metadata={
+        "positive": True, "doc": "completed this far before the route's end [m]"})
     reactive_followers: bool = field(default=True, metadata={
         "doc": "in replay, a recorded car closing in on the ego from behind is handed to SUMO's car-following"})
-    start_clearance: float = field(default=1.0, metadata={"non_negative": True, "doc": "m around the start box"})
-    start_clearance_s: float = field(default=3.0, metadata={"non_negative": True, "doc": "s the start is kept clear"})
+    start_clearance: float = field(default=1.0, metadata={
+        "non_negative": True, "doc": "clearance kept round the ego's start box [m]"})
+    start_clearance_s: float = field(default=3.0, metadata={
+        "non_negative": True, "doc": "how long the start is kept clear [s]"})
     default_start_speed: float = field(default=5.0, metadata={
-        "non_negative": True, "doc": "m/s where no recorded car entered on the route"})
+        "non_negative": True, "doc": "start speed where no recorded car entered on the route [m/s]"})
     sumo_seed: int = field(default=0, metadata={"non_negative": True, "doc": "added to each episode's --seed for SUMO, drawn from the episode's seed"})
-    other_vehicles_type: str = "highway_env.vehicle.behavior.IDMVehicle"
-    screen_width: int = field(default=600, metadata={"positive": True, "doc": "px"})
-    screen_height: int = field(default=600, metadata={"positive": True, "doc": "px"})
-    centering_position: tuple[float, float] = (0.5, 0.5)
-    scaling: float = field(default=3.0, metadata={"positive": True, "doc": "px per m"})
-    show_trajectories: bool = False
-    render_agent: bool = True
-    offscreen_rendering: bool | None = None
-    manual_control: bool = False
-    real_time_rendering: bool = False
-    neighbour_vehicles_connected_lanes: bool = False
+    other_vehicles_type: str = field(default="highway_env.vehicle.behavior.IDMVehicle", metadata={
+        "doc": "highway-env class of the vehicles synchronised from SUMO for its observations and viewer"})
+    screen_width: int = field(default=600, metadata={"positive": True, "doc": "rendered frame width [px]"})
+    screen_height: int = field(default=600, metadata={"positive": True, "doc": "rendered frame height [px]"})
+    centering_position: tuple[float, float] = field(default=(0.5, 0.5), metadata={
+        "doc": "where the ego sits in the frame, as fractions of its width and height"})
+    scaling: float = field(default=3.0, metadata={"positive": True, "doc": "rendering scale [px/m]"})
+    show_trajectories: bool = field(default=False, metadata={"doc": "highway-env viewer: draw past positions"})
+    render_agent: bool = field(default=True, metadata={"doc": "highway-env viewer: draw the ego"})
+    offscreen_rendering: bool | None = field(default=None, metadata={
+        "doc": "highway-env viewer: render without a window (unset: as highway-env decides)"})
+    manual_control: bool = field(default=False, metadata={"doc": "highway-env viewer: steer from the keyboard"})
+    real_time_rendering: bool = field(default=False, metadata={"doc": "highway-env viewer: pace frames in real time"})
+    neighbour_vehicles_connected_lanes: bool = field(default=False, metadata={
+        "doc": "highway-env: neighbours searched on connected lanes too"})
 
     def __post_init__(self) -> None:
         if self.simulation_frequency % self.policy_frequency:

@@ -1,6 +1,10 @@
 """Who drives the ego: the controller the coordinator chose (:class:`BankDriver`) or SUMO's own driver model on
 the same route (:class:`SumoDriver`, the ``sumo`` baseline; the coordinator's choice is then ignored).
 
+A bank's ``sumo`` member (:mod:`~hctrl_sumo.planning.sumo_member`) is SUMO's driver for the coordinator steps it is
+chosen: SUMO's car-following and junction model sets the speed of the ego's vehicle in SUMO, and the ego's bicycle
+follows its route's centreline at that speed, so the ego's pose and speed stay continuous both ways.
+
 Every 0.1 s sub-step the environment calls :meth:`EgoDriver.act` (before the recorded traffic moves),
 :meth:`EgoDriver.sync` (just before SUMO's step) and :meth:`EgoDriver.read` (after it).
 """
@@ -15,7 +19,7 @@ import numpy as np
 from hctrl_sumo.envs.episode import EpisodeState
 from hctrl_sumo.envs.plans import BankPlans
 from hctrl_sumo.planning.bank import ControllerBank
-from hctrl_sumo.planning.scene import Scene
+from hctrl_sumo.planning.scene import ControlOutput, Scene
 from hctrl_sumo.sim.coords import centre_to_front, front_to_centre, psi_to_sumo_angle, sumo_angle_to_psi
 from hctrl_sumo.sim.session import SumoSession
 from hctrl_sumo.vehicle.bicycle import step as bicycle_step
@@ -71,6 +75,8 @@ class BankDriver:
         self.bank = bank
         self.obstacles = int(obstacles)
         self.plans = plans
+        self._sumo: tuple[int, Scene] | None = None  # the sumo member driving this sub-step, and its scene
+        self._released = False  # SUMO sets the ego's speed (a sumo member drove the last sub-step)
 
     def controller_name(self, index: int) -> str:
         return self.bank.names[index]
@@ -101,19 +107,41 @@ class BankDriver:
                      left_bound=route.left_bound, right_bound=route.right_bound)
 
     def act(self, index: int, episode: EpisodeState, dt: float) -> np.ndarray | str:
-        out = (self.plans or self.bank).act(index, self.scene(episode))
+        scene = self.scene(episode)
+        out = (self.plans or self.bank).act(index, scene)
         if not out.ok:
             return str(out.failure)
+        if self.bank.in_sumo[index]:  # SUMO's step decides: the ego moves in read()
+            self._sumo = (index, scene)
+            return out.action
+        self._sumo = None
         episode.ego = bicycle_step(episode.ego, out.action, self.bank.vehicle, dt)
         return out.action
 
     def sync(self, session: SumoSession, episode: EpisodeState) -> None:
+        if self._sumo is not None:
+            if not self._released:  # take-over: SUMO's model goes on from the speed it was last shown
+                session.release_speed(EGO_ID)
+                self._released = True
+            return
+        self._released = False
         x, y, v, h = episode.ego
         xf, yf = centre_to_front(x, y, h, episode.ego_size[0])
         session.move_to_xy(EGO_ID, float(xf), float(yf), float(psi_to_sumo_angle(h)), speed=float(v))
 
     def read(self, session: SumoSession, episode: EpisodeState, control: np.ndarray,
              dt: float) -> tuple[np.ndarray, bool]:
+        if self._sumo is None:
+            return control, True
+        index, scene = self._sumo
+        if EGO_ID not in session.vehicle_ids():  # SUMO's driver took the ego to its route's end
+            return np.zeros(2), False
+        vehicle = self.bank.vehicle
+        speed = float(session.poses([EGO_ID])[0][3])
+        accel = float(np.clip((speed - episode.ego[2]) / dt, -vehicle.brake_max, vehicle.accel_max))
+        control = np.array([accel, self.bank[index].steer(episode.ego, scene)])
+        episode.ego = bicycle_step(episode.ego, control, vehicle, dt)
+        self.bank.commit(index, ControlOutput(control, True, None, np.repeat(episode.ego[None], 2, axis=0), 0.0))
         return control, True
 
 

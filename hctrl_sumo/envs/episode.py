@@ -15,7 +15,7 @@ from hctrl_sumo.planning.scene import ReferencePath
 from hctrl_sumo.sim.collision import ego_contact
 
 SUBSTEP_KEYS = ("t", "x", "y", "v", "psi", "accel", "steer", "ttc")
-REWARD_KEYS = ("progress", "completion", "collision", "failure", "offroad", "switch")
+REWARD_KEYS = ("progress", "completion", "collision", "failure", "offroad", "switch", "time")
 TTC_HORIZON_S = 5.0
 """Time-to-collision looks this far ahead (s); beyond it the TTC is ``inf``."""
 TTC_RESOLUTION_S = 0.1
@@ -38,6 +38,7 @@ class EpisodeState:
     :param progress: the route's progress paid so far (0 at the start, 1 at completion); updated once per
         coordinator step, when the reward is paid.
     :param time: the clock: seconds since the start (the sum of the sub-steps run).
+    :param paid_time: the clock when the reward was last paid (s).
     :param decisions: coordinator steps taken. :param choice: the last controller the coordinator chose that
         drove (None before the first). :param switched: the last step changed controller.
     :param others_ids, others, others_yaw_rate: the other vehicles: SUMO ids, (M, 6) x, y, v, heading, length,
@@ -60,6 +61,7 @@ class EpisodeState:
     lateral: float = 0.0
     progress: float = 0.0
     time: float = 0.0
+    paid_time: float = 0.0
     decisions: int = 0
     choice: int | None = None
     switched: bool = False
@@ -104,7 +106,8 @@ class EpisodeState:
 
     def pay(self, weights: RewardConfig, completion_distance: float) -> dict[str, float]:
         """The reward terms of the step just run (:data:`REWARD_KEYS`); ``progress`` is paid for the share of the
-        route (start to completion) gained since the last step."""
+        route (start to completion) gained since the last step, ``time`` for the seconds since then (fewer than a
+        step's where the episode ended part-way)."""
         span = max(self.route.length - completion_distance - self.s_start, 1e-6)
         progress = float(min(max((self.s - self.s_start) / span, 0.0), 1.0))
         self.rewards = {
@@ -114,8 +117,9 @@ class EpisodeState:
             "failure": weights.failure * float(self.failure is not None and not self.crashed),
             "offroad": weights.offroad * float(self.offroad and not self.crashed),
             "switch": weights.switch * float(self.switched),
+            "time": weights.time * (self.time - self.paid_time),
         }
-        self.progress = progress
+        self.progress, self.paid_time = progress, self.time
         return self.rewards
 
     @property

@@ -12,7 +12,7 @@ Per plan (:data:`PLAN_FEATURES`, each scaled to about [-1, 1]):
   beyond it), clipped to [-:data:`ROAD_SCALE`, :data:`ROAD_SCALE`] and divided by it;
 - ``failed``: 1 when the plan breaks a physical constraint at its first step (choosing it ends the episode);
 - ``progress``: route distance the plan covers over the horizon, as a share of the fastest member's reference
-  speed times the horizon.
+  speed (members without one, SUMO's driver, left out) times the horizon.
 
 The env keeps the plans (:class:`BankPlans`) so that the chosen controller's plan drives its first sub-step
 instead of being solved again.
@@ -73,7 +73,7 @@ def plan_features(outputs: list[ControlOutput], scene: Scene, bank: ControllerBa
             margin = np.minimum(margin, sd.min(axis=1) - 0.5 * vehicle.width)
     start = scene.path.project(plans[0, 0, :2])[0]
     covered = np.array([scene.path.project(p[-1, :2])[0] - start for p in plans])
-    fastest = max(max(bank.spec.v_refs), 1.0) * steps * dt
+    fastest = max(max((v for v in bank.spec.v_refs if not math.isnan(v)), default=0.0), 1.0) * steps * dt
     return np.column_stack([
         np.clip(clearance, -CLEARANCE_SCALE, CLEARANCE_SCALE) / CLEARANCE_SCALE,
         ttc,

@@ -25,7 +25,7 @@ import sumolib
 from matplotlib.figure import Figure
 
 from hctrl_sumo.agents.env_factory import (
-    controller_v_refs,
+    controller_index,
     env_config_for,
     env_id_for,
     make_env,
@@ -125,8 +125,7 @@ def episode_figures(scenario: Scenario, root: Path, names: Sequence[str], mode: 
         for n in todo:
             if env is None:
                 env = make_env(env_id, config)
-            index = {v: i for i, v in enumerate(controller_v_refs(env))}
-            policy = make_policy(n, env.observation_space, env.action_space, index)
+            policy = make_policy(n, env.observation_space, env.action_space, controller_index(env))
             if env_key(policy) != key:
                 env.close()
                 env, key = make_env(env_id, {**config, **policy.env_config}), env_key(policy)

@@ -26,12 +26,13 @@ import gymnasium as gym
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from hctrl_sumo.agents.env_factory import SubprocessEnv, controller_v_refs, env_config_for, env_id_for, make_env
+from hctrl_sumo.agents.env_factory import SubprocessEnv, controller_index, env_config_for, env_id_for, make_env
 from hctrl_sumo.agents.policies import ALL_FIXED, Policy, make_policies, split_policy_names
 from hctrl_sumo.cluster import check_engine
 from hctrl_sumo.errors import ConfigError, PolicyError, SimulationError
 from hctrl_sumo.eval.journal import JOURNAL_DIR, Journal
 from hctrl_sumo.eval.metrics import EpisodeMetrics, aggregate, failed_episode
+from hctrl_sumo.eval.objective import evaluation_gammas
 from hctrl_sumo.eval.paired import default_reference, paired_comparison
 from hctrl_sumo.eval.rollout import Stopped, close_quietly, env_key, run_episode
 from hctrl_sumo.eval.schedule import Scheduler
@@ -137,7 +138,8 @@ def evaluate(
     :param address: with the Ray engine, the cluster to join (see :func:`~hctrl_sumo.cluster.ray_session`).
     :param actors: with the Ray engine, actors already started for ``make_env``
         (:func:`~hctrl_sumo.eval.ray_engine.start_actors`); default: started here.
-    :return: name -> aggregate row (see :func:`~hctrl_sumo.eval.metrics.aggregate`).
+    :return: name -> aggregate row (see :func:`~hctrl_sumo.eval.metrics.aggregate`), its discounted return at the
+        policy's gamma (:func:`~hctrl_sumo.eval.objective.evaluation_gammas`).
     :raises ConfigError: journals in ``out_dir`` from another seed, model or set of episodes (``meta``).
     :raises PolicyError: a ``reference`` that is not among ``policies``.
     """
@@ -175,9 +177,10 @@ def evaluate(
     for journal in journals.values():
         journal.sort()
     records = {name: [done[name][i] for i in range(episodes)] for name in policies}
-    results = {name: aggregate(records[name]) for name in policies}
+    gammas = evaluation_gammas(policies)
+    results = {name: aggregate(records[name], gammas[name]) for name in policies}
     reference = reference or default_reference(results)
-    paired = paired_comparison(records, reference) if reference is not None else None
+    paired = paired_comparison(records, reference, gammas) if reference is not None else None
     write_results(results, out, meta={"episodes": episodes, "seed": seed, **(meta or {})}, title=title,
                   paired=paired)
     return results
@@ -313,15 +316,15 @@ def evaluate_scenario(
     if env_config:
         meta["env_config"] = dict(env_config)
     what = ("" if split == "test" else f", {split} split") + ("" if fold is None else f", fold {fold:03d}")
-    with _engine(engine, address, remote_env, jobs, controller_v_refs) as actors:
+    with _engine(engine, address, remote_env, jobs, controller_index) as actors:
         try:
             if actors is None:  # the probe's simulator is then the first worker's
                 spare.append(SubprocessEnv(functools.partial(make_env, env_id, config)))
-                observations, actions, v_refs = (spare[0].observation_space, spare[0].action_space,
-                                                 spare[0].call(controller_v_refs))
+                observations, actions, index = (spare[0].observation_space, spare[0].action_space,
+                                                spare[0].call(controller_index))
             else:  # the first actor's env, without a simulator here
-                observations, actions, v_refs = actors.describe()
-            named = make_policies(policies, observations, actions, {v: i for i, v in enumerate(v_refs)})
+                observations, actions, index = actors.describe()
+            named = make_policies(policies, observations, actions, index)
             check_reference(reference, named)
             results = evaluate(remote_env, named, episodes, seed, out_dir, progress=progress, meta=meta,
                                title=f"{scenario}: {episodes} episodes, seed {seed}{what}",

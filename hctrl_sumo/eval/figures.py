@@ -212,15 +212,18 @@ def episode_figure(trace: EpisodeRecord, map_path: str | Path, title: str | None
 
 
 def plot_episode(scenario: str, policy: str, seed: int, out: str | Path, dataset_dir: str | Path | None = None,
-                 agents: str | None = None, duration: float | None = None, progress: bool = False) -> Path:
+                 agents: str | None = None, duration: float | None = None, progress: bool = False,
+                 env_config: Mapping[str, Any] | None = None) -> Path:
     """Run ``policy`` on the seeded episode and write its :func:`episode_figure` to ``out``.
 
     :param out: ``.png``, ``.pdf`` or ``.svg``.
     :param progress: show the episode's progress on stderr.
+    :param env_config: env config keys over the scenario's (``controllers``: another bank).
     :raises PolicyError, ScenarioError, ConfigError: bad input, before anything is written.
     """
     path = check_figure_path(out)
-    (trace,) = rollout_policies(scenario, [policy], seed, dataset_dir, agents, duration, progress=progress)
+    (trace,) = rollout_policies(scenario, [policy], seed, dataset_dir, agents, duration, progress=progress,
+                                env_config=env_config)
     return _save(episode_figure(trace, load_scenario(scenario, dataset_dir).map_path), path)
 
 
@@ -264,14 +267,17 @@ def speed_figure(traces: Sequence[EpisodeRecord], title: str | None = None) -> F
 
 def plot_speed(scenario: str, policies: str | Sequence[str], seed: int, out: str | Path,
                dataset_dir: str | Path | None = None, agents: str | None = None,
-               duration: float | None = None, progress: bool = False) -> Path:
+               duration: float | None = None, progress: bool = False,
+               env_config: Mapping[str, Any] | None = None) -> Path:
     """Run every policy on the seeded episode and write their :func:`speed_figure` to ``out``.
 
     :param progress: show the episodes' progress on stderr.
+    :param env_config: env config keys over the scenario's (``controllers``: another bank).
     :raises PolicyError, ScenarioError, ConfigError: bad input, before anything is written.
     """
     path = check_figure_path(out)
-    traces = rollout_policies(scenario, policies, seed, dataset_dir, agents, duration, progress=progress)
+    traces = rollout_policies(scenario, policies, seed, dataset_dir, agents, duration, progress=progress,
+                              env_config=env_config)
     return _save(speed_figure(traces), path)
 
 
@@ -356,19 +362,21 @@ def plot_training(run_dir: str | Path, out: str | Path) -> Path:
 def demo_figures(out_dir: str | Path, scenario: str, policies: str | Sequence[str], seed: int,
                  dataset_dir: str | Path | None = None, training_dir: str | Path | None = None,
                  agents: str | None = None, duration: float | None = None,
-                 progress: bool = False) -> dict[str, Path]:
+                 progress: bool = False, env_config: Mapping[str, Any] | None = None) -> dict[str, Path]:
     """One figure of each kind: ``episode.png`` (the first policy), ``speed.png`` (all policies on the seeded
     episode) and, with ``training_dir``, ``training.png``.
 
     :param out_dir: the folder to write them in.
     :param training_dir: a training run folder (with ``evaluations.csv``), or ``None`` for no training figure.
     :param progress: show the episodes' progress on stderr.
+    :param env_config: env config keys over the scenario's (``controllers``: another bank).
     :return: kind (``episode``, ``speed``, ``training``) -> path written.
     :raises PolicyError, ScenarioError, ConfigError: bad input, before anything is written.
     """
     out = Path(out_dir)
     data = read_evaluations(training_dir) if training_dir is not None else None
-    traces = rollout_policies(scenario, policies, seed, dataset_dir, agents, duration, progress=progress)
+    traces = rollout_policies(scenario, policies, seed, dataset_dir, agents, duration, progress=progress,
+                              env_config=env_config)
     written = {
         "episode": _save(episode_figure(traces[0], load_scenario(scenario, dataset_dir).map_path),
                          out / "episode.png"),

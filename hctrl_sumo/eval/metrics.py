@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from hctrl_sumo.agents.runspec import RunSpec
+
 Z_95 = 1.959963984540054  # two-sided 95 % normal quantile
 SUBSTEP_S = 0.1  # sub-step length used when an episode has a single sub-step to measure it from
 
@@ -39,6 +41,8 @@ class EpisodeMetrics:
     :param min_ttc: smallest time-to-collision over all sub-steps (s; inf if never on a collision course).
     :param peak_decel: largest deceleration, i.e. ``max(-accel)``, 0 if it never braked (m/s^2).
     :param rms_jerk: root mean square of d(accel)/dt over the episode (m/s^3).
+    :param rewards: the reward of each coordinator step, from which the return discounted at any gamma follows
+        (:func:`discounted_return`); None where they were not kept (records journaled before they were).
     """
 
     episode: int
@@ -55,6 +59,7 @@ class EpisodeMetrics:
     min_ttc: float = math.nan
     peak_decel: float = math.nan
     rms_jerk: float = math.nan
+    rewards: tuple[float, ...] | None = None
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-safe dict (non-finite floats as the strings ``inf``, ``-inf``, ``nan``)."""
@@ -63,7 +68,21 @@ class EpisodeMetrics:
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> EpisodeMetrics:
         """Inverse of :meth:`to_json`."""
-        return cls(**{k: _decode(v) for k, v in data.items()})
+        fields = {k: _decode(v) for k, v in data.items()}
+        if fields.get("rewards") is not None:
+            fields["rewards"] = tuple(float(r) for r in fields["rewards"])
+        return cls(**fields)
+
+    def discounted(self, gamma: float) -> float:
+        """The return discounted at ``gamma`` per coordinator step; nan where the rewards were not kept."""
+        return math.nan if self.rewards is None else discounted_return(self.rewards, gamma)
+
+
+def discounted_return(rewards: Sequence[float], gamma: float) -> float:
+    """``sum_k gamma**k * rewards[k]``: the objective a Q-learner with discount ``gamma`` maximises (0 when
+    empty)."""
+    r = np.asarray(rewards, dtype=float)
+    return float(np.sum(r * gamma ** np.arange(r.size)))
 
 
 def _encode(v: Any) -> Any:
@@ -117,7 +136,7 @@ def episode_metrics(
         episode=episode, seed=seed, reason=reason, episode_return=float(np.sum(rewards)), steps=len(infos),
         crashed=crashed, completed=completed, duration=duration,
         time_to_complete=duration if completed else None, progress=float(last.get("progress", math.nan)),
-        min_ttc=min_ttc, peak_decel=peak_decel, rms_jerk=rms_jerk,
+        min_ttc=min_ttc, peak_decel=peak_decel, rms_jerk=rms_jerk, rewards=tuple(float(r) for r in rewards),
     )
 
 
@@ -144,15 +163,27 @@ AGGREGATE_KEYS = (
 )
 
 
-def aggregate(episodes: Sequence[EpisodeMetrics]) -> dict[str, Any]:
-    """A policy's row of the results table (keys :data:`AGGREGATE_KEYS`, plus ``failures``).
+OBJECTIVE_KEYS = ("gamma", "avg_discounted_return", "std_discounted_return", "discounted_missing")
+"""The keys :func:`aggregate` adds after :data:`AGGREGATE_KEYS`: the return discounted at ``gamma``, what training
+maximises, and how many finished episodes were recorded without the per-step rewards it needs."""
+
+
+def aggregate(episodes: Sequence[EpisodeMetrics], gamma: float | None = None) -> dict[str, Any]:
+    """A policy's row of the results table (keys :data:`AGGREGATE_KEYS` and :data:`OBJECTIVE_KEYS`, plus
+    ``failures``).
 
     Rates, returns and physics are over the episodes the simulator finished; ``failed`` counts the others and
     ``failures`` their reasons. Rates carry 95 % Wilson intervals. Undefined values (no episode to average)
-    are nan.
+    are nan; so is the discounted return where any finished episode lacks its per-step rewards.
+
+    :param gamma: discount per coordinator step of the discounted return; default the default run spec's.
     """
+    gamma = RunSpec().gamma if gamma is None else float(gamma)
     ok = [e for e in episodes if not e.failed]
     n = len(ok)
+    missing = sum(e.rewards is None for e in ok)
+    discounted = np.asarray([e.discounted(gamma) for e in ok], dtype=float)
+    known = n > 0 and not missing
     crashes, completions = sum(e.crashed for e in ok), sum(e.completed for e in ok)
     col_lo, col_hi = wilson_interval(crashes, n)
     com_lo, com_hi = wilson_interval(completions, n)
@@ -177,4 +208,8 @@ def aggregate(episodes: Sequence[EpisodeMetrics]) -> dict[str, Any]:
         "peak_decel_max": float(np.nanmax(decel)) if any(not math.isnan(d) for d in decel) else math.nan,
         "rms_jerk_mean": _finite_mean([e.rms_jerk for e in ok]),
         "failures": dict(sorted(Counter(e.reason or "unknown" for e in episodes if e.failed).items())),
+        "gamma": gamma,
+        "avg_discounted_return": float(discounted.mean()) if known else math.nan,
+        "std_discounted_return": float(discounted.std()) if known else math.nan,
+        "discounted_missing": missing,
     }

@@ -23,7 +23,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import Progress, TextColumn
 
-from hctrl_sumo.agents.env_factory import controller_v_refs, env_config_for, env_id_for, make_env
+from hctrl_sumo.agents.env_factory import controller_index, controller_v_refs, env_config_for, env_id_for, make_env
 from hctrl_sumo.agents.policies import Policy, make_policy, split_policy_names
 from hctrl_sumo.dataset.scenario import load_scenario
 from hctrl_sumo.errors import SimulationError
@@ -242,15 +242,17 @@ def close_quietly(env: gym.Env) -> None:
 
 
 def episode_config(scenario: str, dataset_dir: str | Path | None = None, agents: str | None = None,
-                   duration: float | None = None, split: str = "test") -> tuple[str, dict[str, Any]]:
+                   duration: float | None = None, split: str = "test",
+                   env_config: Mapping[str, Any] | None = None) -> tuple[str, dict[str, Any]]:
     """The env id and config of a scenario's episodes for figures (the test split, as evaluation uses).
 
     :param duration: episode time limit (s); the env's default when ``None``.
+    :param env_config: env config keys over the scenario's (e.g. ``controllers``: another bank).
     :raises ScenarioError: an unknown scenario.
     """
     env_id = env_id_for(scenario, dataset_dir)
     load_scenario(scenario, dataset_dir)  # an unknown scenario of a dataset folder fails here, before any env
-    config = {**env_config_for(scenario, dataset_dir, agents), "split": split}
+    config = {**env_config_for(scenario, dataset_dir, agents, env_config), "split": split}
     if duration is not None:
         config["duration"] = float(duration)
     return env_id, config
@@ -258,7 +260,7 @@ def episode_config(scenario: str, dataset_dir: str | Path | None = None, agents:
 
 def rollout_policies(scenario: str, policies: str | Sequence[str], seed: int, dataset_dir: str | Path | None = None,
                      agents: str | None = None, duration: float | None = None, render: bool = False,
-                     progress: bool = False) -> list[EpisodeRecord]:
+                     progress: bool = False, env_config: Mapping[str, Any] | None = None) -> list[EpisodeRecord]:
     """Run every policy on the same episode (``reset(seed=seed)`` of the scenario's test split), in this process.
 
     Policies that need the same env config share one environment; each environment is closed before the next
@@ -272,10 +274,11 @@ def rollout_policies(scenario: str, policies: str | Sequence[str], seed: int, da
     :param duration: episode time limit (s), the env's default when ``None``.
     :param render: keep ``rgb_array`` frames.
     :param progress: show the policy and its step count on stderr while the episodes run.
+    :param env_config: env config keys over the scenario's (``controllers``: the bank the policies choose from).
     :raises PolicyError, ScenarioError, ConfigError: bad input (names are checked before any env starts).
     """
     names = split_policy_names(policies if isinstance(policies, str) else ",".join(policies))
-    env_id, config = episode_config(scenario, dataset_dir, agents, duration)
+    env_id, config = episode_config(scenario, dataset_dir, agents, duration, env_config=env_config)
     render_mode = "rgb_array" if render else None
     records: list[EpisodeRecord] = []
     bar = Progress(TextColumn("{task.description}"), TextColumn("step {task.completed:.0f}"),
@@ -301,5 +304,4 @@ def rollout_policies(scenario: str, policies: str | Sequence[str], seed: int, da
 
 
 def _policy(name: str, env: gym.Env) -> Policy:
-    index = {v: i for i, v in enumerate(controller_v_refs(env))}
-    return make_policy(name, env.observation_space, env.action_space, index)
+    return make_policy(name, env.observation_space, env.action_space, controller_index(env))

@@ -8,6 +8,12 @@ With a paired comparison (:func:`~hctrl_sumo.eval.paired.paired_comparison`), th
 the CSV its columns ``paired_reference``, ``return_diff`` (with ``_ci_low``, ``_ci_high``), ``better``, ``worse``,
 ``tied`` and ``paired_episodes``, and the Markdown a second table, with the per-episode best fixed controller
 (``oracle``) as its last row.
+
+Each policy's return discounted at its gamma (the objective training maximises) and, paired, the discounted return
+and the time to complete against the reference's come after those: the CSV's columns
+:data:`~hctrl_sumo.eval.metrics.OBJECTIVE_KEYS` and :data:`CSV_OBJECTIVE_PAIRED_KEYS` after every column above,
+the paired JSON rows' ``discounted_return`` and ``time_to_complete`` objects, the Markdown tables' last columns and
+the notes under them (which gamma; which policies' discounted returns the journals cannot give).
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
-from hctrl_sumo.eval.metrics import AGGREGATE_KEYS
+from hctrl_sumo.eval.metrics import AGGREGATE_KEYS, OBJECTIVE_KEYS
 from hctrl_sumo.eval.paired import ORACLE_NAME
 from hctrl_sumo.fileio import atomic_write_text, json_text
 
@@ -66,10 +72,29 @@ def _rate(row: Mapping[str, Any], key: str) -> str:
 COLUMNS = (
     "Policy", "Avg return", "Collision rate [95% CI]", "Completion rate [95% CI]", "Time to complete (s)",
     "Min TTC median / min (s)", "Peak decel mean / max (m/s²)", "RMS jerk (m/s³)", "Episodes (failed)",
+    "Discounted return",
 )
+"""The results table's columns; the last one's heading names its gamma (:func:`_columns`)."""
 
 
-def _cells(name: str, row: Mapping[str, Any]) -> list[str]:
+def _gammas(rows: Any) -> set[float]:
+    return {row["gamma"] for row in rows if row.get("gamma") is not None}
+
+
+def _discount(gammas: set[float]) -> str:
+    """The heading's gamma where every row has the same one; else each cell names its own."""
+    return f" (γ = {next(iter(gammas)):g})" if len(gammas) == 1 else ""
+
+
+def _columns(results: Mapping[str, Mapping[str, Any]]) -> tuple[str, ...]:
+    return (*COLUMNS[:-1], COLUMNS[-1] + _discount(_gammas(results.values())))
+
+
+def _discounted_cell(text: str, gamma: Any, gammas: set[float]) -> str:
+    return text if len(gammas) == 1 or gamma is None else f"{text} (γ {gamma:g})"
+
+
+def _cells(name: str, row: Mapping[str, Any], gammas: set[float] = frozenset()) -> list[str]:
     return [
         name,
         _num(row["avg_return"]),
@@ -80,22 +105,60 @@ def _cells(name: str, row: Mapping[str, Any]) -> list[str]:
         f"{_num(row['peak_decel_mean'])} / {_num(row['peak_decel_max'])}",
         _num(row["rms_jerk_mean"]),
         f"{row['episodes']} ({row['failed']})",
+        _discounted_cell(_num(row.get("avg_discounted_return")), row.get("gamma"), gammas),
     ]
 
 
-PAIRED_COLUMNS = ("Policy", "Return − reference [95% CI]", "Better / worse / tied", "Paired episodes")
+PAIRED_COLUMNS = ("Policy", "Return − reference [95% CI]", "Better / worse / tied", "Paired episodes",
+                  "Discounted return − reference [95% CI]", "Better / worse / tied",
+                  "Time to complete − reference (s) [95% CI]", "Sooner / later / tied",
+                  "Both completed (only policy / only reference)")
+"""The paired table's columns; the discounted return's heading names its gamma (:func:`_paired_columns`)."""
 
 
-def _paired_cells(name: str, row: Mapping[str, Any]) -> list[str]:
-    return [name, f"{_num(row['mean_diff'])} [{_num(row['ci_low'])}, {_num(row['ci_high'])}]",
-            f"{row['better']} / {row['worse']} / {row['tied']}", str(row["episodes"])]
+def _paired_columns(paired: Mapping[str, Any]) -> tuple[str, ...]:
+    gammas = _gammas(r["discounted_return"] for _, r in _paired_items(paired))
+    return (*PAIRED_COLUMNS[:4], f"Discounted return{_discount(gammas)} − reference [95% CI]", *PAIRED_COLUMNS[5:])
+
+
+def _interval(row: Mapping[str, Any]) -> str:
+    return f"{_num(row['mean_diff'])} [{_num(row['ci_low'])}, {_num(row['ci_high'])}]"
+
+
+def _paired_cells(name: str, row: Mapping[str, Any], gammas: set[float]) -> list[str]:
+    d, t = row["discounted_return"], row["time_to_complete"]
+    return [name, _interval(row), f"{row['better']} / {row['worse']} / {row['tied']}", str(row["episodes"]),
+            _discounted_cell(_interval(d), d["gamma"], gammas), f"{d['better']} / {d['worse']} / {d['tied']}",
+            _interval(t), f"{t['sooner']} / {t['later']} / {t['tied']}",
+            f"{t['episodes']} ({t['policy_only']} / {t['reference_only']})"]
+
+
+def _paired_items(paired: Mapping[str, Any]) -> list[tuple[str, Mapping[str, Any]]]:
+    """The paired table's rows by name: every policy, then the per-episode best fixed controller where there is one."""
+    oracle = [] if paired["oracle"] is None else [(ORACLE_NAME, paired["oracle"])]
+    return [*paired["policies"].items(), *oracle]
 
 
 def _paired_rows(paired: Mapping[str, Any]) -> list[list[str]]:
-    rows = [_paired_cells(n, r) for n, r in paired["policies"].items()]
-    if paired["oracle"] is not None:
-        rows.append(_paired_cells(ORACLE_NAME, paired["oracle"]))
-    return rows
+    items = _paired_items(paired)
+    gammas = _gammas(r["discounted_return"] for _, r in items)
+    return [_paired_cells(name, row, gammas) for name, row in items]
+
+
+def _notes(results: Mapping[str, Mapping[str, Any]], paired: Mapping[str, Any] | None) -> list[str]:
+    """What the discounted return and the paired time to complete are, and where the former is not known."""
+    notes = ["Discounted return: the sum of each coordinator step's reward times γ to the power of the step, the "
+             "objective training maximises; γ is a model's own (its run spec's, saved in the model), and for the "
+             "other policies the models' γ where they agree, else the default run spec's."]
+    lacking = [f"{name} ({row['discounted_missing']} of {row['episodes'] - row['failed']})"
+               for name, row in results.items() if row.get("discounted_missing")]
+    if lacking:
+        notes.append("Not derivable (episodes journaled without their per-step rewards, shown as -): "
+                     f"{', '.join(lacking)}; evaluate into a new --out to measure it.")
+    if paired is not None:
+        notes.append("Time to complete − reference: paired on the episodes both completed (negative: sooner); "
+                     "in brackets, the episodes only the policy / only the reference completed.")
+    return notes
 
 
 def _markdown_table(columns: tuple[str, ...], rows: list[list[str]]) -> list[str]:
@@ -107,18 +170,36 @@ def _markdown_table(columns: tuple[str, ...], rows: list[list[str]]) -> list[str
 def results_markdown(results: Mapping[str, Mapping[str, Any]], title: str | None = None,
                      paired: Mapping[str, Any] | None = None) -> str:
     """A Markdown table, one row per policy; with ``paired``, a second table of each policy against its
-    reference (paired bootstrap interval, episodes better / worse / tied)."""
+    reference (paired bootstrap intervals of the return, the discounted return and the time to complete, episodes
+    better / worse / tied); then notes on what the discounted return and the paired time are."""
     lines = [f"## {title}", ""] if title else []
-    lines += _markdown_table(COLUMNS, [_cells(name, row) for name, row in results.items()])
+    gammas = _gammas(results.values())
+    lines += _markdown_table(_columns(results), [_cells(name, row, gammas) for name, row in results.items()])
     if paired is not None:
         lines += ["", f"### Paired against {paired['reference']} (same episodes)", ""]
-        lines += _markdown_table(PAIRED_COLUMNS, _paired_rows(paired))
+        lines += _markdown_table(_paired_columns(paired), _paired_rows(paired))
+    lines += ["", *_notes(results, paired)]
     return "\n".join(lines) + "\n"
 
 
 CSV_PAIRED_KEYS = {"return_diff": "mean_diff", "return_diff_ci_low": "ci_low", "return_diff_ci_high": "ci_high",
                    "better": "better", "worse": "worse", "tied": "tied", "paired_episodes": "episodes"}
 """CSV column -> key of a paired row."""
+CSV_OBJECTIVE_PAIRED_KEYS = {
+    "discounted_return_diff": ("discounted_return", "mean_diff"),
+    "discounted_return_diff_ci_low": ("discounted_return", "ci_low"),
+    "discounted_return_diff_ci_high": ("discounted_return", "ci_high"),
+    "discounted_better": ("discounted_return", "better"), "discounted_worse": ("discounted_return", "worse"),
+    "discounted_tied": ("discounted_return", "tied"), "discounted_paired_episodes": ("discounted_return", "episodes"),
+    "discounted_missing_pairs": ("discounted_return", "missing"),
+    "time_diff": ("time_to_complete", "mean_diff"), "time_diff_ci_low": ("time_to_complete", "ci_low"),
+    "time_diff_ci_high": ("time_to_complete", "ci_high"), "sooner": ("time_to_complete", "sooner"),
+    "later": ("time_to_complete", "later"), "time_tied": ("time_to_complete", "tied"),
+    "both_completed": ("time_to_complete", "episodes"),
+    "completed_policy_only": ("time_to_complete", "policy_only"),
+    "completed_reference_only": ("time_to_complete", "reference_only"),
+}
+"""CSV column -> (measure, key) of a paired row's discounted-return and time-to-complete rows."""
 
 
 def _csv_value(v: Any) -> Any:
@@ -127,16 +208,21 @@ def _csv_value(v: Any) -> Any:
 
 def results_csv(results: Mapping[str, Mapping[str, Any]], paired: Mapping[str, Any] | None = None) -> str:
     """CSV, one row per policy, columns ``policy`` and :data:`AGGREGATE_KEYS` (full precision), then with
-    ``paired`` the reference and :data:`CSV_PAIRED_KEYS`."""
+    ``paired`` the reference and :data:`CSV_PAIRED_KEYS`, then :data:`~hctrl_sumo.eval.metrics.OBJECTIVE_KEYS`
+    and with ``paired`` :data:`CSV_OBJECTIVE_PAIRED_KEYS` (each added after the columns there were before it)."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     extra = ["paired_reference", *CSV_PAIRED_KEYS] if paired is not None else []
-    writer.writerow(["policy", *AGGREGATE_KEYS, *extra])
+    later = [*OBJECTIVE_KEYS, *(CSV_OBJECTIVE_PAIRED_KEYS if paired is not None else ())]
+    writer.writerow(["policy", *AGGREGATE_KEYS, *extra, *later])
     for name, row in results.items():
         cells = [name, *(_csv_value(row[k]) for k in AGGREGATE_KEYS)]
         if paired is not None:
             prow = paired["policies"][name]
             cells += [paired["reference"], *(_csv_value(prow[k]) for k in CSV_PAIRED_KEYS.values())]
+        cells += [_csv_value(row[k]) for k in OBJECTIVE_KEYS]
+        if paired is not None:
+            cells += [_csv_value(prow[m][k]) for m, k in CSV_OBJECTIVE_PAIRED_KEYS.values()]
         writer.writerow(cells)
     return buf.getvalue()
 
@@ -162,7 +248,8 @@ def write_results(
 
 def console_table(results: Mapping[str, Mapping[str, Any]], title: str | None = None) -> Table:
     """The results as a rich table for the console: every column of the written tables."""
-    return _rich_table(COLUMNS, [_cells(name, row) for name, row in results.items()], title)
+    gammas = _gammas(results.values())
+    return _rich_table(_columns(results), [_cells(name, row, gammas) for name, row in results.items()], title)
 
 
 COMPACT_COLUMNS = ("Policy", "Return", "Collision", "Completion", "Time (s)", "Episodes")
@@ -177,7 +264,7 @@ def _compact_cells(name: str, row: Mapping[str, Any]) -> list[str]:
 def compact_table(results: Mapping[str, Mapping[str, Any]], title: str | None = None) -> Table:
     """The results as a narrower rich table: :data:`COMPACT_COLUMNS`, rates without their intervals."""
     return _rich_table(COMPACT_COLUMNS, [_compact_cells(name, row) for name, row in results.items()], title,
-                       caption="95% intervals, TTC, deceleration and jerk: in results.md")
+                       caption="95% intervals, discounted return, TTC, deceleration and jerk: in results.md")
 
 
 def _rich_table(columns: tuple[str, ...], rows: list[list[str]], title: str | None,
@@ -215,7 +302,8 @@ def _blocks(results: Mapping[str, Mapping[str, Any]], title: str | None, width: 
     for name, row in results.items():
         c = _cells(name, row)
         lines.append(Text(name, style="bold", overflow="fold"))
-        lines += _phrase_lines([f"return {c[1]}", f"collision {c[2]}", f"completion {c[3]}"], width)
+        lines += _phrase_lines([f"return {c[1]}", f"discounted {c[9].split(' (γ')[0]} (γ = {row['gamma']:g})",
+                                f"collision {c[2]}", f"completion {c[3]}"], width)
         lines += _phrase_lines([f"time to complete {c[4]} s", f"min TTC {c[5]} s", f"episodes (failed) {c[8]}"],
                                width)
         lines += _phrase_lines([f"peak decel {c[6]} m/s²", f"RMS jerk {c[7]} m/s³"], width)
@@ -237,11 +325,17 @@ def print_results(results: Mapping[str, Mapping[str, Any]], title: str | None = 
         title = f"paired against {paired['reference']}"
         rows = _paired_rows(paired)
         blocks = [Text(title, style="italic")]
-        for name, diff, counts, episodes in rows:
+        for (name, row), cells in zip(_paired_items(paired), rows):
+            _, diff, counts, episodes, _, d_counts, time, t_counts, completed = cells
+            d = row["discounted_return"]
             blocks.append(Text(name, style="bold", overflow="fold"))
             blocks += _phrase_lines([f"return − reference {diff}", f"better / worse / tied {counts}",
                                      f"{episodes} episodes"], console.width)
-        _print_fitting(console, (_rich_table(PAIRED_COLUMNS, rows, title),), blocks)
+            blocks += _phrase_lines([f"discounted (γ = {d['gamma']:g}) − reference {_interval(d)}",
+                                     f"better / worse / tied {d_counts}"], console.width)
+            blocks += _phrase_lines([f"time to complete − reference {time} s", f"sooner / later / tied {t_counts}",
+                                     f"both completed {completed} (only policy / only reference)"], console.width)
+        _print_fitting(console, (_rich_table(_paired_columns(paired), rows, title),), blocks)
 
 
 def _print_fitting(console: Console, tables: tuple[Table, ...], blocks: list[Text]) -> None:

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import imageio.v3 as iio
 import numpy as np
@@ -115,13 +117,14 @@ def write_video(frames: list[np.ndarray], out: str | Path, fps: float = 2.0) -> 
 
 def render_episode(scenario: str, policy: str, seed: int, out: str | Path, dataset_dir: str | Path | None = None,
                    agents: str | None = None, duration: float | None = None, fps: float = 2.0,
-                   progress: bool = False) -> tuple[Path, EpisodeRecord]:
+                   progress: bool = False, env_config: Mapping[str, Any] | None = None) -> tuple[Path, EpisodeRecord]:
     """Run ``policy`` on the seeded episode (test split) and write its annotated video to ``out``.
 
     :param out: ``.gif`` or ``.mp4``.
     :param fps: frames per second of the video.
     :param duration: episode time limit (s), the env's default when ``None``.
     :param progress: show the episode's progress on stderr.
+    :param env_config: env config keys over the scenario's (``controllers``: another bank).
     :return: the path written and the episode's trace.
     :raises PolicyError, ScenarioError, ConfigError: bad input, before anything is written.
     """
@@ -131,5 +134,5 @@ def render_episode(scenario: str, policy: str, seed: int, out: str | Path, datas
     # Frames are drawn off screen; without a display SDL would otherwise probe for one and complain on stderr.
     os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
     (trace,) = rollout_policies(scenario, [policy], seed, dataset_dir, agents, duration, render=True,
-                              progress=progress)
+                              progress=progress, env_config=env_config)
     return write_video(annotated_frames(trace), path, fps=fps), trace

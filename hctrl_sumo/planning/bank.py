@@ -214,6 +214,20 @@ def make_controller(spec: BankSpec, v_ref: float) -> Controller:
     return make_member(spec, member)
 
 
+def bank_digest(spec: BankSpec, members: Sequence[MemberSpec]) -> str:
+    """``sha256:`` of the members and every value they plan with: two banks that drive alike have one digest,
+    however their files are written."""
+    body = {"shared": dataclasses.asdict(dataclasses.replace(spec, v_refs=(), planner="")),
+            "members": [dataclasses.asdict(m) for m in members]}
+    return "sha256:" + hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode("utf-8")).hexdigest()
+
+
+def bank_record(path: str | Path) -> dict[str, Any]:
+    """What a model records of the bank it is trained with: its members' names and :func:`bank_digest`."""
+    spec, members = load_members(path)
+    return {"names": [m.name for m in members], "digest": bank_digest(spec, members)}
+
+
 def _fit(plan: np.ndarray, horizon: int, dt: float) -> np.ndarray:
     """A member's plan brought to the bank's ``horizon``: cut, or held at its last speed and heading."""
     if len(plan) >= horizon + 1:
@@ -272,11 +286,8 @@ class ControllerBank(Sequence[Controller]):
 
     @property
     def digest(self) -> str:
-        """``sha256:`` of the members and every value they plan with: two banks that drive alike have one digest."""
-        body = {"shared": dataclasses.asdict(dataclasses.replace(self.spec, v_refs=(), planner="")),
-                "members": [dataclasses.asdict(m) for m in self.members]}
-        text = json.dumps(body, sort_keys=True, default=str)
-        return "sha256:" + hashlib.sha256(text.encode("utf-8")).hexdigest()
+        """:func:`bank_digest` of this bank."""
+        return bank_digest(self.spec, self.members)
 
     def __len__(self) -> int:
         return len(self._controllers)
