@@ -46,4 +46,5 @@ nitpick_ignore_regex = [
 
 html_theme = "furo"
 html_title = f"hctrl-sumo {release}"
-html_static_path: list[str] = []
+html_static_path = ["_static"]
+html_css_files = ["hctrl.css"]

@@ -3,7 +3,7 @@ without a doc all fail), its references hold every option and key the code defin
 tutorials runs as written.
 
 A tutorial's commands are the ``$ `` lines of its ``console`` blocks (a line ending in ``\\`` goes on), run in
-order by bash in one fresh folder with the repository's ``models`` and ``maps`` linked into it; the lines after
+order by bash in one fresh folder with the repository's ``models``, ``maps`` and ``examples`` linked into it; the lines after
 a command, up to the next, are what it printed. Commands shown in ``bash`` blocks (``sumo-gui``, ``ray start``
 on a cluster's nodes) are shown, not run. A tutorial that names ``$HCTRL_INTERACTION_DIR`` or
 ``$HCTRL_INTERACTION_SR_DIR`` is skipped without that folder.
@@ -48,7 +48,8 @@ class _Text(HTMLParser):
 def _page_text(path: Path) -> str:
     parser = _Text()
     parser.feed(path.read_text())
-    return " ".join(" ".join(parser.parts).split())
+    text = " ".join(" ".join(parser.parts).split())
+    return text.translate(str.maketrans("‘’“”", "''\"\""))  # Sphinx's smart quotes, undone
 
 
 @pytest.fixture(scope="module")
@@ -142,7 +143,7 @@ def _commands(page: Path) -> list[tuple[str, list[str]]]:
         elif line.startswith("$ "):
             out.append((line[2:], []))
         elif out and out[-1][0].endswith("\\"):
-            out[-1] = (out[-1][0][:-1] + "\n" + line, [])
+            out[-1] = (out[-1][0] + "\n" + line, [])
         elif out:
             out[-1][1].append(line)
     return out
@@ -163,7 +164,7 @@ def test_tutorial_commands_run_as_written(page, tmp_path):
     for variable in DATASET_VARIABLES:
         if f"${variable}" in text and not os.environ.get(variable):
             pytest.skip(f"{variable} is not set ({page.name} runs on the dataset)")
-    for name in ("models", "maps"):
+    for name in ("models", "maps", "examples"):
         (tmp_path / name).symlink_to(ROOT / name)
     env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
     for command, shown in commands:

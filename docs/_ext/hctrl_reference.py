@@ -47,7 +47,7 @@ def _para(*parts: nodes.Node | str) -> nodes.paragraph:
 
 
 def _table(header: list[str], rows: list[list[nodes.Node | str]], widths: list[int]) -> nodes.table:
-    table = nodes.table(classes=["hctrl-reference"])
+    table = nodes.table(classes=["hctrl-reference", "colwidths-given"])
     group = nodes.tgroup(cols=len(header))
     table += group
     group.extend(nodes.colspec(colwidth=w) for w in widths)
@@ -251,7 +251,7 @@ class ConfigDirective(SphinxDirective):
             body = _section(self, f"[{name}]", label)
         body += _para(_first_line(cls))
         if rows:
-            body += _table(header, rows, [20, 12, 14, 8, 14, 32])
+            body += _table(header, rows, [25, 10, 13, 6, 12, 34])
         out.append(body)
         for sub, key in nested:
             out.extend(self._tables(sub, table, key + ".", values))
@@ -429,6 +429,7 @@ def _make_results(app: Sphinx) -> None:
 
 
 def setup(app: Sphinx) -> dict[str, Any]:
+    app.setup_extension("sphinx.ext.autodoc")  # the API pages' docstrings, and its event below
     app.add_directive("hctrl-cli", CliDirective)
     app.add_directive("hctrl-config", ConfigDirective)
     app.add_directive("hctrl-api", ApiDirective)
