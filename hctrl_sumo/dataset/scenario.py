@@ -30,6 +30,7 @@ from pathlib import Path
 
 from hctrl_sumo.dataset.tracks import FRAME_S, Tracks
 from hctrl_sumo.errors import ScenarioError, TrackFileError
+from hctrl_sumo.fileio import check_input
 from hctrl_sumo.paths import SCENARIOS_DIR
 from hctrl_sumo.spec import load_spec, read_toml
 
@@ -144,6 +145,8 @@ class Scenario:
             raise TrackFileError(f"scenario '{self.name}': track file '{number}' is not a number or vehicle_tracks_NNN.csv")
         path = self.recordings_dir / track_file_name(int(text))
         if not path.is_file():
+            if path.exists():  # there, but a folder or not a regular file: said as such, not as missing
+                check_input(path, TrackFileError, "track file")
             have = ", ".join(f"{k:03d}" for k in self.available()) or "none"
             raise TrackFileError(f"{path}: track file not found (scenario '{self.name}' has: {have})")
         return path
@@ -308,6 +311,8 @@ def from_dataset(dataset_dir: str | os.PathLike[str], name: str, time_limit_s: f
     root = Path(dataset_dir)
     osm = root / "maps" / f"{name}.osm"
     if not osm.is_file():
+        if osm.exists():  # there, but a folder or not a regular file: said as such, not as an unknown scenario
+            check_input(osm, ScenarioError, "map file")
         have = ", ".join(dataset_scenarios(root)) or "none"
         raise ScenarioError(f"{root}: unknown scenario '{name}' (no maps/{name}.osm; maps there: {have})")
     rec = root / "recorded_trackfiles" / name

@@ -293,7 +293,7 @@ def read_evaluations(run_dir: str | Path) -> dict[str, np.ndarray]:
     if not root.is_dir():
         raise ConfigError(f"{root}: training run folder not found")
     path = root / "evaluations.csv"
-    if not path.is_file():
+    if not path.exists():  # a folder there is said as such by check_input
         raise ConfigError(f"{path}: not found (the run has not evaluated yet, or is not a training run folder)")
     check_input(path, ConfigError)
     with path.open(newline="", encoding="utf-8") as fh:
