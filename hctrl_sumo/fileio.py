@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import glob
 import json
 import math
 import os
@@ -21,6 +22,7 @@ import shutil
 import stat
 import tempfile
 import threading
+import time
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
@@ -142,6 +144,19 @@ def _umask() -> int:
     return mask
 
 
+_STARTED = time.time()
+"""When this process began writing: a staging file older than that is a killed run's, never one in flight here."""
+
+
+def _drop_stale_staging(target: Path) -> None:
+    """Remove what a killed run left of its atomic writes of ``target`` (``.NAME.*.tmp`` from before this process
+    started), so a resumed run leaves the folder as an uninterrupted one does."""
+    for stale in target.parent.glob(f".{glob.escape(target.name)}.*.tmp"):
+        with contextlib.suppress(OSError):
+            if stale.stat().st_mtime < _STARTED:
+                stale.unlink()
+
+
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike[str], mode: str = "w", **kwargs: Any) -> Iterator[IO[Any]]:
     """Open a temporary file next to ``path``; on success it replaces ``path``, on error it is removed.
@@ -181,6 +196,7 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w", **kwargs: Any) ->
             os.replace(tmp, target)
         except OSError as exc:
             raise unwritable(target, exc) from None
+        _drop_stale_staging(target)
     except BaseException:
         if fh is not None:
             with contextlib.suppress(OSError):  # what is still buffered cannot be written either
