@@ -550,11 +550,13 @@ def test_an_input_that_is_a_folder(case: str, unreadable: dict[str, Path], tmp_p
 # --- 4. a model whose weights do not load ----------------------------------------------------------------------
 
 
-def test_a_model_whose_weights_do_not_load(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_model_whose_weights_do_not_load(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                          short_config: Path) -> None:
     """models/roundabout/model.zip with policy.pth rewritten (torch.save) to a state dict of other shapes: a valid
     zip whose saved spaces fit the env, so it passes the checks that read no weights; the weights fail when the
-    model is loaded, before the first episode, named with the file and torch's cause. (The journal's header line
-    is written by then, whole.)"""
+    model is loaded, before the first episode, named with the file and torch's cause. The journal's header line
+    is written by then, whole; the same command with the model put right runs in the same --out (a journal without
+    an episode is started afresh)."""
     import torch
 
     source = REPO / "models" / "roundabout" / "model.zip"
@@ -571,10 +573,17 @@ def test_a_model_whose_weights_do_not_load(tmp_path: Path, capsys: pytest.Captur
         assert z.testzip() is None and z.read("data") == zipfile.ZipFile(source).read("data")
     results = tmp_path / "results"
     code, out, err, seconds = run(["evaluate", "--scenario", "roundabout", "--policies", f"hctrl:{bad}",
-                                   "--episodes", "1", "--out", str(results), "--no-progress"], capsys)
+                                   "--episodes", "1", "--env-config", str(short_config), "--out", str(results),
+                                   "--no-progress"], capsys)
     assert code == 2 and out == ""
     line = one_error_line(err)
     assert line.startswith(f"{bad}: its network's weights do not load (size mismatch for "), line
     assert "torch.Size([257, 54])" in line and "torch.Size([256, 53])" in line, line
     assert seconds < 60
     assert assert_journals_whole(results) <= 1 and not (results / "results.json").exists()
+    shutil.copy(source, bad)
+    code, out, err, _ = run(["evaluate", "--scenario", "roundabout", "--policies", f"hctrl:{bad}",
+                             "--episodes", "1", "--env-config", str(short_config), "--out", str(results),
+                             "--no-progress"], capsys)
+    assert code == 0, err
+    assert json.loads((results / "results.json").read_text())["policies"][f"hctrl:{bad}"]["episodes"] == 1

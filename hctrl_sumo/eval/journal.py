@@ -32,7 +32,9 @@ def journal_path(out_dir: str | Path, name: str) -> Path:
 def read_journal(path: Path, name: str, seed: int, identity: str | None = None,
                  episodes_of: Mapping[str, Any] | None = None) -> dict[int, EpisodeMetrics]:
     """The episodes recorded in ``path``, by index; a line cut short by a kill is dropped and the file repaired
-    (removed when not even its header line is whole).
+    (removed when not even its header line is whole). A journal of another policy, model or set of episodes that
+    holds no episode yet (a run that stopped before its first, e.g. at a model that did not load) is removed: nothing
+    is lost, and the run starts it afresh.
 
     :param identity: what identifies the policy beyond its name (a model file's hash), or None.
     :param episodes_of: what identifies the episodes beyond their seeds (scenario, split, traffic), or None.
@@ -41,7 +43,7 @@ def read_journal(path: Path, name: str, seed: int, identity: str | None = None,
     if not path.is_file():
         return {}
     lines = path.read_text(encoding="utf-8").split("\n")
-    complete, records = [], {}
+    complete, records, header = [], {}, None
     for k, line in enumerate(lines):
         if not line.strip():
             continue
@@ -52,11 +54,19 @@ def read_journal(path: Path, name: str, seed: int, identity: str | None = None,
                 break
             raise ConfigError(f"{path}:{k + 1}: not a journal line") from None
         if k == 0:
-            _check_header(path, data, name, seed, identity, episodes_of)
+            header = data
         else:
             m = EpisodeMetrics.from_json(data)
             records[m.episode] = m
         complete.append(line)
+    if header is not None:
+        try:
+            _check_header(path, header, name, seed, identity, episodes_of)
+        except ConfigError:
+            if records:
+                raise
+            path.unlink()
+            return {}
     repaired = "".join(ln + "\n" for ln in complete)
     if not complete:
         path.unlink()
