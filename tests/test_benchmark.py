@@ -282,3 +282,17 @@ def test_bad_input_is_one_line_and_nothing_is_written(tmp_path, capsys, args, me
     assert err.startswith("hctrl: error: ") and err.count("\n") == 1
     assert message.replace("{tmp}", str(tmp_path)) in err
     assert not out.exists()
+
+
+def test_a_hidden_map_is_left_out_unless_the_pattern_names_it(tmp_path):
+    """The released dataset ships ``.TestScenarioForScripts`` (a map and a 100-frame recording for its own scripts):
+    as in a shell, ``*`` does not match it, ``.*`` does."""
+    from hctrl_sumo.eval.benchmark import find_maps
+
+    (tmp_path / "maps").mkdir()
+    for name in ("hctrl_roundabout", ".TestScenarioForScripts"):
+        shutil.copy(REPO / "maps" / "hctrl_roundabout.osm", tmp_path / "maps" / f"{name}.osm")
+        _cut(REPO / "scenarios" / "roundabout" / "vehicle_tracks_000.csv",
+             tmp_path / "recorded_trackfiles" / name / "vehicle_tracks_000.csv", 100)
+    assert find_maps(tmp_path) == (["hctrl_roundabout"], [])
+    assert find_maps(tmp_path, ".*") == ([".TestScenarioForScripts"], [])

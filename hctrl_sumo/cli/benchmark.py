@@ -60,7 +60,9 @@ def register(sub: Any) -> None:
                     "hctrl benchmark --dataset-dir INTERACTION --out results/benchmark --jobs 2")
     p.add_argument("--dataset-dir", required=True, help="INTERACTION dataset folder (maps/, recorded_trackfiles/)")
     p.add_argument("--out", required=True, help="folder for the summary, the report and every evaluation's journals")
-    p.add_argument("--maps", default="*", metavar="GLOB", help="the maps benchmarked, by name (default every map)")
+    p.add_argument("--maps", default="*", metavar="GLOB",
+                   help="the maps benchmarked, by name (default every map; as in a shell, a hidden one only by a "
+                        "GLOB starting with .)")
     p.add_argument("--policies", default="cilqr:all,random,sumo",
                    help="comma-separated, as for hctrl evaluate (default cilqr:all,random,sumo: the whole bank, "
                         "random switching, SUMO's driver); add hctrl:MODEL.zip for a coordinator")

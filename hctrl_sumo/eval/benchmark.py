@@ -56,7 +56,8 @@ TIMING_FILE = "timing.json"
 
 def find_maps(dataset_dir: str | Path, pattern: str = "*") -> tuple[list[str], list[str]]:
     """The maps of ``dataset_dir`` whose name matches ``pattern`` (a shell glob): those with recordings (the
-    benchmark's) and those without.
+    benchmark's) and those without. As in a shell, a hidden map (a name starting with ``.``, such as the released
+    dataset's ``.TestScenarioForScripts``) is matched only by a pattern that starts with ``.`` itself.
 
     :raises ScenarioError: no such folder, no map in it, or none that matches.
     """
@@ -66,7 +67,8 @@ def find_maps(dataset_dir: str | Path, pattern: str = "*") -> tuple[list[str], l
     names = dataset_scenarios(root)
     if not names:
         raise ScenarioError(f"{root}: no maps/*.osm (expected the INTERACTION layout: maps/, recorded_trackfiles/)")
-    chosen = [n for n in names if fnmatch.fnmatchcase(n, pattern)]
+    chosen = [n for n in names if fnmatch.fnmatchcase(n, pattern) and (pattern.startswith(".") or not
+                                                                        n.startswith("."))]
     if not chosen:
         raise ScenarioError(f"{root}: no map matches --maps {pattern!r} (maps there: {', '.join(names)})")
     with_recordings = [n for n in chosen if from_dataset(root, n).available()]
