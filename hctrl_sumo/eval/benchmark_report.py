@@ -53,6 +53,12 @@ EPISODE_DPI = 70
 """The episode figures' resolution: a page of a dozen of them stays light."""
 
 
+
+def _code_spans(text: str) -> str:
+    """``text`` escaped for HTML, its Markdown `code spans` as <code>."""
+    parts = html.escape(text).split("`")
+    return "".join(f"<code>{p}</code>" if k % 2 else p for k, p in enumerate(parts))
+
 def slug(name: str) -> str:
     """A file-safe form of a policy name, with a short hash of it (two names never share a file)."""
     text = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_")[:40]
@@ -233,7 +239,7 @@ def report_html(summary: Mapping[str, Any]) -> str:
     without = summary["maps_without_recordings"]
     parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">', "<title>hctrl benchmark</title>",
              f"<style>{STYLE}</style></head><body>", "<h1>Benchmark</h1>",
-             f"<p>{html.escape(settings_line(summary))}.</p>", f"<p>Maps: {toc}</p>"]
+             f"<p>{_code_spans(settings_line(summary))}.</p>", f"<p>Maps: {toc}</p>"]
     if without:
         parts.append(f"<p>Maps without recordings (not benchmarked): {html.escape(', '.join(without))}</p>")
     parts += ["<h2>Score over the dataset</h2>", f"<p>{html.escape(summary['score_method'])}</p>",
