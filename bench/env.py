@@ -3,6 +3,9 @@
 Every coordinator step of ours counts its ten 0.1 s sub-steps: ten CILQR replans, ten SUMO steps, the replayed
 traffic and the collision checks. highway-env's envs run with their own defaults (15 Hz simulation, 1 Hz policy).
 Prints one JSON object on its last line; medians over ``--repeats`` timed runs of ``--steps`` steps each.
+``member_call_us`` is what a member's call from the env costs beyond the member's own work (the bank's dispatch,
+the warm start, the check of a user's answer), per call, for the bundled bank, ``controllers/mixed.toml`` and the
+example package's bank (its ``GapKeeper`` taken by class path, so through the checks of a user's class).
 ``--plans`` also times ours with ``[observation] plans = true`` (every controller plans at every coordinator
 step) and reports what that costs per coordinator step.
 
@@ -20,10 +23,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 import statistics
+import sys
+import tempfile
 import time
 import warnings
 from collections.abc import Iterator
+from pathlib import Path
 
+import hctrl_sumo  # noqa: F401  (first: it holds numpy's SIMD level, as the hctrl command does)
 import gymnasium as gym
 import highway_env  # noqa: F401  (registers highway-env's ids)
 import numpy as np
@@ -115,6 +122,66 @@ def substep_breakdown(env: gym.Env, steps: int) -> dict[str, float]:
     return {k: round(v, 4) for k, v in out.items()}
 
 
+REPO = Path(__file__).resolve().parent.parent
+EXAMPLE = REPO / "examples" / "hctrl-example-controller"
+
+
+def example_bank(folder: Path) -> Path:
+    """The example package's bank with its controller taken by class path (no install needed)."""
+    if str(EXAMPLE / "src") not in sys.path:
+        sys.path.insert(0, str(EXAMPLE / "src"))
+    text = (EXAMPLE / "bank.toml").read_text().replace('kind = "gap-keeper"', 'class = "hctrl_example_controller:GapKeeper"')
+    path = folder / "example-bank.toml"
+    path.write_text(text)
+    return path
+
+
+def member_call_us(env_id: str, config: dict, bank: str, steps: int) -> float:
+    """Microseconds per member call spent in the bank around the member's own ``act`` (median of 3 runs)."""
+    env = gym.make(env_id, config={**config, "controllers": bank}).unwrapped
+    runs = []
+    try:
+        steps_per_s(env, max(steps // 10, 5), seed=999)  # warm-up
+        for k in range(3):
+            own, around, calls = [0.0], [0.0], [0]
+            members = env.bank._controllers
+            originals = [m.act for m in members]
+
+            def timed_member(act):
+                def call(*args, **kwargs):
+                    t0 = time.perf_counter()
+                    try:
+                        return act(*args, **kwargs)
+                    finally:
+                        own[0] += time.perf_counter() - t0
+                return call
+
+            bank_plan = env.bank.plan
+
+            def timed_plan(*args, **kwargs):
+                t0 = time.perf_counter()
+                try:
+                    return bank_plan(*args, **kwargs)
+                finally:
+                    around[0] += time.perf_counter() - t0
+                    calls[0] += 1
+
+            for m, act in zip(members, originals):
+                m.act = timed_member(act)
+            env.bank.plan = timed_plan
+            try:
+                steps_per_s(env, steps, seed=k)
+            finally:
+                for m, act in zip(members, originals):
+                    m.act = act
+                del env.bank.plan
+            # the two timers' own cost (two perf_counter pairs and a call) counts against the bank: an upper bound
+            runs.append(1e6 * (around[0] - own[0]) / max(calls[0], 1))
+    finally:
+        env.close()
+    return statistics.median(runs)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="roundabout")
@@ -136,6 +203,10 @@ def main() -> None:
         ours = gym.make(env_id, config={**config, "observation": {"plans": True}}).unwrapped
         plans_rate = median_rate(ours, args.steps, args.repeats)
         ours.close()
+    with tempfile.TemporaryDirectory() as tmp:
+        overhead = {name: round(member_call_us(env_id, config, bank, args.steps), 2) for name, bank in
+                    (("cilqr9", "cilqr9"), ("mixed", str(REPO / "controllers" / "mixed.toml")),
+                     ("example", str(example_bank(Path(tmp)))))}
     anchors = {}
     for name in ("intersection-v0", "roundabout-v0"):
         env = gym.make(name).unwrapped
@@ -146,6 +217,7 @@ def main() -> None:
         "coordinator_steps_per_s": round(rate, 2),
         "substeps_per_coordinator_step": 10,
         "substep_ms": breakdown,
+        "member_call_us": overhead,
         "highway_env_intersection_steps_per_s": round(anchors["intersection-v0"], 2),
         "highway_env_roundabout_steps_per_s": round(anchors["roundabout-v0"], 2),
         "ratio_vs_intersection": round(rate / anchors["intersection-v0"], 3),

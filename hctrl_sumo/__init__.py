@@ -6,4 +6,8 @@ Importing the package registers its gymnasium ids (``hctrl/Intersection-v0``, ``
 
 __version__ = "0.1.0"
 
+from hctrl_sumo import numeric as _numeric  # noqa: E402  (before anything loads numpy)
+
+_numeric.hold_numpy()
+
 from hctrl_sumo import envs as _envs  # noqa: E402,F401  (registration only: entry points load on make)

@@ -20,6 +20,7 @@ from types import ModuleType
 from typing import Any
 
 from hctrl_sumo.errors import ConfigError
+from hctrl_sumo.numeric import numpy_env
 
 ENGINES = ("local", "ray")
 """Where a command's work runs: in this machine's processes, or as Ray tasks and actors."""
@@ -118,6 +119,8 @@ def ray_session(address: str | None, num_cpus: int | None = None) -> Iterator[An
     kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": True, "logging_level": "ERROR"}
     if address is None:
         kwargs.update(num_cpus=num_cpus, include_dashboard=False)
+    elif numpy_env():  # a local instance's workers inherit this process's environment; a cluster's are told
+        kwargs.update(runtime_env={"env_vars": numpy_env()})
     # Ray prints what the cluster reports to this driver (a worker lost mid-task) on stdout, which is kept for
     # the command's own output (--json): to stderr with it while connected
     with contextlib.redirect_stdout(sys.stderr):

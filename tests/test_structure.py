@@ -8,7 +8,7 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent / "hctrl_sumo"
 STAGES = {
-    "": 0, "errors": 0,
+    "": 0, "errors": 0, "numeric": 0,
     "fileio": 1,
     "paths": 2, "spec": 2, "cluster": 2,
     "maps": 3, "dataset": 3, "vehicle": 3,
