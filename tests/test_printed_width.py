@@ -38,12 +38,15 @@ def test_piped_summary_fits_80_columns_and_breaks_only_between_phrases():
     lines = _printed()
     assert lines and max(len(line) for line in lines) <= 80, max(lines, key=len)
     counted = [line for line in lines if "better / worse / tied" in line]
-    assert len(counted) == 6  # five policies and the per-episode best of the fixed controllers
+    # five policies and the per-episode best of the fixed controllers, each in return and in discounted return
+    assert sum(line.startswith("  return − reference") for line in counted) == 6
+    assert sum(line.startswith("  discounted (γ = 0.95) − reference") for line in counted) == 6
     for line in counted:  # the counts stay with their label, and the episodes with their number
         assert line.rstrip().split("tied ")[1].count("/") == 2
     assert sum(line.strip() == "20 episodes" or line.rstrip().endswith("· 20 episodes") for line in lines) == 6
     phrases = ("return ", "collision ", "completion ", "time to complete ", "min TTC ", "episodes (failed) ",
-               "peak decel ", "RMS jerk ", "return − reference ", "better / worse / tied ")
+               "peak decel ", "RMS jerk ", "return − reference ", "better / worse / tied ", "discounted ",
+               "time to complete − reference ", "sooner / later / tied ", "both completed ")
     for line in lines:  # every indented line is whole phrases joined by ' · ', each starting with its label
         if line.startswith("  "):
             assert all(part.startswith(phrases) or part[0].isdigit() for part in line.strip().split(" · ")), line
