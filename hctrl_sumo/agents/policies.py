@@ -148,7 +148,8 @@ class ModelPolicy:
         spaces alone).
 
     ``identity`` is the file's SHA-256, so that episodes journaled for another model under the same path are
-    not taken for this one's.
+    not taken for this one's; ``gamma`` the discount it was trained with (its run spec's, saved in the file), or
+    None where the file holds none.
 
     :raises PolicyError: a missing or unreadable file, or spaces that do not match (one line); where the file's
         spaces are sound, weights that do not load are one at its first action (:attr:`model`).
@@ -181,6 +182,7 @@ class ModelPolicy:
                     f"the environment's {_one_line(env_space)}"
                 )
         self.identity = "sha256:" + hashlib.sha256(self._bytes).hexdigest()
+        self.gamma = None if spaces.get("gamma") is None else float(spaces["gamma"])
         self._model: Any = None
         self._loading = threading.Lock()
         if not plain:  # loaded here, so that whatever else is wrong with the file shows before any episode
@@ -271,7 +273,7 @@ def _saved_spaces(data: bytes) -> dict[str, Any] | None:
             saved = json.loads(archive.read("data"))
         spaces = {key: cloudpickle.loads(base64.b64decode(saved[key][":serialized:"]))
                   for key in ("observation_space", "action_space")}
-        return {**spaces, "bank": saved.get("bank")}
+        return {**spaces, "bank": saved.get("bank"), "gamma": saved.get("gamma")}
     except Exception:  # anything unexpected: the full reader decides, and names it
         return None
 
