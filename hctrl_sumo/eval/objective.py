@@ -2,9 +2,10 @@
 undiscounted one.
 
 A model is measured at the gamma it was trained with, which stable-baselines3 saves in the model's file (its
-``data``, from the run spec's ``gamma``; read with the model's spaces, :attr:`ModelPolicy.gamma`). Every other policy, and the reference it is paired with, is measured at
-the models' gamma where the evaluation's models agree on one, else (no model, or models of different gammas) at
-the default run spec's: the objective a coordinator trained on these episodes would maximise.
+``data``, from the run spec's ``gamma``; read with the model's spaces, the ``gamma`` of
+:class:`~hctrl_sumo.agents.policies.ModelPolicy`). Every other policy, and the reference it is paired with, is
+measured at the models' gamma where the evaluation's models agree on one, else (no model, or models of different
+gammas) at the default run spec's: the objective a coordinator trained on these episodes would maximise.
 """
 
 from __future__ import annotations
