@@ -186,3 +186,35 @@ def test_ipopt_planner_is_a_bank_member(tmp_path: Path) -> None:
     out = bank.act(4, Scene(np.array([0.0, 0.3, 3.0, 0.0]), path, np.zeros((0, 6))))
     assert out.ok and out.action[0] > 0  # below v_ref = 5 m/s: it accelerates
     assert np.all(np.isfinite(out.plan))
+
+
+def test_kernels_compiled_without_reference_counts_neither_allocate_nor_return_an_array() -> None:
+    """A function compiled with ``_nrt=False`` that returned an array would have it freed twice by its caller
+    (a corrupted heap, seen as a crash far from the cause); one that allocated would not compile."""
+    import ast
+    import inspect
+
+    from hctrl_sumo.planning import ilqr_kernels
+    from hctrl_sumo.vehicle import bicycle
+
+    checked = []
+    for module in (ilqr_kernels, bicycle):
+        tree = ast.parse(inspect.getsource(module))
+        for node in tree.body:
+            if not isinstance(node, ast.FunctionDef):
+                continue
+            flags = [kw for d in node.decorator_list if isinstance(d, ast.Call) for kw in d.keywords]
+            if not any(kw.arg == "_nrt" and isinstance(kw.value, ast.Constant) and kw.value.value is False
+                       for kw in flags):
+                continue
+            checked.append(node.name)
+            returns = ast.unparse(node.returns) if node.returns is not None else "None"
+            assert "ndarray" not in returns, f"{module.__name__}.{node.name} returns {returns}"
+            for sub in ast.walk(node):
+                if isinstance(sub, ast.Return) and isinstance(sub.value, ast.Name):
+                    assert sub.value.id not in {a.arg for a in node.args.args}, \
+                        f"{module.__name__}.{node.name} returns its argument {sub.value.id}"
+                if isinstance(sub, ast.Call) and isinstance(sub.func, ast.Attribute):
+                    assert sub.func.attr not in {"zeros", "empty", "full", "copy", "ones", "empty_like"}, \
+                        f"{module.__name__}.{node.name} allocates ({sub.func.attr})"
+    assert {"trial", "_cost_pass", "_derivatives", "_backward", "advance_jac"} <= set(checked)

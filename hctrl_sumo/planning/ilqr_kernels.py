@@ -5,6 +5,12 @@ control-rate cost is a stage cost like any other. Constraints enter as barriers 
 Hessian is taken in the Gauss-Newton form ``q1 q2^2 exp(q2 g) grad(g) grad(g)^T`` (positive semi-definite), as
 in CILQR. Controls are clipped to their limits in every rollout, and the speed never falls below 0 (the exact
 bicycle step stops the car instead). See :mod:`hctrl_sumo.planning.params` for the problem.
+
+The loops over the horizon run in functions compiled without numba's reference counting (``_nrt=False``):
+counted, every array handed to a function or sliced in a loop costs two atomic operations, which took about
+half of a solve's time. Those functions allocate nothing and return no array (an array returned from one would
+be freed twice); the functions that allocate (:func:`solve`, :func:`best_guess`, ...) call them, and the cost
+terms they share are inlined into them (``inline="always"``). The arithmetic is the same, in the same order.
 """
 
 from __future__ import annotations
@@ -54,7 +60,7 @@ def _segment(px: float, py: float, poly: np.ndarray, i: int) -> tuple[float, flo
     return qx, qy, (px - qx) * (px - qx) + (py - qy) * (py - qy), vert
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def nearest_on_polyline(px: float, py: float, poly: np.ndarray, hint: int) -> tuple[float, float, float, bool, int]:
     """Nearest point (qx, qy) on a polyline whose end segments are extended, its squared distance, whether it
     lies on a vertex (the projection was clamped), and the segment index.
@@ -83,7 +89,7 @@ def nearest_on_polyline(px: float, py: float, poly: np.ndarray, hint: int) -> tu
     return qx, qy, d2, vert, i
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def nearest_segment(px: float, py: float, poly: np.ndarray) -> int:
     """Index of the polyline segment nearest to (px, py), by a full search."""
     best = 1e300
@@ -96,7 +102,7 @@ def nearest_segment(px: float, py: float, poly: np.ndarray) -> int:
     return bi
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def start_hints(z0: np.ndarray, prm: np.ndarray, path: np.ndarray, left: np.ndarray, right: np.ndarray,
                 hints: np.ndarray) -> None:
     """Search hints for a trajectory from z0: nearest path segment, then each (edge, circle) pair's segment."""
@@ -106,10 +112,12 @@ def start_hints(z0: np.ndarray, prm: np.ndarray, path: np.ndarray, left: np.ndar
     off = prm[P_OFFSET]
     for ci in range(2):
         side = 1.0 if ci == 0 else -1.0
-        for b in range(2):
-            poly = left if b == 0 else right
-            if poly.shape[0] >= 2:
-                hints[1 + 2 * b + ci] = nearest_segment(z0[0] + side * off * c, z0[1] + side * off * s, poly)
+        cx = z0[0] + side * off * c
+        cy = z0[1] + side * off * s
+        if left.shape[0] >= 2:
+            hints[1 + ci] = nearest_segment(cx, cy, left)
+        if right.shape[0] >= 2:
+            hints[3 + ci] = nearest_segment(cx, cy, right)
 
 
 @numba.njit(cache=True, inline="always")
@@ -118,16 +126,35 @@ def _exp_barrier(q1: float, exponent: float) -> float:
 
 
 @numba.njit(cache=True, inline="always")
-def _add_barrier(q1: float, q2: float, g: float, gz: np.ndarray, derive: bool, lx: np.ndarray,
-                 lxx: np.ndarray) -> float:
+def _add_pose_barrier(q1: float, q2: float, g: float, g0: float, g1: float, g3: float, derive: bool,
+                      lx: np.ndarray, lxx: np.ndarray, k: int) -> float:
+    """The exponential barrier ``q1 exp(q2 g)`` of a constraint of the position and heading only (gradient ``g0,
+    g1, 0, g3, 0, 0``); with ``derive`` its gradient and Gauss-Newton Hessian added at row ``k`` of ``lx``, ``lxx``."""
     b = q1 * math.exp(q2 * g)
     if derive:
-        for i in range(NX):
-            if gz[i] != 0.0:
-                lx[i] += q2 * b * gz[i]
-                for j in range(NX):
-                    if gz[j] != 0.0:  # a zero term would add nothing
-                        lxx[i, j] += q2 * q2 * b * gz[i] * gz[j]
+        c = q2 * b
+        cc = q2 * q2 * b
+        if g0 != 0.0:
+            lx[k, 0] += c * g0
+            lxx[k, 0, 0] += cc * g0 * g0
+            if g1 != 0.0:
+                lxx[k, 0, 1] += cc * g0 * g1
+            if g3 != 0.0:
+                lxx[k, 0, 3] += cc * g0 * g3
+        if g1 != 0.0:
+            lx[k, 1] += c * g1
+            if g0 != 0.0:
+                lxx[k, 1, 0] += cc * g1 * g0
+            lxx[k, 1, 1] += cc * g1 * g1
+            if g3 != 0.0:
+                lxx[k, 1, 3] += cc * g1 * g3
+        if g3 != 0.0:
+            lx[k, 3] += c * g3
+            if g0 != 0.0:
+                lxx[k, 3, 0] += cc * g3 * g0
+            if g1 != 0.0:
+                lxx[k, 3, 1] += cc * g3 * g1
+            lxx[k, 3, 3] += cc * g3 * g3
     return b
 
 
@@ -181,56 +208,90 @@ def pack_obstacles(obs_xy: np.ndarray, obs_cs: np.ndarray, obs_ab: np.ndarray, q
     return out, counts
 
 
-@numba.njit(cache=True)
-def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs: np.ndarray, counts: np.ndarray,
-               left: np.ndarray, right: np.ndarray, derive: bool, lx: np.ndarray, lxx: np.ndarray, gz: np.ndarray,
+@numba.njit(cache=True, inline="always")
+def _edge_term(cx: float, cy: float, dcx: float, dcy: float, poly: np.ndarray, road_side: float, h: int,
+               hints: np.ndarray, need: float, q1r: float, q2r: float, derive: bool, lx: np.ndarray,
+               lxx: np.ndarray, k: int, track: bool, worst: np.ndarray) -> float:
+    """The road-edge barrier of one ego circle (centre cx, cy; its derivative by the heading dcx, dcy) and one
+    edge ``poly`` (``road_side`` -1 for the left edge, 1 for the right), from search hint ``hints[h]``."""
+    bqx, bqy, bd2, _, bi = nearest_on_polyline(cx, cy, poly, hints[h])
+    hints[h] = bi
+    ex = poly[bi + 1, 0] - poly[bi, 0]
+    ey = poly[bi + 1, 1] - poly[bi, 1]
+    cross = ex * (cy - poly[bi, 1]) - ey * (cx - poly[bi, 0])
+    sgn = 1.0 if road_side * cross >= 0.0 else -1.0
+    dist = math.sqrt(bd2)
+    g = need - sgn * dist
+    if track:
+        worst[KIND_ROAD] = max(worst[KIND_ROAD], g)
+    if q2r * g > -BARRIER_CUTOFF:
+        if dist > 1e-9:
+            ux = (cx - bqx) / dist
+            uy = (cy - bqy) / dist
+        else:
+            el = math.sqrt(ex * ex + ey * ey)
+            ux = -road_side * ey / el
+            uy = road_side * ex / el
+            sgn = 1.0
+        grx = -sgn * ux
+        gry = -sgn * uy
+        return _add_pose_barrier(q1r, q2r, g, grx, gry, grx * dcx + gry * dcy, derive, lx, lxx, k)
+    return 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def state_cost(Z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs: np.ndarray, counts: np.ndarray,
+               left: np.ndarray, right: np.ndarray, derive: bool, lx: np.ndarray, lxx: np.ndarray,
                hints: np.ndarray, track: bool, worst: np.ndarray) -> tuple[float, float]:
-    """(objective, barrier) cost of state ``z`` at step ``k``; with ``derive`` adds gradient/Hessian to lx, lxx.
-    ``obs``, ``counts`` are the :func:`pack_obstacles` table. ``hints`` (5,) are the polyline search hints (see
-    :func:`start_hints`), updated for the next step. With ``track``, ``worst`` (the ``KIND_*`` order) is raised
-    to this state's speed, obstacle and road constraint values as :func:`max_constraints` computes them, except
-    for obstacles beyond the barrier's reach (their values are below ``-BARRIER_CUTOFF / q2``, far from 0)."""
-    px = z[0]
-    py = z[1]
-    v = z[2]
-    psi = z[3]
+    """(objective, barrier) cost of state ``Z[k]`` at step ``k``; with ``derive`` adds its gradient and Hessian to
+    ``lx[k]``, ``lxx[k]`` (untouched without). ``obs``, ``counts`` are the :func:`pack_obstacles` table.
+    ``hints`` (5,) are the polyline search hints (see :func:`start_hints`), updated for the next step. With
+    ``track``, ``worst`` (the ``KIND_*`` order) is raised to this state's speed, obstacle and road constraint
+    values as :func:`max_constraints` computes them, except for obstacles beyond the barrier's reach (their
+    values are below ``-BARRIER_CUTOFF / q2``, far from 0)."""
+    px = Z[k, 0]
+    py = Z[k, 1]
+    v = Z[k, 2]
+    psi = Z[k, 3]
     # reference path
     w = prm[P_W_LAT]
     qx, qy, d2, vert, si = nearest_on_polyline(px, py, path, hints[0])
     hints[0] = si
     true_cost = w * d2
     if derive:
-        lx[0] += 2.0 * w * (px - qx)
-        lx[1] += 2.0 * w * (py - qy)
+        lx[k, 0] += 2.0 * w * (px - qx)
+        lx[k, 1] += 2.0 * w * (py - qy)
         if vert:
-            lxx[0, 0] += 2.0 * w
-            lxx[1, 1] += 2.0 * w
+            lxx[k, 0, 0] += 2.0 * w
+            lxx[k, 1, 1] += 2.0 * w
         else:
             ex = path[si + 1, 0] - path[si, 0]
             ey = path[si + 1, 1] - path[si, 1]
             el = math.sqrt(ex * ex + ey * ey)
             nx = -ey / el
             ny = ex / el
-            lxx[0, 0] += 2.0 * w * nx * nx
-            lxx[0, 1] += 2.0 * w * nx * ny
-            lxx[1, 0] += 2.0 * w * nx * ny
-            lxx[1, 1] += 2.0 * w * ny * ny
+            lxx[k, 0, 0] += 2.0 * w * nx * nx
+            lxx[k, 0, 1] += 2.0 * w * nx * ny
+            lxx[k, 1, 0] += 2.0 * w * nx * ny
+            lxx[k, 1, 1] += 2.0 * w * ny * ny
     # speed
     w = prm[P_W_SPEED]
     dv = v - prm[P_VREF]
     true_cost += w * dv * dv
     if derive:
-        lx[2] += 2.0 * w * dv
-        lxx[2, 2] += 2.0 * w
+        lx[k, 2] += 2.0 * w * dv
+        lxx[k, 2, 2] += 2.0 * w
     barrier = 0.0
     q2 = prm[P_Q2_SPEED]
     g = v - prm[P_SPEED_MAX]
     if track:
         worst[KIND_SPEED] = max(worst[KIND_SPEED], g, -v)
     if q2 * g > -BARRIER_CUTOFF:
-        gz[:] = 0.0
-        gz[2] = 1.0
-        barrier += _add_barrier(prm[P_Q1_SPEED], q2, g, gz, derive, lx, lxx)
+        b = prm[P_Q1_SPEED] * math.exp(q2 * g)
+        if derive:
+            lx[k, 2] += q2 * b
+            lxx[k, 2, 2] += q2 * q2 * b
+        barrier += b
     c = math.cos(psi)
     s = math.sin(psi)
     off = prm[P_OFFSET]
@@ -245,77 +306,48 @@ def state_cost(z: np.ndarray, k: int, prm: np.ndarray, path: np.ndarray, obs: np
         cy = py + side * off * s
         dcx = -side * off * s  # d(circle centre)/d(heading)
         dcy = side * off * c
-        ok = obs[k]
         for j in range(counts[k]):
-            o = ok[j]
-            rx = cx - o[O_X]
-            ry = cy - o[O_Y]
-            if rx * rx + ry * ry > o[O_REACH2]:
+            rx = cx - obs[k, j, O_X]
+            ry = cy - obs[k, j, O_Y]
+            if rx * rx + ry * ry > obs[k, j, O_REACH2]:
                 continue
-            ch = o[O_COS]
-            sh = o[O_SIN]
+            ch = obs[k, j, O_COS]
+            sh = obs[k, j, O_SIN]
             lon = rx * ch + ry * sh
             lat = -rx * sh + ry * ch
             if track:
-                worst[KIND_OBSTACLE] = max(worst[KIND_OBSTACLE], 1.0 - (lon / o[O_A]) ** 2 - (lat / o[O_B]) ** 2)
-            ia2 = o[O_IA2]
-            ib2 = o[O_IB2]
+                worst[KIND_OBSTACLE] = max(worst[KIND_OBSTACLE],
+                                           1.0 - (lon / obs[k, j, O_A]) ** 2 - (lat / obs[k, j, O_B]) ** 2)
+            ia2 = obs[k, j, O_IA2]
+            ib2 = obs[k, j, O_IB2]
             g = 1.0 - lon * lon * ia2 - lat * lat * ib2
             if q2o * g > -BARRIER_CUTOFF:
                 grx = -2.0 * lon * ia2 * ch + 2.0 * lat * ib2 * sh
                 gry = -2.0 * lon * ia2 * sh - 2.0 * lat * ib2 * ch
-                gz[:] = 0.0
-                gz[0] = grx
-                gz[1] = gry
-                gz[3] = grx * dcx + gry * dcy
-                barrier += _add_barrier(q1o, q2o, g, gz, derive, lx, lxx)
-        for b in range(2):
-            poly = left if b == 0 else right
-            if poly.shape[0] < 2:
-                continue
-            road_side = -1.0 if b == 0 else 1.0
-            bqx, bqy, bd2, _, bi = nearest_on_polyline(cx, cy, poly, hints[1 + 2 * b + ci])
-            hints[1 + 2 * b + ci] = bi
-            ex = poly[bi + 1, 0] - poly[bi, 0]
-            ey = poly[bi + 1, 1] - poly[bi, 1]
-            cross = ex * (cy - poly[bi, 1]) - ey * (cx - poly[bi, 0])
-            sgn = 1.0 if road_side * cross >= 0.0 else -1.0
-            dist = math.sqrt(bd2)
-            g = need - sgn * dist
-            if track:
-                worst[KIND_ROAD] = max(worst[KIND_ROAD], g)
-            if q2r * g > -BARRIER_CUTOFF:
-                if dist > 1e-9:
-                    ux = (cx - bqx) / dist
-                    uy = (cy - bqy) / dist
-                else:
-                    el = math.sqrt(ex * ex + ey * ey)
-                    ux = -road_side * ey / el
-                    uy = road_side * ex / el
-                    sgn = 1.0
-                grx = -sgn * ux
-                gry = -sgn * uy
-                gz[:] = 0.0
-                gz[0] = grx
-                gz[1] = gry
-                gz[3] = grx * dcx + gry * dcy
-                barrier += _add_barrier(q1r, q2r, g, gz, derive, lx, lxx)
+                barrier += _add_pose_barrier(q1o, q2o, g, grx, gry, grx * dcx + gry * dcy, derive, lx, lxx, k)
+        if left.shape[0] >= 2:
+            barrier += _edge_term(cx, cy, dcx, dcy, left, -1.0, 1 + ci, hints, need, q1r, q2r, derive, lx, lxx,
+                                  k, track, worst)
+        if right.shape[0] >= 2:
+            barrier += _edge_term(cx, cy, dcx, dcy, right, 1.0, 3 + ci, hints, need, q1r, q2r, derive, lx, lxx,
+                                  k, track, worst)
     return true_cost, barrier
 
 
-@numba.njit(cache=True)
-def control_cost(z: np.ndarray, u: np.ndarray, prm: np.ndarray, derive: bool, lx: np.ndarray, lxx: np.ndarray,
-                 lu: np.ndarray, luu: np.ndarray, lux: np.ndarray) -> tuple[float, float]:
-    """(objective, barrier) cost of control ``u`` after the previous control ``z[4:6]``; derivatives added."""
-    a = u[0]
-    d = u[1]
+@numba.njit(cache=True, inline="always")
+def control_cost(Z: np.ndarray, U: np.ndarray, k: int, prm: np.ndarray, derive: bool, lx: np.ndarray,
+                 lxx: np.ndarray, lu: np.ndarray, luu: np.ndarray, lux: np.ndarray) -> tuple[float, float]:
+    """(objective, barrier) cost of control ``U[k]`` after the previous control ``Z[k, 4:6]``; with ``derive``
+    its derivatives added at row ``k`` of ``lx``, ``lxx``, ``lu``, ``luu``, ``lux``."""
+    a = U[k, 0]
+    d = U[k, 1]
     idt2 = 1.0 / (prm[P_DT] * prm[P_DT])
     wa = prm[P_W_ACCEL]
     wd = prm[P_W_STEER]
     wja = prm[P_W_ACCEL_RATE] * idt2
     wjd = prm[P_W_STEER_RATE] * idt2
-    ja = a - z[4]
-    jd = d - z[5]
+    ja = a - Z[k, 4]
+    jd = d - Z[k, 5]
     true_cost = wa * a * a + wd * d * d + wja * ja * ja + wjd * jd * jd
     q1a = prm[P_Q1_ACC]
     q2a = prm[P_Q2_ACC]
@@ -326,31 +358,32 @@ def control_cost(z: np.ndarray, u: np.ndarray, prm: np.ndarray, derive: bool, lx
     bd_hi = _exp_barrier(q1d, q2d * (d - prm[P_STEER_MAX]))
     bd_lo = _exp_barrier(q1d, q2d * (-prm[P_STEER_MAX] - d))
     if derive:
-        lu[0] += 2.0 * wa * a + 2.0 * wja * ja + q2a * (ba_hi - ba_lo)
-        lu[1] += 2.0 * wd * d + 2.0 * wjd * jd + q2d * (bd_hi - bd_lo)
-        luu[0, 0] += 2.0 * wa + 2.0 * wja + q2a * q2a * (ba_hi + ba_lo)
-        luu[1, 1] += 2.0 * wd + 2.0 * wjd + q2d * q2d * (bd_hi + bd_lo)
-        lux[0, 4] += -2.0 * wja
-        lux[1, 5] += -2.0 * wjd
-        lx[4] += -2.0 * wja * ja
-        lx[5] += -2.0 * wjd * jd
-        lxx[4, 4] += 2.0 * wja
-        lxx[5, 5] += 2.0 * wjd
+        lu[k, 0] += 2.0 * wa * a + 2.0 * wja * ja + q2a * (ba_hi - ba_lo)
+        lu[k, 1] += 2.0 * wd * d + 2.0 * wjd * jd + q2d * (bd_hi - bd_lo)
+        luu[k, 0, 0] += 2.0 * wa + 2.0 * wja + q2a * q2a * (ba_hi + ba_lo)
+        luu[k, 1, 1] += 2.0 * wd + 2.0 * wjd + q2d * q2d * (bd_hi + bd_lo)
+        lux[k, 0, 4] += -2.0 * wja
+        lux[k, 1, 5] += -2.0 * wjd
+        lx[k, 4] += -2.0 * wja * ja
+        lx[k, 5] += -2.0 * wjd * jd
+        lxx[k, 4, 4] += 2.0 * wja
+        lxx[k, 5, 5] += 2.0 * wjd
     return true_cost, ba_hi + ba_lo + bd_hi + bd_lo
 
 
 @numba.njit(cache=True, inline="always")
-def _clip_control(u: np.ndarray, prm: np.ndarray) -> None:
-    u[0] = min(max(u[0], -prm[P_BRAKE_MAX]), prm[P_ACCEL_MAX])
-    u[1] = min(max(u[1], -prm[P_STEER_MAX]), prm[P_STEER_MAX])
+def _clip_control(U: np.ndarray, k: int, prm: np.ndarray) -> None:
+    U[k, 0] = min(max(U[k, 0], -prm[P_BRAKE_MAX]), prm[P_ACCEL_MAX])
+    U[k, 1] = min(max(U[k, 1], -prm[P_STEER_MAX]), prm[P_STEER_MAX])
 
 
 @numba.njit(cache=True, inline="always")
-def _dyn(z: np.ndarray, u: np.ndarray, prm: np.ndarray, out: np.ndarray) -> None:
-    out[0], out[1], out[2], out[3] = advance(z[0], z[1], z[2], z[3], u[0], u[1], prm[P_WHEELBASE], prm[P_LR],
-                                             prm[P_DT])
-    out[4] = u[0]
-    out[5] = u[1]
+def _dyn(Z: np.ndarray, U: np.ndarray, k: int, prm: np.ndarray) -> None:
+    """``Z[k + 1]`` from ``Z[k]`` and ``U[k]``."""
+    Z[k + 1, 0], Z[k + 1, 1], Z[k + 1, 2], Z[k + 1, 3] = advance(Z[k, 0], Z[k, 1], Z[k, 2], Z[k, 3], U[k, 0],
+                                                                 U[k, 1], prm[P_WHEELBASE], prm[P_LR], prm[P_DT])
+    Z[k + 1, 4] = U[k, 0]
+    Z[k + 1, 5] = U[k, 1]
 
 
 @numba.njit(cache=True)
@@ -368,9 +401,9 @@ def trajectory_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndar
                     counts: np.ndarray, left: np.ndarray, right: np.ndarray, start: np.ndarray, track: bool,
                     worst: np.ndarray) -> tuple[float, float]:
     """:func:`total_cost` on the :func:`pack_obstacles` table ``obs``, ``counts``, from the search hints
-    ``start`` of ``Z[0]`` (:func:`start_hints`); with ``track`` it also fills ``worst`` (5,) with what :func:`max_constraints` returns, in the same pass (where that is above
-    ``-BARRIER_CUTOFF / q2``; a kind with every value below it may be left at -1e300), enough to tell whether
-    any constraint is broken."""
+    ``start`` of ``Z[0]`` (:func:`start_hints`); with ``track`` it also fills ``worst`` (5,) with what
+    :func:`max_constraints` returns, in the same pass (where that is above ``-BARRIER_CUTOFF / q2``; a kind with
+    every value below it may be left at -1e300), enough to tell whether any constraint is broken."""
     H = U.shape[0]
     if track:
         worst[:] = -1e300
@@ -378,33 +411,45 @@ def trajectory_cost(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndar
             worst[KIND_ACCEL] = max(worst[KIND_ACCEL], U[k, 0] - prm[P_ACCEL_MAX], -prm[P_BRAKE_MAX] - U[k, 0])
             worst[KIND_STEER] = max(worst[KIND_STEER], abs(U[k, 1]) - prm[P_STEER_MAX])
     hints = start.copy()
-    dummy6 = np.zeros(NX)
-    dummy66 = np.zeros((NX, NX))
-    dummy2 = np.zeros(NU)
-    dummy22 = np.zeros((NU, NU))
-    dummy26 = np.zeros((NU, NX))
+    # never written: the costs are taken without derivatives
+    d1 = np.zeros((1, NX))
+    d11 = np.zeros((1, NX, NX))
+    jt, jb, _ = _cost_pass(Z, U, prm, path, obs, counts, left, right, hints, track, worst, d1, d11, np.inf)
+    return jt, jb
+
+
+@numba.njit(cache=True, _nrt=False)
+def _cost_pass(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndarray, obs: np.ndarray,
+               counts: np.ndarray, left: np.ndarray, right: np.ndarray, hints: np.ndarray, track: bool,
+               worst: np.ndarray, d1: np.ndarray, d11: np.ndarray, bound: float) -> tuple[float, float, bool]:
+    """The cost loop of :func:`trajectory_cost` (``hints`` are updated, ``d1``, ``d11`` stand for the
+    derivatives, not taken). Every term is non-negative, so the sum so far only grows: it stops once that sum
+    reaches ``bound``. Returns (objective, barrier, whether it went to the end)."""
+    H = U.shape[0]
     jt = 0.0
     jb = 0.0
     for k in range(H + 1):
         if k > 0:
-            t, b = state_cost(Z[k], k, prm, path, obs, counts, left, right, False, dummy6, dummy66, dummy6, hints,
-                              track, worst)
+            t, b = state_cost(Z, k, prm, path, obs, counts, left, right, False, d1, d11, hints, track, worst)
             jt += t
             jb += b
         if k < H:
-            t, b = control_cost(Z[k], U[k], prm, False, dummy6, dummy66, dummy2, dummy22, dummy26)
+            t, b = control_cost(Z, U, k, prm, False, d1, d11, d1, d11, d11)
             jt += t
             jb += b
-    return jt, jb
+        if jt + jb >= bound:
+            return jt, jb, False
+    return jt, jb, True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def rollout(z0: np.ndarray, U: np.ndarray, prm: np.ndarray, Z: np.ndarray) -> None:
     """Clip U (H, 2) to the limits in place and fill Z (H+1, 6) from z0."""
-    Z[0, :] = z0
+    for i in range(NX):
+        Z[0, i] = z0[i]
     for k in range(U.shape[0]):
-        _clip_control(U[k], prm)
-        _dyn(Z[k], U[k], prm, Z[k + 1])
+        _clip_control(U, k, prm)
+        _dyn(Z, U, k, prm)
 
 
 @numba.njit(cache=True)
@@ -413,23 +458,31 @@ def max_constraints(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, obs_xy: np.nd
     """Largest value of each kind of constraint ``g <= 0`` along a trajectory (the ``KIND_*`` order); the same
     geometry as the barriers, so a value above 0 is a broken constraint."""
     out = np.full(5, -1e300)
-    H = U.shape[0]
     hints = np.zeros(5, dtype=np.int64)
     start_hints(Z[0], prm, path, left, right, hints)
+    _max_constraints(Z, U, prm, obs_xy, obs_cs, obs_ab, left, right, hints, out)
+    return out
+
+
+@numba.njit(cache=True, _nrt=False)
+def _max_constraints(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, obs_xy: np.ndarray, obs_cs: np.ndarray,
+                     obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray, hints: np.ndarray,
+                     out: np.ndarray) -> None:
+    """:func:`max_constraints`'s loops, into ``out`` (5,), from the search hints ``hints`` of ``Z[0]``."""
+    H = U.shape[0]
     for k in range(H):
         out[KIND_ACCEL] = max(out[KIND_ACCEL], U[k, 0] - prm[P_ACCEL_MAX], -prm[P_BRAKE_MAX] - U[k, 0])
         out[KIND_STEER] = max(out[KIND_STEER], abs(U[k, 1]) - prm[P_STEER_MAX])
     off = prm[P_OFFSET]
     need = prm[P_HALF_WIDTH] + prm[P_ROAD_MARGIN]
     for k in range(1, H + 1):
-        z = Z[k]
-        out[KIND_SPEED] = max(out[KIND_SPEED], z[2] - prm[P_SPEED_MAX], -z[2])
-        c = math.cos(z[3])
-        s = math.sin(z[3])
+        out[KIND_SPEED] = max(out[KIND_SPEED], Z[k, 2] - prm[P_SPEED_MAX], -Z[k, 2])
+        c = math.cos(Z[k, 3])
+        s = math.sin(Z[k, 3])
         for ci in range(2):
             side = 1.0 if ci == 0 else -1.0
-            cx = z[0] + side * off * c
-            cy = z[1] + side * off * s
+            cx = Z[k, 0] + side * off * c
+            cy = Z[k, 1] + side * off * s
             for j in range(obs_ab.shape[0]):
                 rx = cx - obs_xy[j, k, 0]
                 ry = cy - obs_xy[j, k, 1]
@@ -437,19 +490,23 @@ def max_constraints(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, obs_xy: np.nd
                 lat = -rx * obs_cs[j, k, 1] + ry * obs_cs[j, k, 0]
                 g = 1.0 - (lon / obs_ab[j, 0]) ** 2 - (lat / obs_ab[j, 1]) ** 2
                 out[KIND_OBSTACLE] = max(out[KIND_OBSTACLE], g)
-            for b in range(2):
-                poly = left if b == 0 else right
-                if poly.shape[0] < 2:
-                    continue
-                road_side = -1.0 if b == 0 else 1.0
-                _, _, bd2, _, bi = nearest_on_polyline(cx, cy, poly, hints[1 + 2 * b + ci])
-                hints[1 + 2 * b + ci] = bi
-                ex = poly[bi + 1, 0] - poly[bi, 0]
-                ey = poly[bi + 1, 1] - poly[bi, 1]
-                cross = ex * (cy - poly[bi, 1]) - ey * (cx - poly[bi, 0])
-                sgn = 1.0 if road_side * cross >= 0.0 else -1.0
-                out[KIND_ROAD] = max(out[KIND_ROAD], need - sgn * math.sqrt(bd2))
-    return out
+            if left.shape[0] >= 2:
+                out[KIND_ROAD] = max(out[KIND_ROAD], _edge_value(cx, cy, left, -1.0, 1 + ci, hints, need))
+            if right.shape[0] >= 2:
+                out[KIND_ROAD] = max(out[KIND_ROAD], _edge_value(cx, cy, right, 1.0, 3 + ci, hints, need))
+
+
+@numba.njit(cache=True, inline="always")
+def _edge_value(cx: float, cy: float, poly: np.ndarray, road_side: float, h: int, hints: np.ndarray,
+                need: float) -> float:
+    """The road-edge constraint value of one ego circle and one edge, from search hint ``hints[h]``."""
+    _, _, bd2, _, bi = nearest_on_polyline(cx, cy, poly, hints[h])
+    hints[h] = bi
+    ex = poly[bi + 1, 0] - poly[bi, 0]
+    ey = poly[bi + 1, 1] - poly[bi, 1]
+    cross = ex * (cy - poly[bi, 1]) - ey * (cx - poly[bi, 0])
+    sgn = 1.0 if road_side * cross >= 0.0 else -1.0
+    return need - sgn * math.sqrt(bd2)
 
 
 @numba.njit(cache=True)
@@ -501,55 +558,62 @@ def pursuit_guess(z0: np.ndarray, prm: np.ndarray, path: np.ndarray, H: int, loo
     """A cold-start guess (H, 2): pure pursuit of the path (look-ahead ``max(lookahead_min, lookahead_time*v)`` m
     from the rear axle) and a proportional speed controller towards ``v_target`` (gain ``speed_gain`` 1/s)."""
     U = np.zeros((H, 2))
-    z = z0.copy()
-    nxt = np.empty(NX)
+    Z = np.empty((H + 1, NX))
+    _pursuit(z0, prm, path, lookahead_time, lookahead_min, v_target, speed_gain, U, Z)
+    return U
+
+
+@numba.njit(cache=True, _nrt=False)
+def _pursuit(z0: np.ndarray, prm: np.ndarray, path: np.ndarray, lookahead_time: float, lookahead_min: float,
+             v_target: float, speed_gain: float, U: np.ndarray, Z: np.ndarray) -> None:
+    """:func:`pursuit_guess`'s loop: the controls into ``U`` (H, 2), their states into ``Z`` (H+1, 6)."""
+    H = U.shape[0]
+    for i in range(NX):
+        Z[0, i] = z0[i]
     L = prm[P_WHEELBASE]
     lr = prm[P_LR]
-    hint = nearest_segment(z[0], z[1], path)
+    hint = nearest_segment(z0[0], z0[1], path)
     n = path.shape[0] - 1
     for k in range(H):
-        rx = z[0] - lr * math.cos(z[3])
-        ry = z[1] - lr * math.sin(z[3])
-        _, _, _, _, hint = nearest_on_polyline(z[0], z[1], path, hint)
-        ld = max(lookahead_min, lookahead_time * z[2])
+        rx = Z[k, 0] - lr * math.cos(Z[k, 3])
+        ry = Z[k, 1] - lr * math.sin(Z[k, 3])
+        _, _, _, _, hint = nearest_on_polyline(Z[k, 0], Z[k, 1], path, hint)
+        ld = max(lookahead_min, lookahead_time * Z[k, 2])
         # walk along the window from the nearest segment to the first vertex beyond the look-ahead circle
         j = hint + 1
         while j < n and (path[j, 0] - rx) ** 2 + (path[j, 1] - ry) ** 2 < ld * ld:
             j += 1
         tx = path[j, 0] - rx
         ty = path[j, 1] - ry
-        alpha = math.atan2(ty, tx) - z[3]
+        alpha = math.atan2(ty, tx) - Z[k, 3]
         dist = math.sqrt(tx * tx + ty * ty)
         U[k, 1] = math.atan2(2.0 * L * math.sin(alpha), max(dist, 1e-3))
-        U[k, 0] = speed_gain * (v_target - z[2])
-        _clip_control(U[k], prm)
-        _dyn(z, U[k], prm, nxt)
-        z[:] = nxt
-    return U
+        U[k, 0] = speed_gain * (v_target - Z[k, 2])
+        _clip_control(U, k, prm)
+        _dyn(Z, U, k, prm)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def trial(z0: np.ndarray, Z: np.ndarray, U: np.ndarray, K: np.ndarray, kff: np.ndarray, alpha: float,
           prm: np.ndarray, path: np.ndarray, obs: np.ndarray, counts: np.ndarray, left: np.ndarray,
           right: np.ndarray, start: np.ndarray, J: float, need: float, Zn: np.ndarray, Un: np.ndarray,
-          hints: np.ndarray, gz: np.ndarray) -> tuple[float, float, bool]:
+          hints: np.ndarray, unused2: np.ndarray, unused3: np.ndarray) -> tuple[float, float, bool]:
     """One forward pass of step ``alpha`` from (Z, U) with gains K, kff into (Zn, Un), costed as it goes, the
     terms added in :func:`trajectory_cost`'s order. Every term is non-negative, so the sum so far only grows:
     once it leaves no decrease of more than ``need`` below ``J``, the step cannot be accepted and the pass stops.
+    ``unused2`` (1, 6) and ``unused3`` (1, 6, 6) stand for the derivatives, which are not taken.
     Returns (objective, barrier, whether the pass went to the end); the costs are whole only then."""
     H = U.shape[0]
-    hints[:] = start
-    d6 = np.zeros(NX)
-    d66 = np.zeros((NX, NX))
-    d2 = np.zeros(NU)
-    d22 = np.zeros((NU, NU))
-    d26 = np.zeros((NU, NX))
+    for i in range(5):
+        hints[i] = start[i]
     jt = 0.0
     jb = 0.0
-    Zn[0, :] = z0
+    for i in range(NX):
+        Zn[0, i] = z0[i]
     for k in range(H + 1):
         if k > 0:
-            t, b = state_cost(Zn[k], k, prm, path, obs, counts, left, right, False, d6, d66, gz, hints, False, d6)
+            t, b = state_cost(Zn, k, prm, path, obs, counts, left, right, False, unused2, unused3, hints, False,
+                              unused2[0])
             jt += t
             jb += b
         if k < H:
@@ -558,15 +622,15 @@ def trial(z0: np.ndarray, Z: np.ndarray, U: np.ndarray, K: np.ndarray, kff: np.n
                 for j in range(NX):
                     acc += K[k, i, j] * (Zn[k, j] - Z[k, j])
                 Un[k, i] = acc
-            _clip_control(Un[k], prm)
-            t, b = control_cost(Zn[k], Un[k], prm, False, d6, d66, d2, d22, d26)
+            _clip_control(Un, k, prm)
+            t, b = control_cost(Zn, Un, k, prm, False, unused2, unused3, unused2, unused3, unused3)
             jt += t
             jb += b
         p = jt + jb
         if p >= J or J - p <= need:
             return jt, jb, False
         if k < H:
-            _dyn(Zn[k], Un[k], prm, Zn[k + 1])
+            _dyn(Zn, Un, k, prm)
     return jt, jb, True
 
 
@@ -576,13 +640,18 @@ def best_guess(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray
                lookahead_time: float, lookahead_min: float, speed_gain: float) -> tuple[np.ndarray, bool]:
     """The best start among ``warm`` (when ``has_warm``) and pursuit guesses towards v_ref, a gentle stop and a
     full-braking stop: the cheapest (barriers included) of those that break no constraint, else the cheapest.
-    Returns the controls (clipped to the limits) and whether they break no constraint."""
+    Once a start that breaks no constraint is found, the others' costs are summed only while they can still be
+    lower (every term is non-negative). Returns the controls (clipped to the limits) and whether they break no
+    constraint."""
     H = warm.shape[0]
     Z = np.empty((H + 1, NX))
     obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS], z0, prm)
     worst = np.empty(5)
     start = np.zeros(5, dtype=np.int64)
     start_hints(z0, prm, path, left, right, start)
+    hints = np.empty(5, dtype=np.int64)
+    d1 = np.zeros((1, NX))
+    d11 = np.zeros((1, NX, NX))
     best = warm.copy()
     best_cost = 1e300
     best_feasible = False
@@ -591,20 +660,154 @@ def best_guess(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray
             if not has_warm:
                 continue
             U = warm.copy()
-        elif c == 1:
-            U = pursuit_guess(z0, prm, path, H, lookahead_time, lookahead_min, prm[P_VREF], speed_gain)
-        elif c == 2:
-            U = pursuit_guess(z0, prm, path, H, lookahead_time, lookahead_min, 0.0, speed_gain)
+            rollout(z0, U, prm, Z)
         else:
-            U = pursuit_guess(z0, prm, path, H, lookahead_time, lookahead_min, 0.0, 1e3)
-        rollout(z0, U, prm, Z)
-        jt, jb = trajectory_cost(Z, U, prm, path, obs, counts, left, right, start, True, worst)
+            U = np.zeros((H, 2))
+            if c == 1:
+                _pursuit(z0, prm, path, lookahead_time, lookahead_min, prm[P_VREF], speed_gain, U, Z)
+            elif c == 2:
+                _pursuit(z0, prm, path, lookahead_time, lookahead_min, 0.0, speed_gain, U, Z)
+            else:
+                _pursuit(z0, prm, path, lookahead_time, lookahead_min, 0.0, 1e3, U, Z)
+        worst[:] = -1e300
+        for k in range(H):
+            worst[KIND_ACCEL] = max(worst[KIND_ACCEL], U[k, 0] - prm[P_ACCEL_MAX], -prm[P_BRAKE_MAX] - U[k, 0])
+            worst[KIND_STEER] = max(worst[KIND_STEER], abs(U[k, 1]) - prm[P_STEER_MAX])
+        hints[:] = start
+        jt, jb, whole = _cost_pass(Z, U, prm, path, obs, counts, left, right, hints, True, worst, d1, d11,
+                                   best_cost if best_feasible else np.inf)
+        if not whole:
+            continue
         feasible = np.max(worst) <= 0.0
         if (feasible and not best_feasible) or (feasible == best_feasible and jt + jb < best_cost):
             best_cost = jt + jb
             best = U
             best_feasible = feasible
     return best, best_feasible
+
+
+@numba.njit(cache=True, _nrt=False)
+def _derivatives(Z: np.ndarray, U: np.ndarray, prm: np.ndarray, path: np.ndarray, obs: np.ndarray,
+                 counts: np.ndarray, left: np.ndarray, right: np.ndarray, start: np.ndarray, hints: np.ndarray,
+                 lx: np.ndarray, lxx: np.ndarray, lu: np.ndarray, luu: np.ndarray, lux: np.ndarray, A: np.ndarray,
+                 B: np.ndarray, out4: np.ndarray, fx: np.ndarray, fu: np.ndarray, unused: np.ndarray) -> None:
+    """The cost's gradients and Hessians (``lx``, ``lxx``, ``lu``, ``luu``, ``lux``) and the dynamics' Jacobians
+    (the ``fx``, ``fu`` blocks of ``A``, ``B``) along (Z, U), from the search hints ``start``."""
+    H = U.shape[0]
+    lx[:, :] = 0.0
+    lxx[:, :, :] = 0.0
+    lu[:, :] = 0.0
+    luu[:, :, :] = 0.0
+    lux[:, :, :] = 0.0
+    for i in range(5):
+        hints[i] = start[i]
+    for k in range(H + 1):
+        if k > 0:
+            state_cost(Z, k, prm, path, obs, counts, left, right, True, lx, lxx, hints, False, unused)
+        if k < H:
+            control_cost(Z, U, k, prm, True, lx, lxx, lu, luu, lux)
+            advance_jac(Z[k, 0], Z[k, 1], Z[k, 2], Z[k, 3], U[k, 0], U[k, 1], prm[P_WHEELBASE],
+                        prm[P_LR], prm[P_DT], out4, fx, fu)
+            # A = [[fx, 0], [0, 0]], B = [[fu], [I]]: their other entries stay as allocated
+            for i in range(4):
+                for j in range(4):
+                    A[k, i, j] = fx[i, j]
+                B[k, i, 0] = fu[i, 0]
+                B[k, i, 1] = fu[i, 1]
+
+
+@numba.njit(cache=True, _nrt=False)
+def _backward(lx: np.ndarray, lxx: np.ndarray, lu: np.ndarray, luu: np.ndarray, lux: np.ndarray, A: np.ndarray,
+              B: np.ndarray, mu: float, K: np.ndarray, kff: np.ndarray, Vx: np.ndarray, Vxx: np.ndarray,
+              Qx: np.ndarray, Qu: np.ndarray, Qxx: np.ndarray, Quu: np.ndarray, Qux: np.ndarray, VA: np.ndarray,
+              VB: np.ndarray) -> tuple[bool, float, float]:
+    """The backward pass: gains ``K``, ``kff`` at regularisation ``mu``; returns (Q_uu positive definite at every
+    step, dV1, dV2), the expected decrease's linear and quadratic parts."""
+    H = K.shape[0]
+    for i in range(NX):
+        Vx[i] = lx[H, i]
+        for j in range(NX):
+            Vxx[i, j] = lxx[H, i, j]
+    dV1 = 0.0
+    dV2 = 0.0
+    ok = True
+    for k in range(H - 1, -1, -1):
+        # A = [[fx, 0], [0, 0]] (the next state's previous control is the control): the products below leave
+        # out its zero blocks, which would only add zeros; B = [[fu], [I]] is used whole.
+        for i in range(NX):
+            for j in range(4):
+                acc = 0.0
+                for m in range(4):
+                    acc += Vxx[i, m] * A[k, m, j]
+                VA[i, j] = acc
+            for j in range(NU):
+                acc = 0.0
+                for m in range(NX):
+                    acc += Vxx[i, m] * B[k, m, j]
+                VB[i, j] = acc
+        for i in range(NX):
+            acc = lx[k, i]
+            if i < 4:
+                for m in range(4):
+                    acc += A[k, m, i] * Vx[m]
+            Qx[i] = acc
+            for j in range(NX):
+                acc = lxx[k, i, j]
+                if i < 4 and j < 4:
+                    for m in range(4):
+                        acc += A[k, m, i] * VA[m, j]
+                Qxx[i, j] = acc
+        for i in range(NU):
+            acc = lu[k, i]
+            for m in range(NX):
+                acc += B[k, m, i] * Vx[m]
+            Qu[i] = acc
+            for j in range(NU):
+                acc = luu[k, i, j]
+                for m in range(NX):
+                    acc += B[k, m, i] * VB[m, j]
+                Quu[i, j] = acc
+            for j in range(NX):
+                acc = lux[k, i, j]
+                if j < 4:
+                    for m in range(NX):
+                        acc += B[k, m, i] * VA[m, j]
+                Qux[i, j] = acc
+        r00 = Quu[0, 0] + mu
+        r11 = Quu[1, 1] + mu
+        r01 = 0.5 * (Quu[0, 1] + Quu[1, 0])
+        det = r00 * r11 - r01 * r01
+        if r00 <= 0.0 or det <= 0.0 or not math.isfinite(det):
+            ok = False
+            break
+        i00 = r11 / det
+        i11 = r00 / det
+        i01 = -r01 / det
+        kff[k, 0] = -(i00 * Qu[0] + i01 * Qu[1])
+        kff[k, 1] = -(i01 * Qu[0] + i11 * Qu[1])
+        for j in range(NX):
+            K[k, 0, j] = -(i00 * Qux[0, j] + i01 * Qux[1, j])
+            K[k, 1, j] = -(i01 * Qux[0, j] + i11 * Qux[1, j])
+        k0 = kff[k, 0]
+        k1 = kff[k, 1]
+        dV1 += k0 * Qu[0] + k1 * Qu[1]
+        dV2 += 0.5 * (k0 * (Quu[0, 0] * k0 + Quu[0, 1] * k1) + k1 * (Quu[1, 0] * k0 + Quu[1, 1] * k1))
+        # V_x = Q_x + K^T Quu k + K^T Q_u + Q_ux^T k
+        qk0 = Quu[0, 0] * k0 + Quu[0, 1] * k1
+        qk1 = Quu[1, 0] * k0 + Quu[1, 1] * k1
+        for i in range(NX):
+            Vx[i] = (Qx[i] + K[k, 0, i] * (qk0 + Qu[0]) + K[k, 1, i] * (qk1 + Qu[1])
+                     + Qux[0, i] * k0 + Qux[1, i] * k1)
+        for i in range(NX):
+            for j in range(i, NX):
+                kq0 = K[k, 0, i] * Quu[0, 0] + K[k, 1, i] * Quu[1, 0]
+                kq1 = K[k, 0, i] * Quu[0, 1] + K[k, 1, i] * Quu[1, 1]
+                val = (Qxx[i, j] + kq0 * K[k, 0, j] + kq1 * K[k, 1, j]
+                       + K[k, 0, i] * Qux[0, j] + K[k, 1, i] * Qux[1, j]
+                       + Qux[0, i] * K[k, 0, j] + Qux[1, i] * K[k, 1, j])
+                Vxx[i, j] = val
+                Vxx[j, i] = val
+    return ok, dV1, dV2
 
 
 @numba.njit(cache=True)
@@ -627,6 +830,9 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
         return Z, U, jt, jb, 0, STATUS_NONFINITE
     A = np.zeros((H, NX, NX))
     B = np.zeros((H, NX, NU))
+    for k in range(H):
+        B[k, 4, 0] = 1.0
+        B[k, 5, 1] = 1.0
     lx = np.zeros((H + 1, NX))
     lxx = np.zeros((H + 1, NX, NX))
     lu = np.zeros((H, NU))
@@ -636,7 +842,8 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
     kff = np.zeros((H, NU))
     Zn = np.empty_like(Z)
     Un = np.empty_like(U)
-    gz = np.zeros(NX)
+    unused2 = np.zeros((1, NX))
+    unused3 = np.zeros((1, NX, NX))
     hints = np.zeros(5, dtype=np.int64)
     out4 = np.zeros(4)
     fx = np.zeros((4, 4))
@@ -657,111 +864,10 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
     while it < max_iter:
         it += 1
         if need_derivs:
-            lx[:] = 0.0
-            lxx[:] = 0.0
-            lu[:] = 0.0
-            luu[:] = 0.0
-            lux[:] = 0.0
-            hints[:] = start
-            for k in range(H + 1):
-                if k > 0:
-                    state_cost(Z[k], k, prm, path, obs, counts, left, right, True, lx[k], lxx[k], gz, hints, False,
-                               unused)
-                if k < H:
-                    control_cost(Z[k], U[k], prm, True, lx[k], lxx[k], lu[k], luu[k], lux[k])
-                    advance_jac(Z[k, 0], Z[k, 1], Z[k, 2], Z[k, 3], U[k, 0], U[k, 1], prm[P_WHEELBASE],
-                                prm[P_LR], prm[P_DT], out4, fx, fu)
-                    A[k, :, :] = 0.0
-                    B[k, :, :] = 0.0
-                    A[k, :4, :4] = fx
-                    B[k, :4, :] = fu
-                    B[k, 4, 0] = 1.0
-                    B[k, 5, 1] = 1.0
+            _derivatives(Z, U, prm, path, obs, counts, left, right, start, hints, lx, lxx, lu, luu, lux, A, B,
+                         out4, fx, fu, unused)
             need_derivs = False
-        # backward pass
-        Vx[:] = lx[H]
-        Vxx[:, :] = lxx[H]
-        dV1 = 0.0
-        dV2 = 0.0
-        ok = True
-        for k in range(H - 1, -1, -1):
-            # A = [[fx, 0], [0, 0]] (the next state's previous control is the control): the products below leave
-            # out its zero blocks, which would only add zeros; B = [[fu], [I]] is used whole.
-            Ak = A[k]
-            Bk = B[k]
-            for i in range(NX):
-                for j in range(4):
-                    acc = 0.0
-                    for m in range(4):
-                        acc += Vxx[i, m] * Ak[m, j]
-                    VA[i, j] = acc
-                for j in range(NU):
-                    acc = 0.0
-                    for m in range(NX):
-                        acc += Vxx[i, m] * Bk[m, j]
-                    VB[i, j] = acc
-            for i in range(NX):
-                acc = lx[k, i]
-                if i < 4:
-                    for m in range(4):
-                        acc += Ak[m, i] * Vx[m]
-                Qx[i] = acc
-                for j in range(NX):
-                    acc = lxx[k, i, j]
-                    if i < 4 and j < 4:
-                        for m in range(4):
-                            acc += Ak[m, i] * VA[m, j]
-                    Qxx[i, j] = acc
-            for i in range(NU):
-                acc = lu[k, i]
-                for m in range(NX):
-                    acc += Bk[m, i] * Vx[m]
-                Qu[i] = acc
-                for j in range(NU):
-                    acc = luu[k, i, j]
-                    for m in range(NX):
-                        acc += Bk[m, i] * VB[m, j]
-                    Quu[i, j] = acc
-                for j in range(NX):
-                    acc = lux[k, i, j]
-                    if j < 4:
-                        for m in range(NX):
-                            acc += Bk[m, i] * VA[m, j]
-                    Qux[i, j] = acc
-            r00 = Quu[0, 0] + mu
-            r11 = Quu[1, 1] + mu
-            r01 = 0.5 * (Quu[0, 1] + Quu[1, 0])
-            det = r00 * r11 - r01 * r01
-            if r00 <= 0.0 or det <= 0.0 or not math.isfinite(det):
-                ok = False
-                break
-            i00 = r11 / det
-            i11 = r00 / det
-            i01 = -r01 / det
-            kff[k, 0] = -(i00 * Qu[0] + i01 * Qu[1])
-            kff[k, 1] = -(i01 * Qu[0] + i11 * Qu[1])
-            for j in range(NX):
-                K[k, 0, j] = -(i00 * Qux[0, j] + i01 * Qux[1, j])
-                K[k, 1, j] = -(i01 * Qux[0, j] + i11 * Qux[1, j])
-            k0 = kff[k, 0]
-            k1 = kff[k, 1]
-            dV1 += k0 * Qu[0] + k1 * Qu[1]
-            dV2 += 0.5 * (k0 * (Quu[0, 0] * k0 + Quu[0, 1] * k1) + k1 * (Quu[1, 0] * k0 + Quu[1, 1] * k1))
-            # V_x = Q_x + K^T Quu k + K^T Q_u + Q_ux^T k
-            qk0 = Quu[0, 0] * k0 + Quu[0, 1] * k1
-            qk1 = Quu[1, 0] * k0 + Quu[1, 1] * k1
-            for i in range(NX):
-                Vx[i] = (Qx[i] + K[k, 0, i] * (qk0 + Qu[0]) + K[k, 1, i] * (qk1 + Qu[1])
-                         + Qux[0, i] * k0 + Qux[1, i] * k1)
-            for i in range(NX):
-                for j in range(i, NX):
-                    kq0 = K[k, 0, i] * Quu[0, 0] + K[k, 1, i] * Quu[1, 0]
-                    kq1 = K[k, 0, i] * Quu[0, 1] + K[k, 1, i] * Quu[1, 1]
-                    val = (Qxx[i, j] + kq0 * K[k, 0, j] + kq1 * K[k, 1, j]
-                           + K[k, 0, i] * Qux[0, j] + K[k, 1, i] * Qux[1, j]
-                           + Qux[0, i] * K[k, 0, j] + Qux[1, i] * K[k, 1, j])
-                    Vxx[i, j] = val
-                    Vxx[j, i] = val
+        ok, dV1, dV2 = _backward(lx, lxx, lu, luu, lux, A, B, mu, K, kff, Vx, Vxx, Qx, Qu, Qxx, Quu, Qux, VA, VB)
         if not ok:
             mu = max(mu * mu_factor, mu_min)
             if mu > mu_max:
@@ -777,7 +883,7 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
         for _ in range(ls_steps):
             expected = -(alpha * dV1 + alpha * alpha * dV2)
             nt, nb, whole = trial(z0, Z, U, K, kff, alpha, prm, path, obs, counts, left, right, start, J,
-                                  1e-4 * expected, Zn, Un, hints, gz)
+                                  1e-4 * expected, Zn, Un, hints, unused2, unused3)
             Jn = nt + nb
             if whole and math.isfinite(Jn) and Jn < J and (J - Jn) > 1e-4 * expected:
                 accepted = True

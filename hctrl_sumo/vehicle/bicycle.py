@@ -106,7 +106,7 @@ def advance(x: float, y: float, v: float, psi: float, a: float, delta: float,
     return x + chord * math.cos(th), y + chord * math.sin(th), v1, psi + 2.0 * phi
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def advance_jac(x: float, y: float, v: float, psi: float, a: float, delta: float,
                 wheelbase: float, lr: float, h: float, out: np.ndarray, fx: np.ndarray, fu: np.ndarray) -> None:
     """:func:`advance` with its Jacobians: ``out`` (4,) next state, ``fx`` (4, 4), ``fu`` (4, 2)."""
