@@ -178,3 +178,54 @@ def test_a_guarded_controller_keeps_to_its_own_while_the_mask_leaves_it():
     finally:
         env.close()
     assert len(chosen) == 6
+
+
+def _same_output(a: ControlOutput, b: ControlOutput) -> bool:
+    return (a.ok == b.ok and a.failure == b.failure and a.iterations == b.iterations
+            and np.array_equal(a.action, b.action) and np.array_equal(a.plan, b.plan)
+            and np.array_equal(a.controls, b.controls) and (a.cost == b.cost or math.isnan(a.cost) and math.isnan(b.cost)))
+
+
+@pytest.mark.parametrize("scenario", ["Roundabout", "Intersection"])
+def test_the_bank_planned_in_one_call_answers_as_its_members_one_by_one(scenario):
+    # the states of real episodes, the ego driven by changing controllers: at every coordinator step the bank's
+    # one-call plans and the members' own plans, each from the same memories, are the same to the last bit, and
+    # leave every member the same memory
+    env = gym.make(f"hctrl/{scenario}-v0", config={"duration": 12.0}).unwrapped
+    bank = env.bank
+    rng = np.random.default_rng(0)
+    scenes = []
+    original = type(bank).act
+
+    def watching(self, index, scene):
+        scenes.append(scene)
+        return original(self, index, scene)
+
+    bank.act = watching.__get__(bank)
+    compared = 0
+    try:
+        for seed in range(3):
+            env.reset(seed=seed)
+            done = False
+            while not done:
+                scenes.clear()
+                _, _, terminated, truncated, _ = env.step(int(rng.integers(len(bank))))
+                done = terminated or truncated
+                for scene in scenes[:3]:  # the first sub-steps of this coordinator step
+                    before = [m.memory() for m in bank]
+                    together = bank.plan_all(scene)
+                    after = [m.memory() for m in bank]
+                    for m, mem in zip(bank, before):
+                        m.recall(mem)
+                    alone = [bank.plan(k, scene) for k in range(len(bank))]
+                    alone_after = [m.memory() for m in bank]
+                    for m, mem in zip(bank, before):
+                        m.recall(mem)
+                    assert all(_same_output(a, b) for a, b in zip(together, alone))
+                    for (c1, u1, s1), (c2, u2, s2) in zip(after, alone_after):
+                        assert (c1 is None) == (c2 is None) and (c1 is None or np.array_equal(c1, c2))
+                        assert np.array_equal(u1, u2) and np.array_equal(s1, s2)
+                    compared += 1
+    finally:
+        env.close()
+    assert compared > 30

@@ -26,11 +26,12 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from hctrl_sumo.planning.bank import ControllerBank
 from hctrl_sumo.planning.prediction import predict
-from hctrl_sumo.planning.problem import ego_circles, obstacle_discs, polyline_signed_distance
+from hctrl_sumo.planning.problem import obstacle_discs
 from hctrl_sumo.planning.scene import ControlOutput, Scene
 
 PLAN_FEATURES = ("clearance", "ttc", "road_margin", "failed", "progress")
@@ -52,27 +53,20 @@ def plan_features(outputs: list[ControlOutput], scene: Scene, bank: ControllerBa
     :param bank: the bank (horizon, step, vehicle, predictor, reference speeds).
     """
     horizon, dt, vehicle = bank.horizon, bank.dt, bank.vehicle
-    plans = np.stack([out.plan for out in outputs])  # (n, H+1, 4)
-    n, steps = plans.shape[0], plans.shape[1] - 1
-    circles = ego_circles(plans[:, 1:].reshape(-1, 4), vehicle.circle_offset).reshape(n, steps, 2, 2)
-    gap = np.full((n, steps), math.inf)
+    plans = np.ascontiguousarray(np.stack([out.plan for out in outputs]), dtype=np.float64)  # (n, H+1, 4)
+    steps = plans.shape[1] - 1
     if len(scene.obstacles):
         xy, heading = predict(scene, horizon, dt, bank.spec.solver.predictor)
         discs, centres, _ = obstacle_discs(scene.obstacles, xy, heading)
-        at = centres[:, 1:steps + 1].transpose(1, 0, 2)  # (H, D, 2)
-        d = np.linalg.norm(circles[:, :, :, None, :] - at[None, :, None], axis=-1)  # (n, H, 2, D)
-        gap = (d - vehicle.circle_radius - 0.5 * discs[:, 4]).min(axis=(2, 3))
-    clearance = gap.min(axis=1)
-    closed = gap < 0.0
-    ttc = np.where(closed.any(axis=1), closed.argmax(axis=1) + 1, steps) / steps
-    margin = np.full(n, ROAD_SCALE)
-    points = circles.reshape(-1, 2)
-    for bound, side in ((scene.left_bound, -1.0), (scene.right_bound, 1.0)):
-        if bound is not None and len(bound) >= 2:
-            sd = polyline_signed_distance(points, np.asarray(bound, dtype=float), side).reshape(n, -1)
-            margin = np.minimum(margin, sd.min(axis=1) - 0.5 * vehicle.width)
-    start = scene.path.project(plans[0, 0, :2])[0]
-    covered = np.array([scene.path.project(p[-1, :2])[0] - start for p in plans])
+        radii = np.ascontiguousarray(0.5 * discs[:, 4])
+    else:
+        centres, radii = np.zeros((0, steps + 1, 2)), np.zeros(0)
+    bounds = [np.ascontiguousarray(b, dtype=np.float64) if b is not None and len(b) >= 2 else _NO_BOUND
+              for b in (scene.left_bound, scene.right_bound)]
+    clearance, closed_at, margin, covered = _plan_geometry(
+        plans, vehicle.circle_offset, vehicle.circle_radius, 0.5 * vehicle.width, centres, radii, bounds[0],
+        bounds[1], ROAD_SCALE, scene.path.xy, scene.path.s)
+    ttc = np.where(closed_at > 0, closed_at, steps) / steps
     fastest = max(max((v for v in bank.spec.v_refs if not math.isnan(v)), default=0.0), 1.0) * steps * dt
     return np.column_stack([
         np.clip(clearance, -CLEARANCE_SCALE, CLEARANCE_SCALE) / CLEARANCE_SCALE,
@@ -81,6 +75,98 @@ def plan_features(outputs: list[ControlOutput], scene: Scene, bank: ControllerBa
         np.array([0.0 if out.ok else 1.0 for out in outputs]),
         np.clip(covered / fastest, -1.0, 1.5),
     ])
+
+
+_NO_BOUND = np.zeros((0, 2))
+
+
+@numba.njit(cache=True)
+def _signed_distance(px: float, py: float, poly: np.ndarray, side: float) -> float:
+    """Signed distance [m] of (px, py) to a road edge whose end segments are extended, positive on the road's
+    side (as :func:`hctrl_sumo.planning.problem.polyline_signed_distance`; ``side`` +1 for a right edge)."""
+    n = poly.shape[0] - 1
+    best = np.inf
+    cross = 0.0
+    for i in range(n):
+        dx = poly[i + 1, 0] - poly[i, 0]
+        dy = poly[i + 1, 1] - poly[i, 1]
+        rx = px - poly[i, 0]
+        ry = py - poly[i, 1]
+        t = (rx * dx + ry * dy) / (dx * dx + dy * dy)
+        if i > 0:
+            t = max(t, 0.0)
+        if i < n - 1:
+            t = min(t, 1.0)
+        ex = rx - t * dx
+        ey = ry - t * dy
+        d2 = ex * ex + ey * ey
+        if d2 < best:
+            best = d2
+            cross = dx * ry - dy * rx
+    return math.sqrt(best) * (1.0 if side * cross >= 0.0 else -1.0)
+
+
+@numba.njit(cache=True)
+def _arc_length(px: float, py: float, xy: np.ndarray, s: np.ndarray) -> float:
+    """Arc length [m] of the nearest point of the path (xy, s) to (px, py), end segments extended (as
+    :meth:`hctrl_sumo.planning.scene.ReferencePath.project`)."""
+    n = xy.shape[0] - 1
+    best = np.inf
+    out = 0.0
+    for i in range(n):
+        dx = xy[i + 1, 0] - xy[i, 0]
+        dy = xy[i + 1, 1] - xy[i, 1]
+        seg2 = dx * dx + dy * dy
+        t = ((px - xy[i, 0]) * dx + (py - xy[i, 1]) * dy) / seg2
+        if i > 0:
+            t = max(t, 0.0)
+        if i < n - 1:
+            t = min(t, 1.0)
+        ex = px - (xy[i, 0] + t * dx)
+        ey = py - (xy[i, 1] + t * dy)
+        d2 = ex * ex + ey * ey
+        if d2 < best:
+            best = d2
+            out = s[i] + t * math.sqrt(seg2)
+    return out
+
+
+@numba.njit(cache=True)
+def _plan_geometry(plans: np.ndarray, offset: float, radius: float, half_width: float, centres: np.ndarray,
+                   radii: np.ndarray, left: np.ndarray, right: np.ndarray, road_scale: float, path_xy: np.ndarray,
+                   path_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """For plans (n, H+1, 4): the smallest gap [m] between the ego's two circles (``offset`` ahead of and behind
+    its centre, of ``radius``) and the discs (centres (D, H+1, 2), ``radii`` (D,)) over steps 1..H (inf without
+    discs); the first step at which that gap is below 0 (0: none); the smallest distance from the ego's side
+    (``half_width`` beside the circles' centres) to a road edge, at most ``road_scale``; and the route distance
+    from the first plan's start to each plan's end along the path (path_xy, path_s)."""
+    n, steps = plans.shape[0], plans.shape[1] - 1
+    clearance = np.full(n, np.inf)
+    closed_at = np.zeros(n, dtype=np.int64)
+    margin = np.full(n, road_scale)
+    covered = np.empty(n)
+    start = _arc_length(plans[0, 0, 0], plans[0, 0, 1], path_xy, path_s)
+    for m in range(n):
+        for k in range(1, steps + 1):
+            c = math.cos(plans[m, k, 3])
+            s = math.sin(plans[m, k, 3])
+            gap = np.inf
+            for ci in range(2):
+                side = 1.0 if ci == 0 else -1.0
+                cx = plans[m, k, 0] + side * offset * c
+                cy = plans[m, k, 1] + side * offset * s
+                for d in range(radii.shape[0]):
+                    g = math.hypot(cx - centres[d, k, 0], cy - centres[d, k, 1]) - radius - radii[d]
+                    gap = min(gap, g)
+                if left.shape[0] >= 2:
+                    margin[m] = min(margin[m], _signed_distance(cx, cy, left, -1.0) - half_width)
+                if right.shape[0] >= 2:
+                    margin[m] = min(margin[m], _signed_distance(cx, cy, right, 1.0) - half_width)
+            clearance[m] = min(clearance[m], gap)
+            if gap < 0.0 and closed_at[m] == 0:
+                closed_at[m] = k
+        covered[m] = _arc_length(plans[m, steps, 0], plans[m, steps, 1], path_xy, path_s) - start
+    return clearance, closed_at, margin, covered
 
 
 def feasible(features: np.ndarray, mask: str) -> np.ndarray:
@@ -125,7 +211,7 @@ class BankPlans:
         scales), so that the ego drives exactly as it would without the plans; the one chosen next takes up the
         state its plan left when that plan drives (:meth:`act`)."""
         before = [member.memory() for member in self.bank]
-        self._outputs = [self.bank.plan(k, scene) for k in range(len(self.bank))]
+        self._outputs = self.bank.plan_all(scene)
         self._after = [member.memory() for member in self.bank]
         for member, memory in zip(self.bank, before):
             member.recall(memory)

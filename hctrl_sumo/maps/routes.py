@@ -15,8 +15,10 @@ positive), ``delta``:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from hctrl_sumo.errors import MapError
@@ -92,23 +94,11 @@ class TaskRoute:
             (a U-turn) from jumping to its other part. Default: search the whole route.
         :returns: ``(s, d)``: arc length from the route's start (m), and lateral offset (m, positive to the left).
         """
-        point = np.asarray(xy, dtype=float)[:2]
-        lo, hi = 0, len(self._seg_len)
-        if s_hint is not None:
-            lo = min(max(0, int(np.searchsorted(self.s, s_hint - HINT_BEHIND, side="right")) - 1), hi - 1)
-            hi = max(lo + 1, min(hi, int(np.searchsorted(self.s, s_hint + HINT_AHEAD, side="left"))))
-        start, direction, seg_len = self._seg_start[lo:hi], self._seg_dir[lo:hi], self._seg_len[lo:hi]
-        rel = point - start
-        along = rel[:, 0] * direction[:, 0] + rel[:, 1] * direction[:, 1]
-        upper = np.where(np.arange(lo, hi) == len(self._seg_len) - 1, np.inf, seg_len)
-        lower = np.where(np.arange(lo, hi) == 0, -np.inf, 0.0)
-        along = np.clip(along, lower, upper)
-        off = rel - along[:, None] * direction
-        dist2 = off[:, 0] ** 2 + off[:, 1] ** 2
-        i = int(np.argmin(dist2))
-        cross = direction[i, 0] * off[i, 1] - direction[i, 1] * off[i, 0]
-        lateral = float(np.copysign(np.sqrt(dist2[i]), cross)) if dist2[i] > 0.0 else 0.0
-        return float(self.s[lo + i] + along[i]), lateral
+        point = np.asarray(xy, dtype=float)
+        has_hint = s_hint is not None
+        s_out, lateral = _project(float(point[0]), float(point[1]), self._seg_start, self._seg_dir, self._seg_len,
+                                  self.s, has_hint, float(s_hint) if has_hint else 0.0)
+        return s_out, lateral
 
     def point_at(self, s: float) -> np.ndarray:
         """The centreline pose at arc length ``s`` (clamped to ``[0, length]``).
@@ -126,6 +116,44 @@ class TaskRoute:
     def heading_change(self) -> float:
         """Net heading change from the route's start to its end, radians (counter-clockwise positive)."""
         return float(self.heading[-1] - self.heading[0])
+
+
+@numba.njit(cache=True)
+def _project(px: float, py: float, seg_start: np.ndarray, seg_dir: np.ndarray, seg_len: np.ndarray, s: np.ndarray,
+             has_hint: bool, s_hint: float) -> tuple[float, float]:
+    """:meth:`TaskRoute.project` of the point (px, py), compiled: over the segments in the hint's window (all of
+    them without one), the projection clamped to each segment (the first and last extended), the nearest one."""
+    n = seg_len.shape[0]
+    lo, hi = 0, n
+    if has_hint:
+        lo = min(max(0, int(np.searchsorted(s, s_hint - HINT_BEHIND, side="right")) - 1), hi - 1)
+        hi = max(lo + 1, min(hi, int(np.searchsorted(s, s_hint + HINT_AHEAD, side="left"))))
+    best = np.inf
+    bi = lo
+    b_along = 0.0
+    b_off0 = 0.0
+    b_off1 = 0.0
+    for i in range(lo, hi):
+        r0 = px - seg_start[i, 0]
+        r1 = py - seg_start[i, 1]
+        d0 = seg_dir[i, 0]
+        d1 = seg_dir[i, 1]
+        along = r0 * d0 + r1 * d1
+        lower = -np.inf if i == 0 else 0.0
+        upper = np.inf if i == n - 1 else seg_len[i]
+        along = min(max(along, lower), upper)
+        o0 = r0 - along * d0
+        o1 = r1 - along * d1
+        dist2 = o0 * o0 + o1 * o1
+        if dist2 < best or i == lo:
+            best = dist2
+            bi = i
+            b_along = along
+            b_off0 = o0
+            b_off1 = o1
+    cross = seg_dir[bi, 0] * b_off1 - seg_dir[bi, 1] * b_off0
+    lateral = math.copysign(math.sqrt(best), cross) if best > 0.0 else 0.0
+    return s[bi] + b_along, lateral
 
 
 def _headings(centerline: np.ndarray, s: np.ndarray) -> np.ndarray:

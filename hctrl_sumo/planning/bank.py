@@ -34,7 +34,7 @@ import numpy as np
 
 from hctrl_sumo.errors import ControllerError, SpecError
 from hctrl_sumo.paths import CONTROLLERS_DIR
-from hctrl_sumo.planning.cilqr import CilqrController, shift_controls
+from hctrl_sumo.planning.cilqr import CilqrController, group_key, plan_group, shift_controls
 from hctrl_sumo.planning.controller import (Controller, MemberSetup, build_controller, checked_output,
                                             class_from_path, installed_controllers)
 from hctrl_sumo.planning.idm import IdmController, IdmParams
@@ -333,6 +333,24 @@ class ControllerBank(Sequence[Controller]):
         if self._fitted[index]:
             out = dataclasses.replace(out, plan=_fit(np.asarray(out.plan, dtype=np.float64), self.horizon, self.dt))
         return out
+
+    def plan_all(self, scene: Scene) -> list[ControlOutput]:
+        """Every member's :meth:`plan` from ``scene``, in member order. CILQR members that share a problem
+        (:func:`~hctrl_sumo.planning.cilqr.group_key`) plan in one compiled call
+        (:func:`~hctrl_sumo.planning.cilqr.plan_group`), with the same answers as one by one; the others in turn."""
+        warm = None if self._last_controls is None else shift_controls(self._last_controls, self.horizon)
+        groups: dict[tuple, list[int]] = {}
+        for k, c in enumerate(self._controllers):
+            if (type(c) is CilqrController and not self._checked[k] and not self._fitted[k]
+                    and (warm is not None or c.last_controls is None)):
+                groups.setdefault(group_key(c), []).append(k)
+        outputs: list[ControlOutput | None] = [None] * len(self._controllers)
+        for members in groups.values():
+            if len(members) > 1:
+                group = [self._controllers[k] for k in members]
+                for k, out in zip(members, plan_group(group, scene, warm, self._last_action)):  # type: ignore[arg-type]
+                    outputs[k] = out
+        return [self.plan(k, scene) if out is None else out for k, out in enumerate(outputs)]
 
     def commit(self, index: int, out: ControlOutput) -> None:
         """Take member ``index``'s plan ``out`` (from :meth:`plan`) as the one driven: the next plan of any member

@@ -252,3 +252,52 @@ class CilqrController:
         self._controls = controls
         self._u_prev = controls[0].copy()
         return ControlOutput(controls[0].copy(), failure is None, failure, states, cost, controls, iterations)
+
+
+def group_key(controller: CilqrController) -> tuple:
+    """Members with the same key plan from one state in one compiled call (:func:`plan_group`): they share the
+    problem's build (vehicle, safety, solver, step, horizon) and the obstacles' barrier steepness."""
+    return (controller.vehicle, controller.safety, controller.solver, controller.dt, controller.horizon,
+            controller.barrier.obstacle_q2)
+
+
+def plan_group(controllers: list[CilqrController], scene: Scene, warm_start: np.ndarray | None,
+               u_prev: np.ndarray) -> list[ControlOutput]:
+    """What each of ``controllers`` (one :func:`group_key`) answers to ``act(scene, warm_start, u_prev)``, from
+    one problem build and one compiled call (:func:`hctrl_sumo.planning.ilqr_kernels.solve_members`); each
+    controller keeps its plan, last control and barrier scales as after its own ``act``, and the answers are the
+    same to the last bit. ``warm_start`` None: every controller starts without one (none may hold a plan)."""
+    if any(c.last_controls is not None for c in controllers) and warm_start is None:
+        raise ValueError("plan_group: without a warm start no controller may hold a plan")
+    u_prev = np.asarray(u_prev, dtype=np.float64)
+    lead = controllers[0]
+    problem = lead.problem(scene, u_prev)
+    init = check_warm_start(warm_start, lead.horizon)
+    has_warm = init is not None
+    warm = init if has_warm else np.zeros((lead.horizon, 2))
+    z0 = np.concatenate([problem.x0, problem.u_prev])
+    prms = np.stack([c.prm for c in controllers])
+    scales = np.stack([c._scale for c in controllers])
+    sp = lead.solver
+    Zs, Us, costs, iterations, statuses = kern.solve_members(
+        z0, warm, has_warm, prms, scales, _BARRIER_SCALE, problem.path, problem.obs_xy, problem.obs_cs,
+        problem.obs_ab, problem.left, problem.right, PURSUIT_LOOKAHEAD_TIME, PURSUIT_LOOKAHEAD_MIN,
+        PURSUIT_SPEED_GAIN, sp.max_iterations, sp.tolerance, sp.mu_init, sp.mu_min, sp.mu_max, sp.mu_factor,
+        sp.line_search_steps, ESCALATIONS, BARRIER_ESCALATION,
+        BARRIER_DECAY, MAX_SCALE)
+    outputs = []
+    for m, c in enumerate(controllers):
+        c._scale = scales[m].copy()
+        states, controls, cost, it = Zs[m][:, :4], Us[m], float(costs[m]), int(iterations[m])
+        finite = np.isfinite(states).all() and np.isfinite(controls).all() and math.isfinite(cost)
+        if statuses[m] == kern.STATUS_NONFINITE or not finite:
+            c._controls = None
+            hold = np.repeat(problem.x0[None], c.horizon + 1, axis=0)
+            outputs.append(ControlOutput(np.zeros(2), False, "solver diverged", hold, float("inf"),
+                                         np.zeros((c.horizon, 2)), it))
+            continue
+        failure = first_step_failure(dataclasses.replace(problem, prm=c.prm), states)
+        c._controls = controls
+        c._u_prev = controls[0].copy()
+        outputs.append(ControlOutput(controls[0].copy(), failure is None, failure, states, cost, controls, it))
+    return outputs

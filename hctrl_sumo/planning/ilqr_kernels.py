@@ -644,15 +644,42 @@ def best_guess(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray
     lower (every term is non-negative). Returns the controls (clipped to the limits) and whether they break no
     constraint."""
     H = warm.shape[0]
-    Z = np.empty((H + 1, NX))
     obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS], z0, prm)
-    worst = np.empty(5)
     start = np.zeros(5, dtype=np.int64)
     start_hints(z0, prm, path, left, right, start)
+    stops = stop_guesses(z0, prm, path, H, lookahead_time, lookahead_min, speed_gain)
+    return best_of(z0, warm, has_warm, prm, path, obs, counts, start, left, right, lookahead_time, lookahead_min,
+                   speed_gain, stops[0], stops[1], stops[2], stops[3])
+
+
+@numba.njit(cache=True)
+def stop_guesses(z0: np.ndarray, prm: np.ndarray, path: np.ndarray, H: int, lookahead_time: float,
+                 lookahead_min: float, speed_gain: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The two stopping guesses of :func:`best_guess` (a gentle stop, a stop at full braking) with their states:
+    (U, Z) of each. They depend on the vehicle and the start only, not on a member's reference or weights."""
+    U2 = np.zeros((H, 2))
+    Z2 = np.empty((H + 1, NX))
+    _pursuit(z0, prm, path, lookahead_time, lookahead_min, 0.0, speed_gain, U2, Z2)
+    U3 = np.zeros((H, 2))
+    Z3 = np.empty((H + 1, NX))
+    _pursuit(z0, prm, path, lookahead_time, lookahead_min, 0.0, 1e3, U3, Z3)
+    return U2, Z2, U3, Z3
+
+
+@numba.njit(cache=True)
+def best_of(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray, path: np.ndarray, obs: np.ndarray,
+            counts: np.ndarray, start: np.ndarray, left: np.ndarray, right: np.ndarray, lookahead_time: float,
+            lookahead_min: float, speed_gain: float, U2: np.ndarray, Z2: np.ndarray, U3: np.ndarray,
+            Z3: np.ndarray) -> tuple[np.ndarray, bool]:
+    """:func:`best_guess` on the shared :func:`pack_obstacles` table, search hints and :func:`stop_guesses`;
+    returns a copy of the chosen controls."""
+    H = warm.shape[0]
+    Z = np.empty((H + 1, NX))
+    worst = np.empty(5)
     hints = np.empty(5, dtype=np.int64)
     d1 = np.zeros((1, NX))
     d11 = np.zeros((1, NX, NX))
-    best = warm.copy()
+    best = warm
     best_cost = 1e300
     best_feasible = False
     for c in range(4):
@@ -661,20 +688,23 @@ def best_guess(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray
                 continue
             U = warm.copy()
             rollout(z0, U, prm, Z)
-        else:
+            Zc = Z
+        elif c == 1:
             U = np.zeros((H, 2))
-            if c == 1:
-                _pursuit(z0, prm, path, lookahead_time, lookahead_min, prm[P_VREF], speed_gain, U, Z)
-            elif c == 2:
-                _pursuit(z0, prm, path, lookahead_time, lookahead_min, 0.0, speed_gain, U, Z)
-            else:
-                _pursuit(z0, prm, path, lookahead_time, lookahead_min, 0.0, 1e3, U, Z)
+            _pursuit(z0, prm, path, lookahead_time, lookahead_min, prm[P_VREF], speed_gain, U, Z)
+            Zc = Z
+        elif c == 2:
+            U = U2
+            Zc = Z2
+        else:
+            U = U3
+            Zc = Z3
         worst[:] = -1e300
         for k in range(H):
             worst[KIND_ACCEL] = max(worst[KIND_ACCEL], U[k, 0] - prm[P_ACCEL_MAX], -prm[P_BRAKE_MAX] - U[k, 0])
             worst[KIND_STEER] = max(worst[KIND_STEER], abs(U[k, 1]) - prm[P_STEER_MAX])
         hints[:] = start
-        jt, jb, whole = _cost_pass(Z, U, prm, path, obs, counts, left, right, hints, True, worst, d1, d11,
+        jt, jb, whole = _cost_pass(Zc, U, prm, path, obs, counts, left, right, hints, True, worst, d1, d11,
                                    best_cost if best_feasible else np.inf)
         if not whole:
             continue
@@ -683,7 +713,7 @@ def best_guess(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray
             best_cost = jt + jb
             best = U
             best_feasible = feasible
-    return best, best_feasible
+    return best.copy(), best_feasible
 
 
 @numba.njit(cache=True, _nrt=False)
@@ -816,14 +846,24 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
           mu_init: float, mu_min: float, mu_max: float, mu_factor: float, ls_steps: int):
     """CILQR from the controls ``U_init`` (H, 2). Returns (Z (H+1, 6), U (H, 2), objective, barrier cost,
     iterations, status) with status one of the ``STATUS_*`` codes."""
+    obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS], z0, prm)
+    start = np.zeros(5, dtype=np.int64)
+    start_hints(z0, prm, path, left, right, start)
+    return solve_packed(z0, U_init, prm, path, obs, counts, start, left, right, max_iter, tol, mu_init, mu_min,
+                        mu_max, mu_factor, ls_steps)
+
+
+@numba.njit(cache=True)
+def solve_packed(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray, obs: np.ndarray,
+                 counts: np.ndarray, start: np.ndarray, left: np.ndarray, right: np.ndarray, max_iter: int,
+                 tol: float, mu_init: float, mu_min: float, mu_max: float, mu_factor: float, ls_steps: int):
+    """:func:`solve` on the :func:`pack_obstacles` table ``obs``, ``counts`` and the search hints ``start`` of
+    ``z0`` (:func:`start_hints`): what every solve from ``z0`` with the same obstacle steepness shares."""
     H = U_init.shape[0]
     U = U_init.copy()
     Z = np.empty((H + 1, NX))
     rollout(z0, U, prm, Z)
-    obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS], z0, prm)
     unused = np.empty(5)
-    start = np.zeros(5, dtype=np.int64)
-    start_hints(z0, prm, path, left, right, start)
     jt, jb = trajectory_cost(Z, U, prm, path, obs, counts, left, right, start, False, unused)
     J = jt + jb
     if not math.isfinite(J):
@@ -907,3 +947,84 @@ def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray,
                 status = STATUS_STALLED
                 break
     return Z, U, jt, jb, it, status
+
+
+@numba.njit(cache=True)
+def solve_members(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prms: np.ndarray, scales: np.ndarray,
+                  scale_index: np.ndarray, path: np.ndarray, obs_xy: np.ndarray, obs_cs: np.ndarray,
+                  obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray, lookahead_time: float,
+                  lookahead_min: float, speed_gain: float, max_iter: int, tol: float, mu_init: float, mu_min: float,
+                  mu_max: float, mu_factor: float, ls_steps: int, escalations: int,
+                  escalation: float, decay: float, max_scale: float):
+    """Every member of a group planning from one state, in one call: member ``m`` (parameters ``prms[m]``,
+    barrier scales ``scales[m]``, updated in place) does what :meth:`hctrl_sumo.planning.cilqr.CilqrController.solve`
+    does after :meth:`~hctrl_sumo.planning.cilqr.CilqrController.initial_guess` from ``warm``, with the same
+    arithmetic; the obstacle table, the search hints and the stopping guesses are made once for all (members
+    share the vehicle and the obstacles' steepness). ``scale_index`` holds the parameter index of each barrier
+    kind's scale. Returns the members' states (n, H+1, 6), controls (n, H, 2), objectives, iterations and
+    statuses."""
+    n = prms.shape[0]
+    H = warm.shape[0]
+    prm0 = prms[0]
+    obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm0[P_Q2_OBS], z0, prm0)
+    start = np.zeros(5, dtype=np.int64)
+    start_hints(z0, prm0, path, left, right, start)
+    U2, Z2, U3, Z3 = stop_guesses(z0, prm0, path, H, lookahead_time, lookahead_min, speed_gain)
+    Zs = np.empty((n, H + 1, NX))
+    Us = np.empty((n, H, NU))
+    costs = np.empty(n)
+    iterations = np.zeros(n, dtype=np.int64)
+    statuses = np.zeros(n, dtype=np.int64)
+    kinds = scale_index.shape[0]
+    for m in range(n):
+        first, _ = best_of(z0, warm, has_warm, prms[m], path, obs, counts, start, left, right, lookahead_time,
+                           lookahead_min, speed_gain, U2, Z2, U3, Z3)
+        prm = prms[m].copy()
+        for i in range(kinds):
+            prm[scale_index[i]] *= scales[m, i]
+        U = first
+        total = 0
+        escalated = False
+        worst = np.zeros(kinds)
+        status = STATUS_ITERATION_LIMIT
+        Z = np.empty((H + 1, NX))
+        jt = 0.0
+        for round_ in range(escalations + 1):
+            Z, U, jt, _, it, status = solve_packed(z0, U, prm, path, obs, counts, start, left, right, max_iter,
+                                                   tol, mu_init, mu_min, mu_max, mu_factor, ls_steps)
+            total += it
+            if status == STATUS_NONFINITE:
+                break
+            worst = max_constraints(Z, U, prm, obs_xy, obs_cs, obs_ab, left, right, path)
+            broken = False
+            for i in range(kinds):
+                broken = broken or worst[i] > 0.0
+            if not broken or round_ == escalations:
+                break
+            escalated = True
+            for i in range(kinds):
+                if worst[i] > 0.0:
+                    prm[scale_index[i]] *= escalation
+                    scales[m, i] = min(scales[m, i] * escalation, max_scale)
+        if not escalated:
+            for i in range(kinds):
+                scales[m, i] = max(scales[m, i] * decay, 1.0)
+        broken = False
+        for i in range(kinds):
+            broken = broken or worst[i] > 0.0
+        if status != STATUS_NONFINITE and broken:
+            Zf = np.empty_like(Z)
+            rollout(z0, first, prm, Zf)
+            back = max_constraints(Zf, first, prm, obs_xy, obs_cs, obs_ab, left, right, path)
+            ok = True
+            for i in range(kinds):
+                ok = ok and not back[i] > 0.0
+            if ok:
+                Z, U = Zf, first
+                jt = total_cost(Z, U, prm, path, obs_xy, obs_cs, obs_ab, left, right)[0]
+        Zs[m] = Z
+        Us[m] = U
+        costs[m] = jt
+        iterations[m] = total
+        statuses[m] = status
+    return Zs, Us, costs, iterations, statuses

@@ -195,17 +195,35 @@ def obstacle_discs(obstacles: np.ndarray, xy: np.ndarray, heading: np.ndarray
         (D, K): an obstacle of length L and width W gives ``ceil(L / W) + 1`` discs of radius
         ``hypot(L / (2 n), W / 2)``, the half-diagonal of each slice, so the discs' union contains the box.
     """
+    discs, centres, cs = _disc_table(obstacles, xy, _cos_sin(heading))
+    headings = np.empty((discs.shape[0], xy.shape[1]))
+    d = 0
+    for j in range(xy.shape[0]):
+        for k in range(_disc_count(obstacles, j)):
+            headings[d, :] = heading[j, :]
+            d += 1
+    return discs, centres, headings
+
+
+@numba.njit(cache=True, inline="always")
+def _disc_count(obstacles: np.ndarray, j: int) -> int:
+    return np.int64(math.ceil(obstacles[j, 4] / obstacles[j, 5]) + 1)
+
+
+@numba.njit(cache=True)
+def _disc_table(obstacles: np.ndarray, xy: np.ndarray, cs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`obstacle_discs` from the obstacles' headings' cosines and sines ``cs`` (M, K, 2): the discs
+    (D, 6), their centres (D, K, 2), and their headings' cosines and sines (D, K, 2) (each disc's its obstacle's)."""
     m, steps = xy.shape[0], xy.shape[1]
-    counts = np.empty(m, dtype=np.int64)
+    total = 0
     for j in range(m):
-        counts[j] = np.int64(math.ceil(obstacles[j, 4] / obstacles[j, 5]) + 1)
-    total = counts.sum()
+        total += _disc_count(obstacles, j)
     discs = np.empty((total, 6))
     centres = np.empty((total, steps, 2))
-    headings = np.empty((total, steps))
+    disc_cs = np.empty((total, steps, 2))
     d = 0
     for j in range(m):
-        length, width, n = obstacles[j, 4], obstacles[j, 5], counts[j]
+        length, width, n = obstacles[j, 4], obstacles[j, 5], _disc_count(obstacles, j)
         piece = length / n
         radius = math.hypot(0.5 * piece, 0.5 * width)
         for k in range(n):
@@ -213,12 +231,14 @@ def obstacle_discs(obstacles: np.ndarray, xy: np.ndarray, heading: np.ndarray
             discs[d, :] = obstacles[j, :]
             discs[d, 4] = discs[d, 5] = 2.0 * radius
             for t in range(steps):
-                h = heading[j, t]
-                centres[d, t, 0] = xy[j, t, 0] + offset * math.cos(h)
-                centres[d, t, 1] = xy[j, t, 1] + offset * math.sin(h)
-                headings[d, t] = h
+                c = cs[j, t, 0]
+                s = cs[j, t, 1]
+                centres[d, t, 0] = xy[j, t, 0] + offset * c
+                centres[d, t, 1] = xy[j, t, 1] + offset * s
+                disc_cs[d, t, 0] = c
+                disc_cs[d, t, 1] = s
             d += 1
-    return discs, centres, headings
+    return discs, centres, disc_cs
 
 
 @numba.njit(cache=True)
@@ -259,8 +279,9 @@ def build_problem(scene: Scene, v_ref: float, u_prev: np.ndarray, vehicle: Vehic
     xy, heading = np.ascontiguousarray(xy), np.ascontiguousarray(heading)
     obstacles = scene.obstacles
     boxes = _boxes(obstacles, xy, heading, min(1, horizon))
+    cs = _cos_sin(heading)
     if safety.obstacle_shape == "discs" and len(obstacles):
-        obstacles, xy, heading = obstacle_discs(obstacles, xy, heading)
+        obstacles, xy, cs = _disc_table(obstacles, xy, cs)
     reach = solver.path_ahead + vehicle.length
     return Problem(
         x0=ego.copy(),
@@ -268,7 +289,7 @@ def build_problem(scene: Scene, v_ref: float, u_prev: np.ndarray, vehicle: Vehic
         prm=make_params(vehicle, weights, barrier, safety, dt, v_ref) if prm is None else prm,
         path=window,
         obs_xy=xy,
-        obs_cs=_cos_sin(heading),
+        obs_cs=cs,
         obs_ab=_axes(obstacles, vehicle.circle_radius, safety.margin, safety.time_gap),
         left=bound_window(scene.left_bound, ego, reach, solver.bound_points),
         right=bound_window(scene.right_bound, ego, reach, solver.bound_points),

@@ -31,6 +31,18 @@ def time_to_collision(
     b = np.empty(5)
     best = np.inf
     for j in range(others.shape[0]):
+        # the centres' distance is linear in t: where its least value over the time still open exceeds the boxes'
+        # circumradii (with a margin far above rounding), no step can overlap and the pair is skipped
+        px = box[0] - others[j, 0]
+        py = box[1] - others[j, 1]
+        wx = velocity[0] - other_velocities[j, 0]
+        wy = velocity[1] - other_velocities[j, 1]
+        w2 = wx * wx + wy * wy
+        t_end = min(steps * dt, best)
+        t_min = 0.0 if w2 == 0.0 else min(max(-(px * wx + py * wy) / w2, 0.0), t_end)
+        reach = 0.5 * (math.hypot(box[3], box[4]) + math.hypot(others[j, 3], others[j, 4]))
+        if math.hypot(px + wx * t_min, py + wy * t_min) > reach * (1.0 + 1e-9) + 1e-6:
+            continue
         for k in range(steps + 1):
             t = k * dt
             if t >= best:
