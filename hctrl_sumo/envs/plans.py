@@ -81,29 +81,60 @@ _NO_BOUND = np.zeros((0, 2))
 
 
 @numba.njit(cache=True)
-def _signed_distance(px: float, py: float, poly: np.ndarray, side: float) -> float:
+def _segment_circles(poly: np.ndarray) -> np.ndarray:
+    """Each segment's midpoint and half length (n-1, 3): no point of a segment is farther from its midpoint."""
+    out = np.empty((poly.shape[0] - 1, 3))
+    for i in range(poly.shape[0] - 1):
+        out[i, 0] = 0.5 * (poly[i, 0] + poly[i + 1, 0])
+        out[i, 1] = 0.5 * (poly[i, 1] + poly[i + 1, 1])
+        out[i, 2] = 0.5 * math.hypot(poly[i + 1, 0] - poly[i, 0], poly[i + 1, 1] - poly[i, 1])
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _segment_d2(px: float, py: float, poly: np.ndarray, i: int, n: int) -> tuple[float, float]:
+    """Squared distance of (px, py) to segment ``i`` of ``n`` (the end segments extended) and the cross product
+    that gives its side."""
+    dx = poly[i + 1, 0] - poly[i, 0]
+    dy = poly[i + 1, 1] - poly[i, 1]
+    rx = px - poly[i, 0]
+    ry = py - poly[i, 1]
+    t = (rx * dx + ry * dy) / (dx * dx + dy * dy)
+    if i > 0:
+        t = max(t, 0.0)
+    if i < n - 1:
+        t = min(t, 1.0)
+    ex = rx - t * dx
+    ey = ry - t * dy
+    return ex * ex + ey * ey, dx * ry - dy * rx
+
+
+@numba.njit(cache=True)
+def _signed_distance(px: float, py: float, poly: np.ndarray, circles: np.ndarray, side: float,
+                     hint: int) -> tuple[float, int]:
     """Signed distance [m] of (px, py) to a road edge whose end segments are extended, positive on the road's
-    side (as :func:`hctrl_sumo.planning.problem.polyline_signed_distance`; ``side`` +1 for a right edge)."""
+    side (as :func:`hctrl_sumo.planning.problem.polyline_signed_distance`: the nearest segment, the first on a
+    tie; ``side`` +1 for a right edge), and that segment. Segment ``hint`` is measured first; an inner segment
+    whose :func:`_segment_circles` circle lies farther than the nearest distance so far is then skipped (none of
+    its points can be nearer)."""
     n = poly.shape[0] - 1
-    best = np.inf
-    cross = 0.0
+    bi = min(max(hint, 0), n - 1)
+    best, cross = _segment_d2(px, py, poly, bi, n)
+    near = math.sqrt(best) * (1.0 + 1e-9) + 1e-9  # no point of a skipped segment is nearer than this
     for i in range(n):
-        dx = poly[i + 1, 0] - poly[i, 0]
-        dy = poly[i + 1, 1] - poly[i, 1]
-        rx = px - poly[i, 0]
-        ry = py - poly[i, 1]
-        t = (rx * dx + ry * dy) / (dx * dx + dy * dy)
-        if i > 0:
-            t = max(t, 0.0)
-        if i < n - 1:
-            t = min(t, 1.0)
-        ex = rx - t * dx
-        ey = ry - t * dy
-        d2 = ex * ex + ey * ey
-        if d2 < best:
+        if i == bi:
+            continue
+        if 0 < i < n - 1:
+            reach = near + circles[i, 2]
+            if (px - circles[i, 0]) ** 2 + (py - circles[i, 1]) ** 2 > reach * reach:
+                continue
+        d2, c = _segment_d2(px, py, poly, i, n)
+        if d2 < best or (d2 == best and i < bi):
             best = d2
-            cross = dx * ry - dy * rx
-    return math.sqrt(best) * (1.0 if side * cross >= 0.0 else -1.0)
+            cross = c
+            bi = i
+            near = math.sqrt(best) * (1.0 + 1e-9) + 1e-9
+    return math.sqrt(best) * (1.0 if side * cross >= 0.0 else -1.0), bi
 
 
 @numba.njit(cache=True)
@@ -146,6 +177,9 @@ def _plan_geometry(plans: np.ndarray, offset: float, radius: float, half_width: 
     margin = np.full(n, road_scale)
     covered = np.empty(n)
     start = _arc_length(plans[0, 0, 0], plans[0, 0, 1], path_xy, path_s)
+    left_circles = _segment_circles(left) if left.shape[0] >= 2 else np.zeros((0, 3))
+    right_circles = _segment_circles(right) if right.shape[0] >= 2 else np.zeros((0, 3))
+    hints = np.zeros(4, dtype=np.int64)
     for m in range(n):
         for k in range(1, steps + 1):
             c = math.cos(plans[m, k, 3])
@@ -156,12 +190,19 @@ def _plan_geometry(plans: np.ndarray, offset: float, radius: float, half_width: 
                 cx = plans[m, k, 0] + side * offset * c
                 cy = plans[m, k, 1] + side * offset * s
                 for d in range(radii.shape[0]):
-                    g = math.hypot(cx - centres[d, k, 0], cy - centres[d, k, 1]) - radius - radii[d]
-                    gap = min(gap, g)
+                    dx = cx - centres[d, k, 0]
+                    dy = cy - centres[d, k, 1]
+                    d2 = dx * dx + dy * dy
+                    reach = gap + radius + radii[d]
+                    if reach > 0.0 and d2 > reach * reach * (1.0 + 1e-9) + 1e-12:
+                        continue  # farther than the least gap so far
+                    gap = min(gap, math.sqrt(d2) - radius - radii[d])
                 if left.shape[0] >= 2:
-                    margin[m] = min(margin[m], _signed_distance(cx, cy, left, -1.0) - half_width)
+                    sd, hints[ci] = _signed_distance(cx, cy, left, left_circles, -1.0, hints[ci])
+                    margin[m] = min(margin[m], sd - half_width)
                 if right.shape[0] >= 2:
-                    margin[m] = min(margin[m], _signed_distance(cx, cy, right, 1.0) - half_width)
+                    sd, hints[2 + ci] = _signed_distance(cx, cy, right, right_circles, 1.0, hints[2 + ci])
+                    margin[m] = min(margin[m], sd - half_width)
             clearance[m] = min(clearance[m], gap)
             if gap < 0.0 and closed_at[m] == 0:
                 closed_at[m] = k

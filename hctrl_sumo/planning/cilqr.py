@@ -65,6 +65,10 @@ def first_step_failure(problem: Problem, states: np.ndarray) -> str | None:
     return None
 
 
+_FIRST_STEP_FAILURES = {kern.FIRST_STEP_OK: None, kern.FIRST_STEP_OBSTACLE: "infeasible: obstacle at first step",
+                        kern.FIRST_STEP_ROAD: "infeasible: road edge at first step"}
+""":func:`first_step_failure`'s answers by :func:`hctrl_sumo.planning.ilqr_kernels.first_step_code`."""
+
 _last_problem: list = [None]
 """The last problem built and what it was built from (see :func:`shared_problem`)."""
 
@@ -279,12 +283,13 @@ def plan_group(controllers: list[CilqrController], scene: Scene, warm_start: np.
     prms = np.stack([c.prm for c in controllers])
     scales = np.stack([c._scale for c in controllers])
     sp = lead.solver
-    Zs, Us, costs, iterations, statuses = kern.solve_members(
+    boxes = np.ascontiguousarray(problem.obs_boxes, dtype=np.float64).reshape(-1, 5)
+    Zs, Us, costs, iterations, statuses, codes = kern.solve_members(
         z0, warm, has_warm, prms, scales, _BARRIER_SCALE, problem.path, problem.obs_xy, problem.obs_cs,
         problem.obs_ab, problem.left, problem.right, PURSUIT_LOOKAHEAD_TIME, PURSUIT_LOOKAHEAD_MIN,
         PURSUIT_SPEED_GAIN, sp.max_iterations, sp.tolerance, sp.mu_init, sp.mu_min, sp.mu_max, sp.mu_factor,
-        sp.line_search_steps, ESCALATIONS, BARRIER_ESCALATION,
-        BARRIER_DECAY, MAX_SCALE)
+        sp.line_search_steps, ESCALATIONS, BARRIER_ESCALATION, BARRIER_DECAY, MAX_SCALE, boxes,
+        float(problem.ego_size[0]), float(problem.ego_size[1]), FIRST_STEP_TOLERANCE)
     outputs = []
     for m, c in enumerate(controllers):
         c._scale = scales[m].copy()
@@ -296,7 +301,7 @@ def plan_group(controllers: list[CilqrController], scene: Scene, warm_start: np.
             outputs.append(ControlOutput(np.zeros(2), False, "solver diverged", hold, float("inf"),
                                          np.zeros((c.horizon, 2)), it))
             continue
-        failure = first_step_failure(dataclasses.replace(problem, prm=c.prm), states)
+        failure = _FIRST_STEP_FAILURES[int(codes[m])]
         c._controls = controls
         c._u_prev = controls[0].copy()
         outputs.append(ControlOutput(controls[0].copy(), failure is None, failure, states, cost, controls, it))

@@ -26,6 +26,7 @@ from hctrl_sumo.planning.problem import (P_ACCEL_MAX, P_BRAKE_MAX, P_DT, P_LR, P
                                          P_STEER_MAX, P_VREF, P_W_ACCEL, P_W_ACCEL_RATE, P_W_LAT, P_W_SPEED,
                                          P_W_STEER, P_W_STEER_RATE, P_WHEELBASE)
 from hctrl_sumo.vehicle.bicycle import advance, advance_jac
+from hctrl_sumo.vehicle.boxes import overlap
 
 NX = 6
 NU = 2
@@ -955,14 +956,16 @@ def solve_members(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prms: np.nda
                   obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray, lookahead_time: float,
                   lookahead_min: float, speed_gain: float, max_iter: int, tol: float, mu_init: float, mu_min: float,
                   mu_max: float, mu_factor: float, ls_steps: int, escalations: int,
-                  escalation: float, decay: float, max_scale: float):
+                  escalation: float, decay: float, max_scale: float, obs_boxes: np.ndarray, ego_length: float,
+                  ego_width: float, tolerance: float):
     """Every member of a group planning from one state, in one call: member ``m`` (parameters ``prms[m]``,
     barrier scales ``scales[m]``, updated in place) does what :meth:`hctrl_sumo.planning.cilqr.CilqrController.solve`
     does after :meth:`~hctrl_sumo.planning.cilqr.CilqrController.initial_guess` from ``warm``, with the same
     arithmetic; the obstacle table, the search hints and the stopping guesses are made once for all (members
     share the vehicle and the obstacles' steepness). ``scale_index`` holds the parameter index of each barrier
-    kind's scale. Returns the members' states (n, H+1, 6), controls (n, H, 2), objectives, iterations and
-    statuses."""
+    kind's scale. Returns the members' states (n, H+1, 6), controls (n, H, 2), objectives, iterations, statuses
+    and :func:`first_step_code` of each (the ego's box (``ego_length``, ``ego_width``) against ``obs_boxes``
+    (M, 5), the road edges beyond ``tolerance``)."""
     n = prms.shape[0]
     H = warm.shape[0]
     prm0 = prms[0]
@@ -975,6 +978,7 @@ def solve_members(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prms: np.nda
     costs = np.empty(n)
     iterations = np.zeros(n, dtype=np.int64)
     statuses = np.zeros(n, dtype=np.int64)
+    codes = np.zeros(n, dtype=np.int64)
     kinds = scale_index.shape[0]
     for m in range(n):
         first, _ = best_of(z0, warm, has_warm, prms[m], path, obs, counts, start, left, right, lookahead_time,
@@ -1027,4 +1031,25 @@ def solve_members(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prms: np.nda
         costs[m] = jt
         iterations[m] = total
         statuses[m] = status
-    return Zs, Us, costs, iterations, statuses
+        codes[m] = first_step_code(Z, obs_boxes, ego_length, ego_width, prms[m, P_OFFSET], prms[m, P_HALF_WIDTH],
+                                   left, right, tolerance)
+    return Zs, Us, costs, iterations, statuses, codes
+
+
+FIRST_STEP_OK, FIRST_STEP_OBSTACLE, FIRST_STEP_ROAD = 0, 1, 2
+
+
+@numba.njit(cache=True)
+def first_step_code(Z: np.ndarray, obs_boxes: np.ndarray, ego_length: float, ego_width: float, offset: float,
+                    half_width: float, left: np.ndarray, right: np.ndarray, tolerance: float) -> int:
+    """What :func:`hctrl_sumo.planning.cilqr.first_step_failure` finds in the plan ``Z`` (H+1, >= 4): the ego's
+    body at step 1 overlapping one of ``obs_boxes`` (``FIRST_STEP_OBSTACLE``), else an ego circle's side beyond
+    a road edge by more than ``tolerance`` (``FIRST_STEP_ROAD``), else ``FIRST_STEP_OK``."""
+    if obs_boxes.shape[0]:
+        ego = np.array([Z[1, 0], Z[1, 1], Z[1, 3], ego_length, ego_width])
+        for j in range(obs_boxes.shape[0]):
+            if overlap(ego, obs_boxes[j]):
+                return FIRST_STEP_OBSTACLE
+    if edge_clearance_violation(Z[1], offset, half_width, left, right) > tolerance:
+        return FIRST_STEP_ROAD
+    return FIRST_STEP_OK
