@@ -43,9 +43,11 @@ def shift_controls(controls: np.ndarray, horizon: int) -> np.ndarray:
     if len(u) == 0:
         return np.zeros((horizon, 2))
     shifted = u[1:] if len(u) > 1 else u
-    if len(shifted) >= horizon:
-        return np.ascontiguousarray(shifted[:horizon])
-    return np.vstack([shifted, np.repeat(shifted[-1:], horizon - len(shifted), axis=0)])
+    out = np.empty((horizon, 2))
+    m = min(len(shifted), horizon)
+    out[:m] = shifted[:m]
+    out[m:] = shifted[-1]
+    return out
 
 
 def first_step_failure(problem: Problem, states: np.ndarray) -> str | None:

@@ -130,6 +130,21 @@ def _points_at(xy: np.ndarray, s: np.ndarray, at: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
+def _path_window(xy: np.ndarray, s: np.ndarray, ego: np.ndarray, behind: float, ahead: float, n: int) -> np.ndarray:
+    """The reference path's window: ``n`` points evenly spaced from ``behind`` [m] before the ego's nearest arc
+    position to ``ahead`` after it (the arc lengths as ``np.linspace`` makes them, to the last bit)."""
+    s0 = _arc_position(xy, s, ego)
+    start = s0 - behind
+    stop = s0 + ahead
+    at = np.empty(n)
+    step = (stop - start) / (n - 1)
+    for i in range(n):
+        at[i] = (float(i) / (n - 1)) * (stop - start) + start if step == 0.0 else float(i) * step + start
+    at[n - 1] = stop
+    return _points_at(xy, s, at)
+
+
+@numba.njit(cache=True)
 def _bound_window(bound: np.ndarray, cx: float, cy: float, radius: float, n: int) -> np.ndarray:
     m = bound.shape[0]
     i0 = 0
@@ -271,10 +286,9 @@ def build_problem(scene: Scene, v_ref: float, u_prev: np.ndarray, vehicle: Vehic
     :param prm: the flat parameters when already made by :func:`make_params` with the same arguments.
     """
     ego = scene.ego
-    s0 = _arc_position(scene.path.xy, scene.path.s, ego)
     n_path = max(2, int(round((solver.path_behind + solver.path_ahead) / solver.path_spacing)) + 1)
-    window = _points_at(scene.path.xy, scene.path.s,
-                        np.linspace(s0 - solver.path_behind, s0 + solver.path_ahead, n_path))
+    window = _path_window(scene.path.xy, scene.path.s, ego, float(solver.path_behind), float(solver.path_ahead),
+                          n_path)
     xy, heading = predict(scene, horizon, dt, solver.predictor)
     xy, heading = np.ascontiguousarray(xy), np.ascontiguousarray(heading)
     obstacles = scene.obstacles
