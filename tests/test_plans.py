@@ -229,3 +229,51 @@ def test_the_bank_planned_in_one_call_answers_as_its_members_one_by_one(scenario
     finally:
         env.close()
     assert compared > 30
+
+
+def test_compiled_plan_geometry_equals_the_brute_force_numpy_one_on_generated_scenes():
+    # wavy road edges, scattered discs and plans that wander: every pruned search gives the brute-force answer
+    from hctrl_sumo.envs.plans import _plan_geometry
+    from hctrl_sumo.planning.problem import ego_circles, polyline_signed_distance
+
+    rng = np.random.default_rng(7)
+    vehicle = BANK.vehicle
+    for _ in range(60):
+        n_plans, steps, n_discs = int(rng.integers(1, 6)), int(rng.integers(2, 30)), int(rng.integers(0, 12))
+        xs = np.sort(rng.uniform(-30.0, 80.0, int(rng.integers(2, 40))))
+        wave = np.cumsum(rng.normal(0.0, 0.4, len(xs)))
+        left = np.column_stack([xs, ROAD + wave])
+        right = np.column_stack([xs, -ROAD + wave + rng.normal(0.0, 0.2, len(xs))])
+        start = np.array([0.0, 0.0, 5.0, 0.0])
+        plans = np.empty((n_plans, steps + 1, 4))
+        for m in range(n_plans):
+            heading = np.cumsum(rng.normal(0.0, 0.15, steps + 1))
+            step = rng.uniform(0.0, 1.2, steps + 1)
+            plans[m, :, 0] = np.cumsum(step * np.cos(heading)) - step[0] * np.cos(heading[0])
+            plans[m, :, 1] = np.cumsum(step * np.sin(heading)) - step[0] * np.sin(heading[0])
+            plans[m, :, 2], plans[m, :, 3] = 5.0, heading
+        plans[:, 0] = start
+        centres = rng.uniform([-10.0, -6.0], [60.0, 6.0], (n_discs, 1, 2)) + np.cumsum(
+            rng.normal(0.0, 0.5, (n_discs, steps + 1, 2)), axis=1)
+        radii = rng.uniform(0.5, 1.5, n_discs)
+        path = ReferencePath.from_polyline(np.column_stack([xs, wave]))
+        clearance, closed_at, margin, covered = _plan_geometry(
+            np.ascontiguousarray(plans), vehicle.circle_offset, vehicle.circle_radius, 0.5 * vehicle.width,
+            np.ascontiguousarray(centres), radii, left, right, ROAD_SCALE, path.xy, path.s)
+        circles = ego_circles(plans[:, 1:].reshape(-1, 4), vehicle.circle_offset).reshape(n_plans, steps, 2, 2)
+        if n_discs:
+            at = centres[:, 1:].transpose(1, 0, 2)[None, :, None]  # (1, H, 1, D, 2)
+            d = np.sqrt(((circles[:, :, :, None, :] - at) ** 2).sum(axis=-1))
+            gap = (d - vehicle.circle_radius - radii).min(axis=(2, 3))
+        else:
+            gap = np.full((n_plans, steps), np.inf)
+        assert np.array_equal(clearance, gap.min(axis=1))
+        closed = gap < 0.0
+        assert np.array_equal(closed_at, np.where(closed.any(axis=1), closed.argmax(axis=1) + 1, 0))
+        want = np.full(n_plans, ROAD_SCALE)
+        for bound, side in ((left, -1.0), (right, 1.0)):
+            sd = polyline_signed_distance(circles.reshape(-1, 2), bound, side).reshape(n_plans, -1)
+            want = np.minimum(want, sd.min(axis=1) - 0.5 * vehicle.width)
+        assert np.allclose(margin, want, rtol=0.0, atol=1e-12)
+        begin = path.project(plans[0, 0, :2])[0]
+        assert np.allclose(covered, [path.project(p[-1, :2])[0] - begin for p in plans], rtol=0.0, atol=1e-9)

@@ -30,6 +30,7 @@ import numba
 import numpy as np
 
 from hctrl_sumo.planning.bank import ControllerBank
+from hctrl_sumo.planning.ilqr_kernels import segment_sqdist
 from hctrl_sumo.planning.prediction import predict
 from hctrl_sumo.planning.problem import obstacle_discs
 from hctrl_sumo.planning.scene import ControlOutput, Scene
@@ -91,24 +92,6 @@ def _segment_circles(poly: np.ndarray) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True, inline="always")
-def _segment_d2(px: float, py: float, poly: np.ndarray, i: int, n: int) -> tuple[float, float]:
-    """Squared distance of (px, py) to segment ``i`` of ``n`` (the end segments extended) and the cross product
-    that gives its side."""
-    dx = poly[i + 1, 0] - poly[i, 0]
-    dy = poly[i + 1, 1] - poly[i, 1]
-    rx = px - poly[i, 0]
-    ry = py - poly[i, 1]
-    t = (rx * dx + ry * dy) / (dx * dx + dy * dy)
-    if i > 0:
-        t = max(t, 0.0)
-    if i < n - 1:
-        t = min(t, 1.0)
-    ex = rx - t * dx
-    ey = ry - t * dy
-    return ex * ex + ey * ey, dx * ry - dy * rx
-
-
 @numba.njit(cache=True)
 def _signed_distance(px: float, py: float, poly: np.ndarray, circles: np.ndarray, side: float,
                      hint: int) -> tuple[float, int]:
@@ -119,7 +102,7 @@ def _signed_distance(px: float, py: float, poly: np.ndarray, circles: np.ndarray
     its points can be nearer)."""
     n = poly.shape[0] - 1
     bi = min(max(hint, 0), n - 1)
-    best, cross = _segment_d2(px, py, poly, bi, n)
+    best, cross = segment_sqdist(px, py, poly, bi, n)
     near = math.sqrt(best) * (1.0 + 1e-9) + 1e-9  # no point of a skipped segment is nearer than this
     for i in range(n):
         if i == bi:
@@ -128,7 +111,7 @@ def _signed_distance(px: float, py: float, poly: np.ndarray, circles: np.ndarray
             reach = near + circles[i, 2]
             if (px - circles[i, 0]) ** 2 + (py - circles[i, 1]) ** 2 > reach * reach:
                 continue
-        d2, c = _segment_d2(px, py, poly, i, n)
+        d2, c = segment_sqdist(px, py, poly, i, n)
         if d2 < best or (d2 == best and i < bi):
             best = d2
             cross = c

@@ -510,6 +510,24 @@ def _edge_value(cx: float, cy: float, poly: np.ndarray, road_side: float, h: int
     return need - sgn * math.sqrt(bd2)
 
 
+@numba.njit(cache=True, inline="always")
+def segment_sqdist(px: float, py: float, poly: np.ndarray, i: int, n: int) -> tuple[float, float]:
+    """Squared distance of (px, py) to segment ``i`` of the ``n`` segments of ``poly`` (the first extended before
+    its start, the last past its end), and the cross product of the segment and the point (its sign: the side)."""
+    dx = poly[i + 1, 0] - poly[i, 0]
+    dy = poly[i + 1, 1] - poly[i, 1]
+    rx = px - poly[i, 0]
+    ry = py - poly[i, 1]
+    t = (rx * dx + ry * dy) / (dx * dx + dy * dy)
+    if i > 0:
+        t = max(t, 0.0)
+    if i < n - 1:
+        t = min(t, 1.0)
+    ex = rx - t * dx
+    ey = ry - t * dy
+    return ex * ex + ey * ey, dx * ry - dy * rx
+
+
 @numba.njit(cache=True)
 def edge_clearance_violation(z: np.ndarray, offset: float, need: float, left: np.ndarray,
                              right: np.ndarray) -> float:
@@ -533,21 +551,10 @@ def edge_clearance_violation(z: np.ndarray, offset: float, need: float, left: np
             best = np.inf
             best_cross = 0.0
             for i in range(n):
-                dx = poly[i + 1, 0] - poly[i, 0]
-                dy = poly[i + 1, 1] - poly[i, 1]
-                rx = px - poly[i, 0]
-                ry = py - poly[i, 1]
-                t = (rx * dx + ry * dy) / (dx * dx + dy * dy)
-                if i > 0:
-                    t = max(t, 0.0)
-                if i < n - 1:
-                    t = min(t, 1.0)
-                ex = rx - t * dx
-                ey = ry - t * dy
-                d2 = ex * ex + ey * ey
+                d2, cross = segment_sqdist(px, py, poly, i, n)
                 if d2 < best:
                     best = d2
-                    best_cross = dx * ry - dy * rx
+                    best_cross = cross
             sd = math.sqrt(best) * (1.0 if side * best_cross >= 0.0 else -1.0)
             out = max(out, need - sd)
     return out
