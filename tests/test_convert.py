@@ -417,6 +417,15 @@ LONG_BYPASS_DIVERGE_OF_A_THREE_ARM_RING = MapSpec("roundabout", {
 })
 
 
+#: Found by the generator (not yet mended): one ring lane, a bypass on every arm and a 1.2 m ring piece between two
+#: arms; a centreline ends 9.23 m from its SUMO lanes.
+BYPASSES_ROUND_A_SHORT_RING_PIECE = MapSpec("roundabout", {
+    "front": [13.450410672938462, 10.0, 9.270688565778626],
+    "between": [1.2260720131260907, 23.948672009152112, 10.521578468263478], "ring_lanes": 1, "width": 3.6,
+    "yield_entries": True, "bypass": [True, True, True], "approach": 10.696696375231571,
+})
+
+
 def _converts_completely(spec: MapSpec, test: str) -> None:
     """The generated map converts with every guarantee of the converter (report.problems lists any miss)."""
     with tempfile.TemporaryDirectory() as d, tally("gen-maps", test):
@@ -438,6 +447,13 @@ def _converts_completely(spec: MapSpec, test: str) -> None:
 @example(spec=LONG_BYPASS_DIVERGE_OF_A_THREE_ARM_RING)
 def test_generated_roundabouts_convert_completely(spec: MapSpec) -> None:
     _converts_completely(spec, "roundabouts: 1-3 ring lanes, short ring pieces")
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="a known converter failure, found by the generator: a centreline 9.23 m from "
+                                       "its SUMO lanes; this test fails once the converter handles it")
+def test_bypasses_round_a_short_ring_piece_convert_completely() -> None:
+    _converts_completely(BYPASSES_ROUND_A_SHORT_RING_PIECE, "roundabouts: known failure, bypasses round a short piece")
 
 
 @pytest.mark.slow
