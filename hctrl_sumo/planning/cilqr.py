@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -186,45 +187,18 @@ class CilqrController:
         on from that plan, at most ``ESCALATIONS`` times. The controller keeps the escalated scales for its next
         replans and lets them decay back by ``BARRIER_DECAY`` per replan that needed none. If the plan still
         breaks a constraint while the start did not, the start is returned instead (a feasible plan is preferred
-        to a cheaper infeasible one).
+        to a cheaper infeasible one). One compiled call (:func:`hctrl_sumo.planning.ilqr_kernels.solve_one`).
 
         :returns: states (H+1, 4), controls (H, 2), objective (no barriers), iterations, status code
             (``ilqr_kernels.STATUS_*``).
         """
         z0 = np.concatenate([problem.x0, problem.u_prev])
         sp = self.solver
-        prm = problem.prm.copy()
-        prm[_BARRIER_SCALE] *= self._scale
-        start = np.ascontiguousarray(controls, dtype=np.float64)
-        U = start
-        total = 0
-        escalated = False
-        worst = np.zeros(len(_BARRIER_SCALE))
-        for round_ in range(ESCALATIONS + 1):
-            Z, U, jt, _, it, status = kern.solve(z0, U, prm, problem.path, problem.obs_xy, problem.obs_cs,
-                                                 problem.obs_ab, problem.left, problem.right, sp.max_iterations,
-                                                 sp.tolerance, sp.mu_init, sp.mu_min, sp.mu_max, sp.mu_factor,
-                                                 sp.line_search_steps)
-            total += it
-            if status == kern.STATUS_NONFINITE:
-                break
-            worst = kern.max_constraints(Z, U, prm, problem.obs_xy, problem.obs_cs, problem.obs_ab, problem.left,
-                                         problem.right, problem.path)
-            if not (worst > 0).any() or round_ == ESCALATIONS:
-                break
-            escalated = True
-            prm[_BARRIER_SCALE[worst > 0]] *= BARRIER_ESCALATION
-            self._scale[worst > 0] = np.minimum(self._scale[worst > 0] * BARRIER_ESCALATION, MAX_SCALE)
-        if not escalated:
-            self._scale = np.maximum(self._scale * BARRIER_DECAY, 1.0)
-        if status != kern.STATUS_NONFINITE and (worst > 0).any():
-            Zs = np.empty_like(Z)
-            kern.rollout(z0, start, prm, Zs)
-            if not np.any(kern.max_constraints(Zs, start, prm, problem.obs_xy, problem.obs_cs, problem.obs_ab,
-                                               problem.left, problem.right, problem.path) > 0):
-                Z, U = Zs, start
-                jt = kern.total_cost(Z, U, prm, problem.path, problem.obs_xy, problem.obs_cs, problem.obs_ab,
-                                     problem.left, problem.right)[0]
+        Z, U, jt, total, status = kern.solve_one(
+            z0, np.ascontiguousarray(controls, dtype=np.float64), problem.prm, self._scale, _BARRIER_SCALE,
+            problem.path, problem.obs_xy, problem.obs_cs, problem.obs_ab, problem.left, problem.right,
+            sp.max_iterations, sp.tolerance, sp.mu_init, sp.mu_min, sp.mu_max, sp.mu_factor, sp.line_search_steps,
+            ESCALATIONS, BARRIER_ESCALATION, BARRIER_DECAY, MAX_SCALE)
         return Z[:, :4], U, float(jt), int(total), int(status)
 
     def act(self, scene: Scene, warm_start: np.ndarray | None = None,
@@ -248,16 +222,24 @@ class CilqrController:
             init = shift_controls(self._controls, self.horizon)
         init = self.initial_guess(problem, init)
         states, controls, cost, iterations, status = self.solve(problem, init)
+        return self._answer(problem.x0, states, controls, cost, iterations, status,
+                            lambda: first_step_failure(problem, states))
+
+    def _answer(self, x0: np.ndarray, states: np.ndarray, controls: np.ndarray, cost: float, iterations: int,
+                status: int, failure: Callable[[], str | None]) -> ControlOutput:
+        """The output of a solve from ``x0`` and what the controller keeps of it: a diverged solve holds the ego
+        and forgets the plan; else the plan is kept and ``failure()`` says whether its first step breaks a
+        physical constraint."""
         finite = np.isfinite(states).all() and np.isfinite(controls).all() and math.isfinite(cost)
         if status == kern.STATUS_NONFINITE or not finite:
             self._controls = None
-            hold = np.repeat(problem.x0[None], self.horizon + 1, axis=0)
+            hold = np.repeat(x0[None], self.horizon + 1, axis=0)
             return ControlOutput(np.zeros(2), False, "solver diverged", hold, float("inf"),
                                  np.zeros((self.horizon, 2)), iterations)
-        failure = first_step_failure(problem, states)
+        reason = failure()
         self._controls = controls
         self._u_prev = controls[0].copy()
-        return ControlOutput(controls[0].copy(), failure is None, failure, states, cost, controls, iterations)
+        return ControlOutput(controls[0].copy(), reason is None, reason, states, cost, controls, iterations)
 
 
 def group_key(controller: CilqrController) -> tuple:
@@ -295,16 +277,7 @@ def plan_group(controllers: list[CilqrController], scene: Scene, warm_start: np.
     outputs = []
     for m, c in enumerate(controllers):
         c._scale = scales[m].copy()
-        states, controls, cost, it = Zs[m][:, :4], Us[m], float(costs[m]), int(iterations[m])
-        finite = np.isfinite(states).all() and np.isfinite(controls).all() and math.isfinite(cost)
-        if statuses[m] == kern.STATUS_NONFINITE or not finite:
-            c._controls = None
-            hold = np.repeat(problem.x0[None], c.horizon + 1, axis=0)
-            outputs.append(ControlOutput(np.zeros(2), False, "solver diverged", hold, float("inf"),
-                                         np.zeros((c.horizon, 2)), it))
-            continue
-        failure = _FIRST_STEP_FAILURES[int(codes[m])]
-        c._controls = controls
-        c._u_prev = controls[0].copy()
-        outputs.append(ControlOutput(controls[0].copy(), failure is None, failure, states, cost, controls, it))
+        reason = _FIRST_STEP_FAILURES[int(codes[m])]
+        outputs.append(c._answer(problem.x0, Zs[m][:, :4], Us[m], float(costs[m]), int(iterations[m]),
+                                 int(statuses[m]), lambda reason=reason: reason))
     return outputs

@@ -849,24 +849,13 @@ def _backward(lx: np.ndarray, lxx: np.ndarray, lu: np.ndarray, luu: np.ndarray, 
 
 
 @numba.njit(cache=True)
-def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray, obs_xy: np.ndarray,
-          obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray, max_iter: int, tol: float,
+def solve(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray, obs: np.ndarray,
+          counts: np.ndarray, start: np.ndarray, left: np.ndarray, right: np.ndarray, max_iter: int, tol: float,
           mu_init: float, mu_min: float, mu_max: float, mu_factor: float, ls_steps: int):
-    """CILQR from the controls ``U_init`` (H, 2). Returns (Z (H+1, 6), U (H, 2), objective, barrier cost,
-    iterations, status) with status one of the ``STATUS_*`` codes."""
-    obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS], z0, prm)
-    start = np.zeros(5, dtype=np.int64)
-    start_hints(z0, prm, path, left, right, start)
-    return solve_packed(z0, U_init, prm, path, obs, counts, start, left, right, max_iter, tol, mu_init, mu_min,
-                        mu_max, mu_factor, ls_steps)
-
-
-@numba.njit(cache=True)
-def solve_packed(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.ndarray, obs: np.ndarray,
-                 counts: np.ndarray, start: np.ndarray, left: np.ndarray, right: np.ndarray, max_iter: int,
-                 tol: float, mu_init: float, mu_min: float, mu_max: float, mu_factor: float, ls_steps: int):
-    """:func:`solve` on the :func:`pack_obstacles` table ``obs``, ``counts`` and the search hints ``start`` of
-    ``z0`` (:func:`start_hints`): what every solve from ``z0`` with the same obstacle steepness shares."""
+    """CILQR from the controls ``U_init`` (H, 2), on the :func:`pack_obstacles` table ``obs``, ``counts`` and the
+    search hints ``start`` of ``z0`` (:func:`start_hints`): what every solve from ``z0`` with the same obstacle
+    steepness shares. Returns (Z (H+1, 6), U (H, 2), objective, barrier cost, iterations, status) with status
+    one of the ``STATUS_*`` codes."""
     H = U_init.shape[0]
     U = U_init.copy()
     Z = np.empty((H + 1, NX))
@@ -958,6 +947,75 @@ def solve_packed(z0: np.ndarray, U_init: np.ndarray, prm: np.ndarray, path: np.n
 
 
 @numba.njit(cache=True)
+def solve_escalated(z0: np.ndarray, first: np.ndarray, prm: np.ndarray, scale: np.ndarray, scale_index: np.ndarray,
+                    path: np.ndarray, obs: np.ndarray, counts: np.ndarray, start: np.ndarray, obs_xy: np.ndarray,
+                    obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray, max_iter: int,
+                    tol: float, mu_init: float, mu_min: float, mu_max: float, mu_factor: float, ls_steps: int,
+                    escalations: int, escalation: float, decay: float, max_scale: float):
+    """CILQR from ``first`` (H, 2) with soft barriers escalated where the plan still breaks a constraint.
+
+    The barrier scales ``q1`` (at ``prm[scale_index]``) are multiplied by ``scale`` (one per ``KIND_*``,
+    updated in place). When the converged plan still breaks a constraint somewhere along the horizon, the scale
+    of each broken kind is multiplied by ``escalation`` (kept for the next replans, at most ``max_scale``) and the
+    solve goes on from that plan, at most ``escalations`` times; a solve that needed none lets the scales decay
+    back by ``decay`` (not below 1). If the plan still breaks a constraint while ``first`` did not, ``first`` is
+    returned instead (a feasible plan is preferred to a cheaper infeasible one). ``obs``, ``counts`` and
+    ``start`` are :func:`pack_obstacles` and :func:`start_hints` of ``z0``.
+
+    Returns (Z (H+1, 6), U (H, 2), objective, iterations, status)."""
+    kinds = scale_index.shape[0]
+    prm = prm.copy()
+    for i in range(kinds):
+        prm[scale_index[i]] *= scale[i]
+    H = first.shape[0]
+    U = first
+    total = 0
+    escalated = False
+    worst = np.zeros(kinds)
+    status = STATUS_ITERATION_LIMIT
+    Z = np.empty((H + 1, NX))
+    jt = 0.0
+    for round_ in range(escalations + 1):
+        Z, U, jt, _, it, status = solve(z0, U, prm, path, obs, counts, start, left, right, max_iter, tol,
+                                        mu_init, mu_min, mu_max, mu_factor, ls_steps)
+        total += it
+        if status == STATUS_NONFINITE:
+            break
+        worst = max_constraints(Z, U, prm, obs_xy, obs_cs, obs_ab, left, right, path)
+        if not np.any(worst > 0.0) or round_ == escalations:
+            break
+        escalated = True
+        for i in range(kinds):
+            if worst[i] > 0.0:
+                prm[scale_index[i]] *= escalation
+                scale[i] = min(scale[i] * escalation, max_scale)
+    if not escalated:
+        for i in range(kinds):
+            scale[i] = max(scale[i] * decay, 1.0)
+    if status != STATUS_NONFINITE and np.any(worst > 0.0):
+        Zf = np.empty_like(Z)
+        rollout(z0, first, prm, Zf)
+        if not np.any(max_constraints(Zf, first, prm, obs_xy, obs_cs, obs_ab, left, right, path) > 0.0):
+            Z, U = Zf, first
+            jt = total_cost(Z, U, prm, path, obs_xy, obs_cs, obs_ab, left, right)[0]
+    return Z, U, jt, total, status
+
+
+@numba.njit(cache=True)
+def solve_one(z0: np.ndarray, first: np.ndarray, prm: np.ndarray, scale: np.ndarray, scale_index: np.ndarray,
+              path: np.ndarray, obs_xy: np.ndarray, obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray,
+              right: np.ndarray, max_iter: int, tol: float, mu_init: float, mu_min: float, mu_max: float,
+              mu_factor: float, ls_steps: int, escalations: int, escalation: float, decay: float, max_scale: float):
+    """:func:`solve_escalated` from ``z0`` for one controller (the obstacle table and hints made here)."""
+    obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS], z0, prm)
+    start = np.zeros(5, dtype=np.int64)
+    start_hints(z0, prm, path, left, right, start)
+    return solve_escalated(z0, first, prm, scale, scale_index, path, obs, counts, start, obs_xy, obs_cs, obs_ab,
+                           left, right, max_iter, tol, mu_init, mu_min, mu_max, mu_factor, ls_steps, escalations,
+                           escalation, decay, max_scale)
+
+
+@numba.njit(cache=True)
 def solve_members(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prms: np.ndarray, scales: np.ndarray,
                   scale_index: np.ndarray, path: np.ndarray, obs_xy: np.ndarray, obs_cs: np.ndarray,
                   obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray, lookahead_time: float,
@@ -966,9 +1024,8 @@ def solve_members(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prms: np.nda
                   escalation: float, decay: float, max_scale: float, obs_boxes: np.ndarray, ego_length: float,
                   ego_width: float, tolerance: float):
     """Every member of a group planning from one state, in one call: member ``m`` (parameters ``prms[m]``,
-    barrier scales ``scales[m]``, updated in place) does what :meth:`hctrl_sumo.planning.cilqr.CilqrController.solve`
-    does after :meth:`~hctrl_sumo.planning.cilqr.CilqrController.initial_guess` from ``warm``, with the same
-    arithmetic; the obstacle table, the search hints and the stopping guesses are made once for all (members
+    barrier scales ``scales[m]``, updated in place) starts from :func:`best_of` of ``warm`` and solves with
+    :func:`solve_escalated`, as :meth:`hctrl_sumo.planning.cilqr.CilqrController.act` does; the obstacle table, the search hints and the stopping guesses are made once for all (members
     share the vehicle and the obstacles' steepness). ``scale_index`` holds the parameter index of each barrier
     kind's scale. Returns the members' states (n, H+1, 6), controls (n, H, 2), objectives, iterations, statuses
     and :func:`first_step_code` of each (the ego's box (``ego_length``, ``ego_width``) against ``obs_boxes``
@@ -986,53 +1043,13 @@ def solve_members(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prms: np.nda
     iterations = np.zeros(n, dtype=np.int64)
     statuses = np.zeros(n, dtype=np.int64)
     codes = np.zeros(n, dtype=np.int64)
-    kinds = scale_index.shape[0]
     for m in range(n):
         first, _ = best_of(z0, warm, has_warm, prms[m], path, obs, counts, start, left, right, lookahead_time,
                            lookahead_min, speed_gain, U2, Z2, U3, Z3)
-        prm = prms[m].copy()
-        for i in range(kinds):
-            prm[scale_index[i]] *= scales[m, i]
-        U = first
-        total = 0
-        escalated = False
-        worst = np.zeros(kinds)
-        status = STATUS_ITERATION_LIMIT
-        Z = np.empty((H + 1, NX))
-        jt = 0.0
-        for round_ in range(escalations + 1):
-            Z, U, jt, _, it, status = solve_packed(z0, U, prm, path, obs, counts, start, left, right, max_iter,
-                                                   tol, mu_init, mu_min, mu_max, mu_factor, ls_steps)
-            total += it
-            if status == STATUS_NONFINITE:
-                break
-            worst = max_constraints(Z, U, prm, obs_xy, obs_cs, obs_ab, left, right, path)
-            broken = False
-            for i in range(kinds):
-                broken = broken or worst[i] > 0.0
-            if not broken or round_ == escalations:
-                break
-            escalated = True
-            for i in range(kinds):
-                if worst[i] > 0.0:
-                    prm[scale_index[i]] *= escalation
-                    scales[m, i] = min(scales[m, i] * escalation, max_scale)
-        if not escalated:
-            for i in range(kinds):
-                scales[m, i] = max(scales[m, i] * decay, 1.0)
-        broken = False
-        for i in range(kinds):
-            broken = broken or worst[i] > 0.0
-        if status != STATUS_NONFINITE and broken:
-            Zf = np.empty_like(Z)
-            rollout(z0, first, prm, Zf)
-            back = max_constraints(Zf, first, prm, obs_xy, obs_cs, obs_ab, left, right, path)
-            ok = True
-            for i in range(kinds):
-                ok = ok and not back[i] > 0.0
-            if ok:
-                Z, U = Zf, first
-                jt = total_cost(Z, U, prm, path, obs_xy, obs_cs, obs_ab, left, right)[0]
+        Z, U, jt, total, status = solve_escalated(z0, first, prms[m], scales[m], scale_index, path, obs, counts,
+                                                  start, obs_xy, obs_cs, obs_ab, left, right, max_iter, tol,
+                                                  mu_init, mu_min, mu_max, mu_factor, ls_steps, escalations,
+                                                  escalation, decay, max_scale)
         Zs[m] = Z
         Us[m] = U
         costs[m] = jt
