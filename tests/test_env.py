@@ -331,12 +331,19 @@ def test_observation_ends_with_the_driving_controller_the_route_frame_pose_and_t
     paper.close()
 
 
-def test_switch_cost_is_paid_on_each_change_of_controller_and_changes_nothing_else():
+def _priced_beside_paper(reward: dict, seed: int):
+    """The bundled roundabout's test split with the ``reward`` prices, and beside it (in a process of its own:
+    one SUMO a process) the same env with the paper's reward, both reset with ``seed``."""
     bundled("roundabout")
-    env = gym.make("hctrl/Roundabout-v0", config={"split": "test", "reward": {"switch": -0.5}})
-    paper = SubprocessEnv(functools.partial(make_env, "hctrl/Roundabout-v0", {"split": "test"}))  # one SUMO a process
-    env.reset(seed=5)
-    paper.reset(seed=5)
+    env = gym.make("hctrl/Roundabout-v0", config={"split": "test", "reward": reward})
+    paper = SubprocessEnv(functools.partial(make_env, "hctrl/Roundabout-v0", {"split": "test"}))
+    env.reset(seed=seed)
+    paper.reset(seed=seed)
+    return env, paper
+
+
+def test_switch_cost_is_paid_on_each_change_of_controller_and_changes_nothing_else():
+    env, paper = _priced_beside_paper({"switch": -0.5}, seed=5)
     paid = []
     for action in (8, 8, 2, 2, 8):
         obs, reward, terminated, truncated, info = env.step(action)
@@ -354,11 +361,7 @@ def test_switch_cost_is_paid_on_each_change_of_controller_and_changes_nothing_el
 
 
 def test_time_price_is_paid_per_second_driven_and_changes_nothing_else():
-    bundled("roundabout")
-    env = gym.make("hctrl/Roundabout-v0", config={"split": "test", "reward": {"time": -0.2}})
-    paper = SubprocessEnv(functools.partial(make_env, "hctrl/Roundabout-v0", {"split": "test"}))  # one SUMO a process
-    env.reset(seed=3)
-    paper.reset(seed=3)
+    env, paper = _priced_beside_paper({"time": -0.2}, seed=3)
     paid, driven = [], []
     for _ in range(60):
         obs, reward, terminated, truncated, info = env.step(8)
