@@ -7,7 +7,8 @@ Prints one JSON object on its last line; medians over ``--repeats`` timed runs o
 the warm start, the check of a user's answer), per call, for the bundled bank, ``controllers/mixed.toml`` and the
 example package's bank (its ``GapKeeper`` taken by class path, so through the checks of a user's class).
 ``--plans`` also times ours with ``[observation] plans = true`` (every controller plans at every coordinator
-step) and reports what that costs per coordinator step.
+step) and reports what that costs per coordinator step, the members split over ``plan_threads`` threads side by
+side (:mod:`hctrl_sumo.planning.threads`; default one per CPU, ``--plan-threads 1`` for one after the other).
 
 ``substep_ms`` breaks one sub-step down (from one more run of ``--steps`` steps, timed per part; the rates above
 are measured without that timing): ``planning`` (the controller's replan), ``sumo`` (showing SUMO the ego and
@@ -15,7 +16,8 @@ SUMO's step), ``replay`` (the recorded traffic into SUMO, followers handed to SU
 (reading the other vehicles each sub-step, and the coordinator's observation each step), ``checks`` (collision,
 time to collision, progress) and ``other`` (the rest of the env's step: reward, info, the highway-env road).
 
-    python bench/env.py --json [--scenario roundabout] [--dataset-dir D] [--steps 200] [--repeats 3] [--plans]
+    python bench/env.py --json [--scenario roundabout] [--dataset-dir D] [--steps 200] [--repeats 3]
+                           [--plans [--plan-threads N]]
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from hctrl_sumo.envs.observation import CoordinatorObservation
 from hctrl_sumo.envs.traffic import TrafficAroundEgo
 from hctrl_sumo.fileio import json_text
 from hctrl_sumo.planning.bank import ControllerBank
+from hctrl_sumo.planning.threads import plan_threads, set_plan_threads
 from hctrl_sumo.sim.session import SumoSession
 
 PARTS = {
@@ -190,6 +193,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--plans", action="store_true", help="also time the observation with every plan's features")
+    parser.add_argument("--plan-threads", type=int, default=None,
+                        help="threads the bank's members plan on with --plans (default: one per CPU)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     env_id = "hctrl/INTERACTION-v0" if args.dataset_dir else f"hctrl/{args.scenario.capitalize()}-v0"
@@ -200,6 +205,7 @@ def main() -> None:
     ours.close()
     plans_rate = None
     if args.plans:
+        set_plan_threads(args.plan_threads)
         ours = gym.make(env_id, config={**config, "observation": {"plans": True}}).unwrapped
         plans_rate = median_rate(ours, args.steps, args.repeats)
         ours.close()
@@ -225,7 +231,8 @@ def main() -> None:
         **({} if plans_rate is None else {
             "plans_coordinator_steps_per_s": round(plans_rate, 2),
             "plans_ms_per_coordinator_step": round(1000.0 / plans_rate - 1000.0 / rate, 1),
-            "plans_time_ratio": round(rate / plans_rate, 3)}),
+            "plans_time_ratio": round(rate / plans_rate, 3),
+            "plan_threads": plan_threads()}),
         "steps": args.steps,
         "repeats": args.repeats,
     }

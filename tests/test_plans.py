@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import os
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -14,6 +16,7 @@ from hctrl_sumo.envs.plans import CLEARANCE_SCALE, PLAN_FEATURES, ROAD_SCALE, Ba
 from hctrl_sumo.errors import ConfigError
 from hctrl_sumo.planning.bank import load_bank
 from hctrl_sumo.planning.scene import ControlOutput, ReferencePath, Scene
+from hctrl_sumo.planning.threads import set_plan_threads, side_by_side
 
 BANK = load_bank("cilqr9")
 ROAD = 3.5  # half the width between the road edges [m]
@@ -186,11 +189,18 @@ def _same_output(a: ControlOutput, b: ControlOutput) -> bool:
             and np.array_equal(a.controls, b.controls) and (a.cost == b.cost or math.isnan(a.cost) and math.isnan(b.cost)))
 
 
-@pytest.mark.parametrize("scenario", ["Roundabout", "Intersection"])
-def test_the_bank_planned_in_one_call_answers_as_its_members_one_by_one(scenario):
+@pytest.fixture
+def plan_threads_restored():
+    yield set_plan_threads
+    set_plan_threads(None)
+
+
+@pytest.mark.parametrize("scenario,threads", [("Roundabout", 2), ("Intersection", 3), ("Roundabout", 1)])
+def test_the_bank_planned_in_one_call_answers_as_its_members_one_by_one(scenario, threads, plan_threads_restored):
     # the states of real episodes, the ego driven by changing controllers: at every coordinator step the bank's
-    # one-call plans and the members' own plans, each from the same memories, are the same to the last bit, and
-    # leave every member the same memory
+    # one-call plans (the members split over 1, 2 or 3 threads side by side) and the members' own plans, each
+    # from the same memories, are the same to the last bit, and leave every member the same memory
+    plan_threads_restored(threads)
     env = gym.make(f"hctrl/{scenario}-v0", config={"duration": 12.0}).unwrapped
     bank = env.bank
     rng = np.random.default_rng(0)
@@ -277,3 +287,51 @@ def test_compiled_plan_geometry_equals_the_brute_force_numpy_one_on_generated_sc
         assert np.allclose(margin, want, rtol=0.0, atol=1e-12)
         begin = path.project(plans[0, 0, :2])[0]
         assert np.allclose(covered, [path.project(p[-1, :2])[0] - begin for p in plans], rtol=0.0, atol=1e-9)
+
+
+def test_plan_threads_refuse_what_is_not_a_count_and_slices_cover_every_member_once(plan_threads_restored):
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="plan threads"):
+            set_plan_threads(bad)
+    for threads in (1, 2, 4):
+        plan_threads_restored(threads)
+        for n in (1, 2, 5, 9):
+            seen: list[int] = []
+            side_by_side(lambda which: seen.extend(which.tolist()), n)
+            assert sorted(seen) == list(range(n))
+
+
+def test_an_error_in_a_helper_slice_reaches_the_caller_after_every_slice_is_done(plan_threads_restored):
+    plan_threads_restored(3)
+    done: list[int] = []
+
+    def solve(which):
+        if 1 in which.tolist():
+            raise RuntimeError("slice of member 1")
+        time.sleep(0.05)
+        done.extend(which.tolist())
+
+    with pytest.raises(RuntimeError, match="member 1"):
+        side_by_side(solve, 6)
+    assert sorted(done) == [0, 2, 3, 5]
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+def test_a_forked_child_plans_side_by_side_on_threads_of_its_own(plan_threads_restored):
+    # the parent's helper threads do not exist in a child forked after they started: the child's slices still run
+    plan_threads_restored(2)
+    side_by_side(lambda which: None, 4)  # the parent's helpers are up
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover (the child)
+        seen: list[int] = []
+        side_by_side(lambda which: seen.extend(which.tolist()), 4)
+        os._exit(0 if sorted(seen) == [0, 1, 2, 3] else 1)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            assert os.waitstatus_to_exitcode(status) == 0
+            return
+        time.sleep(0.05)
+    os.kill(pid, 9)
+    pytest.fail("the forked child hung on its slices")

@@ -16,7 +16,6 @@ import contextlib
 import copy
 import functools
 import json
-import os
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
@@ -38,6 +37,7 @@ from hctrl_sumo.eval.rollout import Stopped, close_quietly, env_key, run_episode
 from hctrl_sumo.eval.schedule import Scheduler
 from hctrl_sumo.eval.table import print_results, write_results
 from hctrl_sumo.fileio import check_folder
+from hctrl_sumo.planning.threads import process_cpus
 
 SPLITS = ("test", "train")
 """Splits ``evaluate_scenario`` runs: test (reported), train (episodes of the training recordings, for choosing)."""
@@ -208,10 +208,7 @@ def check_reference(reference: str | None, policies: Any) -> None:
 
 def available_cpus() -> int:
     """The CPUs this process may run on (its affinity mask where the platform has one)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+    return process_cpus()
 
 
 def _run_side_by_side(worker: Callable[[], None], jobs: int, scheduler: Scheduler) -> None:

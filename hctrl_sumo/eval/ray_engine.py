@@ -34,6 +34,7 @@ from hctrl_sumo.cluster import cluster_cpus, import_ray
 from hctrl_sumo.errors import EnvironmentCrash, HctrlError, SimulationError
 from hctrl_sumo.eval.rollout import close_quietly, env_key, env_key_of, run_episode
 from hctrl_sumo.eval.metrics import EpisodeMetrics, failed_episode
+from hctrl_sumo.planning.threads import set_plan_threads
 
 RESTARTS = 3
 """How often an actor (and the episode it was running) is started again after its process died."""
@@ -44,6 +45,7 @@ class EpisodeRunner:
     only when the env config or the env builder changes."""
 
     def __init__(self) -> None:
+        set_plan_threads(1)  # the actor holds one CPU: its bank plans on it alone
         self.make_env: Callable[[Mapping[str, Any]], gym.Env] | None = None
         self.builder: str | None = None  # what the env builder is (the digest of its pickle)
         self.evaluation: str | None = None  # which evaluation (its builder's object id)

@@ -21,6 +21,7 @@ from hctrl_sumo.planning.params import BarrierParams, CostWeights, SafetyParams,
 from hctrl_sumo.planning.problem import (P_HALF_WIDTH, P_OFFSET, P_Q1_ACC, P_Q1_OBS, P_Q1_ROAD, P_Q1_SPEED,
                                          P_Q1_STEER, Problem, build_problem, make_params)
 from hctrl_sumo.planning.scene import ControlOutput, ObservationError, Scene
+from hctrl_sumo.planning.threads import side_by_side
 from hctrl_sumo.vehicle.boxes import overlaps
 from hctrl_sumo.vehicle.bicycle import VehicleParams
 
@@ -252,9 +253,9 @@ def group_key(controller: CilqrController) -> tuple:
 def plan_group(controllers: list[CilqrController], scene: Scene, warm_start: np.ndarray | None,
                u_prev: np.ndarray) -> list[ControlOutput]:
     """What each of ``controllers`` (one :func:`group_key`) answers to ``act(scene, warm_start, u_prev)``, from
-    one problem build and one compiled call (:func:`hctrl_sumo.planning.ilqr_kernels.solve_members`); each
-    controller keeps its plan, last control and barrier scales as after its own ``act``, and the answers are the
-    same to the last bit. ``warm_start`` None: every controller starts without one (none may hold a plan)."""
+    one problem build and compiled calls (:func:`hctrl_sumo.planning.ilqr_kernels.solve_members`, the members
+    split over :mod:`~hctrl_sumo.planning.threads` side by side); each controller keeps its plan, last control
+    and barrier scales as after its own ``act``, and the answers are the same to the last bit. ``warm_start`` None: every controller starts without one (none may hold a plan)."""
     if any(c.last_controls is not None for c in controllers) and warm_start is None:
         raise ValueError("plan_group: without a warm start no controller may hold a plan")
     u_prev = np.asarray(u_prev, dtype=np.float64)
@@ -268,12 +269,24 @@ def plan_group(controllers: list[CilqrController], scene: Scene, warm_start: np.
     scales = np.stack([c._scale for c in controllers])
     sp = lead.solver
     boxes = np.ascontiguousarray(problem.obs_boxes, dtype=np.float64).reshape(-1, 5)
-    Zs, Us, costs, iterations, statuses, codes = kern.solve_members(
-        z0, warm, has_warm, prms, scales, _BARRIER_SCALE, problem.path, problem.obs_xy, problem.obs_cs,
-        problem.obs_ab, problem.left, problem.right, PURSUIT_LOOKAHEAD_TIME, PURSUIT_LOOKAHEAD_MIN,
-        PURSUIT_SPEED_GAIN, sp.max_iterations, sp.tolerance, sp.mu_init, sp.mu_min, sp.mu_max, sp.mu_factor,
-        sp.line_search_steps, ESCALATIONS, BARRIER_ESCALATION, BARRIER_DECAY, MAX_SCALE, boxes,
-        float(problem.ego_size[0]), float(problem.ego_size[1]), FIRST_STEP_TOLERANCE)
+    n, H = len(controllers), lead.horizon
+    shared = kern.member_inputs(z0, prms[0], problem.path, problem.obs_xy, problem.obs_cs, problem.obs_ab,
+                                problem.left, problem.right, H, PURSUIT_LOOKAHEAD_TIME, PURSUIT_LOOKAHEAD_MIN,
+                                PURSUIT_SPEED_GAIN)
+    Zs, Us = np.empty((n, H + 1, kern.NX)), np.empty((n, H, kern.NU))
+    costs, iterations = np.empty(n), np.zeros(n, dtype=np.int64)
+    statuses, codes = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+
+    def solve(which: np.ndarray) -> None:
+        kern.solve_members(
+            which, z0, warm, has_warm, prms, scales, _BARRIER_SCALE, problem.path, *shared, problem.obs_xy,
+            problem.obs_cs, problem.obs_ab, problem.left, problem.right, PURSUIT_LOOKAHEAD_TIME,
+            PURSUIT_LOOKAHEAD_MIN, PURSUIT_SPEED_GAIN, sp.max_iterations, sp.tolerance, sp.mu_init, sp.mu_min,
+            sp.mu_max, sp.mu_factor, sp.line_search_steps, ESCALATIONS, BARRIER_ESCALATION, BARRIER_DECAY,
+            MAX_SCALE, boxes, float(problem.ego_size[0]), float(problem.ego_size[1]), FIRST_STEP_TOLERANCE, Zs,
+            Us, costs, iterations, statuses, codes)
+
+    side_by_side(solve, n)
     outputs = []
     for m, c in enumerate(controllers):
         c._scale = scales[m].copy()

@@ -1015,35 +1015,40 @@ def solve_one(z0: np.ndarray, first: np.ndarray, prm: np.ndarray, scale: np.ndar
                            escalation, decay, max_scale)
 
 
-@numba.njit(cache=True)
-def solve_members(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prms: np.ndarray, scales: np.ndarray,
-                  scale_index: np.ndarray, path: np.ndarray, obs_xy: np.ndarray, obs_cs: np.ndarray,
-                  obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray, lookahead_time: float,
-                  lookahead_min: float, speed_gain: float, max_iter: int, tol: float, mu_init: float, mu_min: float,
-                  mu_max: float, mu_factor: float, ls_steps: int, escalations: int,
-                  escalation: float, decay: float, max_scale: float, obs_boxes: np.ndarray, ego_length: float,
-                  ego_width: float, tolerance: float):
-    """Every member of a group planning from one state, in one call: member ``m`` (parameters ``prms[m]``,
-    barrier scales ``scales[m]``, updated in place) starts from :func:`best_of` of ``warm`` and solves with
-    :func:`solve_escalated`, as :meth:`hctrl_sumo.planning.cilqr.CilqrController.act` does; the obstacle table, the search hints and the stopping guesses are made once for all (members
-    share the vehicle and the obstacles' steepness). ``scale_index`` holds the parameter index of each barrier
-    kind's scale. Returns the members' states (n, H+1, 6), controls (n, H, 2), objectives, iterations, statuses
-    and :func:`first_step_code` of each (the ego's box (``ego_length``, ``ego_width``) against ``obs_boxes``
-    (M, 5), the road edges beyond ``tolerance``)."""
-    n = prms.shape[0]
-    H = warm.shape[0]
-    prm0 = prms[0]
+@numba.njit(cache=True, nogil=True)
+def member_inputs(z0: np.ndarray, prm0: np.ndarray, path: np.ndarray, obs_xy: np.ndarray, obs_cs: np.ndarray,
+                  obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray, H: int, lookahead_time: float,
+                  lookahead_min: float, speed_gain: float):
+    """What every member of a group planning from ``z0`` shares (members share the vehicle and the obstacles'
+    steepness; ``prm0`` is any member's parameters): the :func:`pack_obstacles` table and counts, the search
+    hints of :func:`start_hints` and the :func:`stop_guesses` (U2, Z2, U3, Z3)."""
     obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm0[P_Q2_OBS], z0, prm0)
     start = np.zeros(5, dtype=np.int64)
     start_hints(z0, prm0, path, left, right, start)
     U2, Z2, U3, Z3 = stop_guesses(z0, prm0, path, H, lookahead_time, lookahead_min, speed_gain)
-    Zs = np.empty((n, H + 1, NX))
-    Us = np.empty((n, H, NU))
-    costs = np.empty(n)
-    iterations = np.zeros(n, dtype=np.int64)
-    statuses = np.zeros(n, dtype=np.int64)
-    codes = np.zeros(n, dtype=np.int64)
-    for m in range(n):
+    return obs, counts, start, U2, Z2, U3, Z3
+
+
+@numba.njit(cache=True, nogil=True)
+def solve_members(which: np.ndarray, z0: np.ndarray, warm: np.ndarray, has_warm: bool, prms: np.ndarray,
+                  scales: np.ndarray, scale_index: np.ndarray, path: np.ndarray, obs: np.ndarray,
+                  counts: np.ndarray, start: np.ndarray, U2: np.ndarray, Z2: np.ndarray, U3: np.ndarray,
+                  Z3: np.ndarray, obs_xy: np.ndarray, obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray,
+                  right: np.ndarray, lookahead_time: float, lookahead_min: float, speed_gain: float, max_iter: int,
+                  tol: float, mu_init: float, mu_min: float, mu_max: float, mu_factor: float, ls_steps: int,
+                  escalations: int, escalation: float, decay: float, max_scale: float, obs_boxes: np.ndarray,
+                  ego_length: float, ego_width: float, tolerance: float, Zs: np.ndarray, Us: np.ndarray,
+                  costs: np.ndarray, iterations: np.ndarray, statuses: np.ndarray, codes: np.ndarray) -> None:
+    """Members ``which`` of a group planning from one state, in one call, on the group's :func:`member_inputs`
+    (``obs`` ... ``Z3``): member ``m`` (parameters ``prms[m]``, barrier scales ``scales[m]``, updated in place)
+    starts from :func:`best_of` of ``warm`` and solves with :func:`solve_escalated`, as
+    :meth:`hctrl_sumo.planning.cilqr.CilqrController.act` does. ``scale_index`` holds the parameter index of each
+    barrier kind's scale. Row ``m`` of the outputs receives the member's states (H+1, 6), controls (H, 2),
+    objective, iterations, status and :func:`first_step_code` (the ego's box (``ego_length``, ``ego_width``)
+    against ``obs_boxes`` (M, 5), the road edges beyond ``tolerance``); other rows are left as they are, so that
+    calls on disjoint ``which`` may run side by side (the GIL is released)."""
+    for i in range(which.shape[0]):
+        m = which[i]
         first, _ = best_of(z0, warm, has_warm, prms[m], path, obs, counts, start, left, right, lookahead_time,
                            lookahead_min, speed_gain, U2, Z2, U3, Z3)
         Z, U, jt, total, status = solve_escalated(z0, first, prms[m], scales[m], scale_index, path, obs, counts,
@@ -1057,7 +1062,6 @@ def solve_members(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prms: np.nda
         statuses[m] = status
         codes[m] = first_step_code(Z, obs_boxes, ego_length, ego_width, prms[m, P_OFFSET], prms[m, P_HALF_WIDTH],
                                    left, right, tolerance)
-    return Zs, Us, costs, iterations, statuses, codes
 
 
 FIRST_STEP_OK, FIRST_STEP_OBSTACLE, FIRST_STEP_ROAD = 0, 1, 2
