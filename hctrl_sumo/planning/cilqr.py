@@ -221,10 +221,19 @@ class CilqrController:
         init = check_warm_start(warm_start, self.horizon)
         if init is None and self._controls is not None:
             init = shift_controls(self._controls, self.horizon)
-        init = self.initial_guess(problem, init)
-        states, controls, cost, iterations, status = self.solve(problem, init)
-        return self._answer(problem.x0, states, controls, cost, iterations, status,
-                            lambda: first_step_failure(problem, states))
+        # initial_guess, solve and first_step_failure in one compiled call (the obstacle table built once)
+        has_warm = init is not None
+        warm = np.ascontiguousarray(init, dtype=np.float64) if has_warm else np.zeros((self.horizon, 2))
+        sp = self.solver
+        Z, U, jt, total, status, code = kern.plan_one(
+            np.concatenate([problem.x0, problem.u_prev]), warm, has_warm, problem.prm, self._scale, _BARRIER_SCALE,
+            problem.path, problem.obs_xy, problem.obs_cs, problem.obs_ab, problem.left, problem.right,
+            PURSUIT_LOOKAHEAD_TIME, PURSUIT_LOOKAHEAD_MIN, PURSUIT_SPEED_GAIN, sp.max_iterations, sp.tolerance,
+            sp.mu_init, sp.mu_min, sp.mu_max, sp.mu_factor, sp.line_search_steps, ESCALATIONS, BARRIER_ESCALATION,
+            BARRIER_DECAY, MAX_SCALE, _obs_boxes(problem), float(problem.ego_size[0]), float(problem.ego_size[1]),
+            FIRST_STEP_TOLERANCE)
+        reason = _FIRST_STEP_FAILURES[int(code)]
+        return self._answer(problem.x0, Z[:, :4], U, float(jt), int(total), int(status), lambda: reason)
 
     def _answer(self, x0: np.ndarray, states: np.ndarray, controls: np.ndarray, cost: float, iterations: int,
                 status: int, failure: Callable[[], str | None]) -> ControlOutput:
@@ -241,6 +250,11 @@ class CilqrController:
         self._controls = controls
         self._u_prev = controls[0].copy()
         return ControlOutput(controls[0].copy(), reason is None, reason, states, cost, controls, iterations)
+
+
+def _obs_boxes(problem: Problem) -> np.ndarray:
+    """The obstacles' boxes at the plan's first step, (M, 5), as the compiled first-step check takes them."""
+    return np.ascontiguousarray(problem.obs_boxes, dtype=np.float64).reshape(-1, 5)
 
 
 def group_key(controller: CilqrController) -> tuple:
@@ -268,7 +282,7 @@ def plan_group(controllers: list[CilqrController], scene: Scene, warm_start: np.
     prms = np.stack([c.prm for c in controllers])
     scales = np.stack([c._scale for c in controllers])
     sp = lead.solver
-    boxes = np.ascontiguousarray(problem.obs_boxes, dtype=np.float64).reshape(-1, 5)
+    boxes = _obs_boxes(problem)
     n, H = len(controllers), lead.horizon
     shared = kern.member_inputs(z0, prms[0], problem.path, problem.obs_xy, problem.obs_cs, problem.obs_ab,
                                 problem.left, problem.right, H, PURSUIT_LOOKAHEAD_TIME, PURSUIT_LOOKAHEAD_MIN,

@@ -1049,19 +1049,55 @@ def solve_members(which: np.ndarray, z0: np.ndarray, warm: np.ndarray, has_warm:
     calls on disjoint ``which`` may run side by side (the GIL is released)."""
     for i in range(which.shape[0]):
         m = which[i]
-        first, _ = best_of(z0, warm, has_warm, prms[m], path, obs, counts, start, left, right, lookahead_time,
-                           lookahead_min, speed_gain, U2, Z2, U3, Z3)
-        Z, U, jt, total, status = solve_escalated(z0, first, prms[m], scales[m], scale_index, path, obs, counts,
-                                                  start, obs_xy, obs_cs, obs_ab, left, right, max_iter, tol,
-                                                  mu_init, mu_min, mu_max, mu_factor, ls_steps, escalations,
-                                                  escalation, decay, max_scale)
+        Z, U, jt, total, status, code = _plan_member(
+            z0, warm, has_warm, prms[m], scales[m], scale_index, path, obs, counts, start, U2, Z2, U3, Z3, obs_xy,
+            obs_cs, obs_ab, left, right, lookahead_time, lookahead_min, speed_gain, max_iter, tol, mu_init, mu_min,
+            mu_max, mu_factor, ls_steps, escalations, escalation, decay, max_scale, obs_boxes, ego_length,
+            ego_width, tolerance)
         Zs[m] = Z
         Us[m] = U
         costs[m] = jt
         iterations[m] = total
         statuses[m] = status
-        codes[m] = first_step_code(Z, obs_boxes, ego_length, ego_width, prms[m, P_OFFSET], prms[m, P_HALF_WIDTH],
-                                   left, right, tolerance)
+        codes[m] = code
+
+
+@numba.njit(cache=True, nogil=True)
+def plan_one(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray, scale: np.ndarray,
+             scale_index: np.ndarray, path: np.ndarray, obs_xy: np.ndarray, obs_cs: np.ndarray, obs_ab: np.ndarray,
+             left: np.ndarray, right: np.ndarray, lookahead_time: float, lookahead_min: float, speed_gain: float,
+             max_iter: int, tol: float, mu_init: float, mu_min: float, mu_max: float, mu_factor: float,
+             ls_steps: int, escalations: int, escalation: float, decay: float, max_scale: float,
+             obs_boxes: np.ndarray, ego_length: float, ego_width: float, tolerance: float):
+    """One controller's replan from ``z0`` in one call: what :func:`solve_members` does for one member (its
+    :func:`member_inputs`, the start :func:`best_of` ``warm``, :func:`solve_escalated` with the barrier scales
+    ``scale`` updated in place, :func:`first_step_code`). Returns (Z (H+1, 6), U (H, 2), objective, iterations,
+    status, first-step code)."""
+    obs, counts, start, U2, Z2, U3, Z3 = member_inputs(z0, prm, path, obs_xy, obs_cs, obs_ab, left, right,
+                                                       warm.shape[0], lookahead_time, lookahead_min, speed_gain)
+    return _plan_member(z0, warm, has_warm, prm, scale, scale_index, path, obs, counts, start, U2, Z2, U3, Z3,
+                        obs_xy, obs_cs, obs_ab, left, right, lookahead_time, lookahead_min, speed_gain, max_iter,
+                        tol, mu_init, mu_min, mu_max, mu_factor, ls_steps, escalations, escalation, decay,
+                        max_scale, obs_boxes, ego_length, ego_width, tolerance)
+
+
+@numba.njit(cache=True, nogil=True)
+def _plan_member(z0: np.ndarray, warm: np.ndarray, has_warm: bool, prm: np.ndarray, scale: np.ndarray,
+                 scale_index: np.ndarray, path: np.ndarray, obs: np.ndarray, counts: np.ndarray, start: np.ndarray,
+                 U2: np.ndarray, Z2: np.ndarray, U3: np.ndarray, Z3: np.ndarray, obs_xy: np.ndarray,
+                 obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray, right: np.ndarray,
+                 lookahead_time: float, lookahead_min: float, speed_gain: float, max_iter: int, tol: float,
+                 mu_init: float, mu_min: float, mu_max: float, mu_factor: float, ls_steps: int, escalations: int,
+                 escalation: float, decay: float, max_scale: float, obs_boxes: np.ndarray, ego_length: float,
+                 ego_width: float, tolerance: float):
+    first, _ = best_of(z0, warm, has_warm, prm, path, obs, counts, start, left, right, lookahead_time,
+                       lookahead_min, speed_gain, U2, Z2, U3, Z3)
+    Z, U, jt, total, status = solve_escalated(z0, first, prm, scale, scale_index, path, obs, counts, start, obs_xy,
+                                              obs_cs, obs_ab, left, right, max_iter, tol, mu_init, mu_min, mu_max,
+                                              mu_factor, ls_steps, escalations, escalation, decay, max_scale)
+    code = first_step_code(Z, obs_boxes, ego_length, ego_width, prm[P_OFFSET], prm[P_HALF_WIDTH], left, right,
+                           tolerance)
+    return Z, U, jt, total, status, code
 
 
 FIRST_STEP_OK, FIRST_STEP_OBSTACLE, FIRST_STEP_ROAD = 0, 1, 2
