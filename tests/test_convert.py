@@ -452,6 +452,9 @@ def test_generated_roundabouts_convert_completely(spec: MapSpec) -> None:
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="a known converter failure, found by the generator: a centreline 9.23 m from "
                                        "its SUMO lanes; this test fails once the converter handles it")
+# Why: the map's 1.28 km roads between the ring and its far arms cross each other, so that one of them is a junction
+# piece from end to end; the ring's node and a far arm's node become one node about 1.2 km across, and no outline
+# of it keeps netconvert from cutting 18.5 m off the start of a lane that leaves it (lanelet 30013).
 def test_bypasses_round_a_short_ring_piece_convert_completely() -> None:
     _converts_completely(BYPASSES_ROUND_A_SHORT_RING_PIECE, "roundabouts: known failure, bypasses round a short piece")
 

@@ -301,20 +301,25 @@ def test_a_killed_sweep_resumes_without_running_a_trial_again(cluster, tmp_path)
     code = _TINY_SWEEP.format(tiny=TINY)
     proc = _python(code, str(out), cluster.address, stderr=subprocess.PIPE, text=True)
     trials = out / "trials"
+
+    def progress() -> tuple[dict[Path, int], dict[Path, int]]:
+        # checkpoints read before models: a trial that finishes in between counts as finished, not half way
+        ckpts = {p.parent.parent: json.loads(p.read_text())["num_timesteps"]
+                 for p in trials.glob("*/seed*/checkpoints/latest.json")}
+        models = {p.parent: p.stat().st_mtime_ns for p in trials.glob("*/seed*/model.zip")}
+        return models, {k: v for k, v in ckpts.items() if k not in models and 0 < v < 120}
+
     finished, partial = {}, {}
     deadline = time.monotonic() + 240
     try:
         while time.monotonic() < deadline and proc.poll() is None:
-            models = {p.parent: p.stat().st_mtime_ns for p in trials.glob("*/seed*/model.zip")}
-            ckpts = {p.parent.parent: json.loads(p.read_text())["num_timesteps"]
-                     for p in trials.glob("*/seed*/checkpoints/latest.json")}
-            started = {k: v for k, v in ckpts.items() if k not in models and 0 < v < 120}
+            models, started = progress()
             if models and started:
-                finished, partial = models, started
                 os.killpg(proc.pid, signal.SIGKILL)
                 break
             time.sleep(0.05)
         proc.wait(timeout=30)
+        finished, partial = progress()  # where the kill left them
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
