@@ -169,6 +169,11 @@ def _straight(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 MIN_OUTER_RADIUS_M = 12.0
 #: Space between a right-turn bypass and the ring, metres (a bypass goes round the ring, never across it).
 BYPASS_CLEARANCE_M = 1.0
+#: Widest turn a right-turn bypass makes, from its arm to the next, degrees: a bypass to an arm farther round
+#: keeps clear of the ring only by pushing every leg out, the more steeply the wider the turn (over 150 draws:
+#: lanelets of at most 228 m with this limit, 367 m with 160 degrees; the legs of one map ended up 1.2 km from
+#: the ring for a turn of 177 degrees). A bypass asked for across a wider gap is left out.
+MAX_BYPASS_TURN_DEG = 150.0
 
 
 def build_roundabout(front: list[float], between: list[float], ring_lanes: int, width: float,
@@ -186,7 +191,8 @@ def build_roundabout(front: list[float], between: list[float], ring_lanes: int, 
     :param yield_entries: each entry yields to the ring lanelet it merges with (``right_of_way``).
     :param bypass: per arm, whether a right-turn lane leaves its entry before the ring and joins the next arm's
         exit (with a short ring piece from the entry to that exit, a loop through one junction area, as on FT),
-        keeping :data:`BYPASS_CLEARANCE_M` outside the ring.
+        keeping :data:`BYPASS_CLEARANCE_M` outside the ring; only where the next arm is at most
+        :data:`MAX_BYPASS_TURN_DEG` farther round.
     :param approach: distance from the outer ring lane to the legs' inner ends, metres (longer where the legs of
         neighbouring arms would overlap, or where a bypass would come closer to the ring).
     """
@@ -210,7 +216,8 @@ def build_roundabout(front: list[float], between: list[float], ring_lanes: int, 
     axes = [0.5 * (cuts[2 * k] + cuts[2 * k + 1]) for k in range(len(front))]
     gaps = [(axes[(k + 1) % len(axes)] - axes[k]) % (2.0 * math.pi) for k in range(len(axes))]
     near = max(outer + approach, (2.0 * width + 3.0) / min(gaps))
-    bypasses = [(axes[k], axes[(k + 1) % len(axes)]) for k in range(len(axes)) if bypass[k]]
+    bypasses = [(axes[k], axes[(k + 1) % len(axes)]) for k in range(len(axes))
+                if bypass[k] and gaps[k] <= math.radians(MAX_BYPASS_TURN_DEG) + 1e-9]
     while any(_reach(_bypass(near, a, a_next, width)) < outer + width + BYPASS_CLEARANCE_M for a, a_next in bypasses):
         near += 0.5
     for k, axis in enumerate(axes):

@@ -417,8 +417,11 @@ LONG_BYPASS_DIVERGE_OF_A_THREE_ARM_RING = MapSpec("roundabout", {
 })
 
 
-#: Found by the generator (not yet mended): one ring lane, a bypass on every arm and a 1.2 m ring piece between two
-#: arms; a centreline ends 9.23 m from its SUMO lanes.
+#: Found by the generator: one ring lane, a bypass asked for on every arm and a 1.2 m ring piece between two arms.
+#: The bypass of the 177-degree gap pushed the legs 1.2 km out, its 1.3-2.4 km roads crossed each other, one of them
+#: was a junction piece from end to end, and the ring's node and a far arm's node became one node about 1.2 km
+#: across, whose outline netconvert could not be kept from cutting 18.5 m off a lane (a centreline 9.23 m from its
+#: SUMO lanes). The generator now leaves out bypasses turning more than MAX_BYPASS_TURN_DEG; this map keeps two.
 BYPASSES_ROUND_A_SHORT_RING_PIECE = MapSpec("roundabout", {
     "front": [13.450410672938462, 10.0, 9.270688565778626],
     "between": [1.2260720131260907, 23.948672009152112, 10.521578468263478], "ring_lanes": 1, "width": 3.6,
@@ -445,18 +448,9 @@ def _converts_completely(spec: MapSpec, test: str) -> None:
 @example(spec=TWO_LANE_RING_WITH_BYPASSES)
 @example(spec=SHORT_PIECE_OF_A_THREE_LANE_RING)
 @example(spec=LONG_BYPASS_DIVERGE_OF_A_THREE_ARM_RING)
+@example(spec=BYPASSES_ROUND_A_SHORT_RING_PIECE)
 def test_generated_roundabouts_convert_completely(spec: MapSpec) -> None:
     _converts_completely(spec, "roundabouts: 1-3 ring lanes, short ring pieces")
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="a known converter failure, found by the generator: a centreline 9.23 m from "
-                                       "its SUMO lanes; this test fails once the converter handles it")
-# Why: the map's 1.28 km roads between the ring and its far arms cross each other, so that one of them is a junction
-# piece from end to end; the ring's node and a far arm's node become one node about 1.2 km across, and no outline
-# of it keeps netconvert from cutting 18.5 m off the start of a lane that leaves it (lanelet 30013).
-def test_bypasses_round_a_short_ring_piece_convert_completely() -> None:
-    _converts_completely(BYPASSES_ROUND_A_SHORT_RING_PIECE, "roundabouts: known failure, bypasses round a short piece")
 
 
 @pytest.mark.slow
