@@ -335,3 +335,27 @@ def test_a_forked_child_plans_side_by_side_on_threads_of_its_own(plan_threads_re
         time.sleep(0.05)
     os.kill(pid, 9)
     pytest.fail("the forked child hung on its slices")
+
+
+def test_an_env_process_plans_on_the_threads_it_is_given_and_env_processes_share_the_cpus(tmp_path):
+    # an env in a child process plans on the threads its parent gives it (by default one per CPU it may use);
+    # n env processes side by side (training's n_envs, an evaluation's workers) get a share of the CPUs each
+    import functools
+
+    from hctrl_sumo.agents.env_factory import SubprocessEnv, make_env
+    from hctrl_sumo.agents.train import _vec_env
+    from hctrl_sumo.planning.threads import cpu_share, process_cpus
+
+    build = functools.partial(make_env, "tiny_env:Crossing-v0", {})
+    for given in (1, 3, None):
+        env = SubprocessEnv(build, plan_threads=given)
+        try:
+            assert env.call(lambda e: e.unwrapped.plan_threads) == (process_cpus() if given is None else given)
+        finally:
+            env.close()
+    assert [cpu_share(n) for n in (1, process_cpus(), 4 * process_cpus())] == [process_cpus(), 1, 1]
+    venv = _vec_env([("tiny_env:Crossing-v0", {})], 2, tmp_path / "monitor" / "run")
+    try:
+        assert venv.get_attr("plan_threads") == [cpu_share(2)] * 2
+    finally:
+        venv.close()

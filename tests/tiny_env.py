@@ -37,6 +37,12 @@ class CrossingEnv(gym.Env):
         self.observation_space = gym.spaces.Box(-10.0, 10.0, shape=(4,), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(len(V_REFS))
 
+    @property
+    def plan_threads(self) -> int:
+        """The threads a bank would plan on in this env's process."""
+        from hctrl_sumo.planning.threads import plan_threads
+        return plan_threads()
+
     def _obs(self) -> np.ndarray:
         return np.array([self.x / LENGTH, self.v / 4.0, (self.t0 - self.t) / 10.0, (self.t0 + WINDOW - self.t) / 10.0],
                         dtype=np.float32)

@@ -22,6 +22,7 @@ from hctrl_sumo.agents.policies import BankIndex
 from hctrl_sumo.dataset.scenario import dataset_spec_names, load_scenario
 from hctrl_sumo.envs.config import load_env_config  # noqa: F401  (the commands read --env-config from here)
 from hctrl_sumo.errors import ConfigError, EnvironmentCrash, HctrlError, ScenarioError, SimulationError
+from hctrl_sumo.planning.threads import set_plan_threads
 
 BUNDLED_ENV_IDS = {"intersection": "hctrl/Intersection-v0", "roundabout": "hctrl/Roundabout-v0"}
 DATASET_ENV_ID = "hctrl/INTERACTION-v0"
@@ -137,10 +138,11 @@ def _crash_report(exc: BaseException) -> tuple[str, str]:
     return f"{type(exc).__name__}: {message}{where}", "".join(traceback.format_exception(exc))
 
 
-def _worker(conn: multiprocessing.connection.Connection, payload: bytes) -> None:
+def _worker(conn: multiprocessing.connection.Connection, payload: bytes, plan_threads: int | None) -> None:
     env = None
     try:
         try:
+            set_plan_threads(plan_threads)
             env = cloudpickle.loads(payload)()
         except HctrlError:
             raise
@@ -197,9 +199,11 @@ class SubprocessEnv(gym.Env):
     simulator) becomes a :class:`SimulationError` naming its exit code.
 
     :param env_fn: builds the environment; pickled with cloudpickle, so a closure is fine.
+    :param plan_threads: the threads the child's bank plans on (:func:`~hctrl_sumo.planning.threads.set_plan_threads`;
+        default one per CPU the child may use).
     """
 
-    def __init__(self, env_fn: Callable[[], gym.Env]) -> None:
+    def __init__(self, env_fn: Callable[[], gym.Env], plan_threads: int | None = None) -> None:
         if "forkserver" in mp.get_all_start_methods():
             ctx = mp.get_context("forkserver")
             # the fork server imports the environment's modules once, so that each child after the first starts
@@ -208,7 +212,8 @@ class SubprocessEnv(gym.Env):
         else:
             ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_worker, args=(child, cloudpickle.dumps(env_fn)), daemon=True)
+        self._process = ctx.Process(target=_worker, args=(child, cloudpickle.dumps(env_fn), plan_threads),
+                                    daemon=True)
         self._process.start()
         child.close()
         self.observation_space, self.action_space = self._receive()

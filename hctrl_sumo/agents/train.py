@@ -47,6 +47,7 @@ from hctrl_sumo.envs.config import EnvConfig
 from hctrl_sumo.errors import ConfigError, SimulationError
 from hctrl_sumo.fileio import atomic_write_json, atomic_write_text, check_folder, check_input, json_text, make_folder
 from hctrl_sumo.planning.bank import bank_record
+from hctrl_sumo.planning.threads import cpu_share, set_plan_threads
 
 ALGOS: dict[str, type[DQN]] = {"ddqn": DoubleDQN, "dqn": DQN}
 
@@ -88,12 +89,22 @@ EnvChoice = tuple[str, Mapping[str, Any] | None]
 def _vec_env(envs: Sequence[EnvChoice], n_envs: int, monitor_prefix: Path) -> VecEnv:
     """``n_envs`` envs, env ``rank`` of ``envs[rank % len(envs)]`` (one scenario after the other)."""
     make_folder(monitor_prefix.parent)
-    fns = [
-        (lambda rank=rank: _worker_env(*envs[rank % len(envs)], f"{monitor_prefix}.env{rank}"))
-        for rank in range(n_envs)
-    ]
-    # one simulator per process when parallel (libsumo allows one simulation per process)
-    return SubprocVecEnv(fns) if n_envs > 1 else DummyVecEnv(fns)
+
+    def env_fn(rank: int) -> Callable[[], gym.Env]:
+        return lambda: _worker_env(*envs[rank % len(envs)], f"{monitor_prefix}.env{rank}")
+
+    if n_envs == 1:
+        return DummyVecEnv([env_fn(0)])
+    # one simulator per process when parallel (libsumo allows one simulation per process); each process plans on
+    # its share of the CPUs (plan features, plan masks)
+    share = cpu_share(n_envs)
+    return SubprocVecEnv([functools.partial(_planning_on, share, env_fn(rank)) for rank in range(n_envs)])
+
+
+def _planning_on(threads: int, env_fn: Callable[[], gym.Env]) -> gym.Env:
+    """``env_fn()`` in an env process whose bank plans on ``threads`` threads."""
+    set_plan_threads(threads)
+    return env_fn()
 
 
 def _algo_kwargs(spec: RunSpec) -> dict[str, Any]:

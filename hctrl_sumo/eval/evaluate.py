@@ -37,7 +37,7 @@ from hctrl_sumo.eval.rollout import Stopped, close_quietly, env_key, run_episode
 from hctrl_sumo.eval.schedule import Scheduler
 from hctrl_sumo.eval.table import print_results, write_results
 from hctrl_sumo.fileio import check_folder
-from hctrl_sumo.planning.threads import process_cpus
+from hctrl_sumo.planning.threads import cpu_share, process_cpus
 
 SPLITS = ("test", "train")
 """Splits ``evaluate_scenario`` runs: test (reported), train (episodes of the training recordings, for choosing)."""
@@ -300,12 +300,14 @@ def evaluate_scenario(
         check_reference(reference, names)
     config = {**env_config_for(scenario, dataset_dir, agents, env_config, fold), "split": split}
     spare: list[gym.Env] = []  # the probe, for the local engine's first worker on an env of this config
+    workers = available_cpus() if jobs is None else jobs
+    threads = cpu_share(workers) if engine == "local" and workers > 1 else None  # each worker's share of CPUs
 
     def remote_env(overrides: Mapping[str, Any]) -> gym.Env:
         if not overrides:
             with contextlib.suppress(IndexError):
                 return spare.pop()
-        return SubprocessEnv(functools.partial(make_env, env_id, {**config, **overrides}))
+        return SubprocessEnv(functools.partial(make_env, env_id, {**config, **overrides}), plan_threads=threads)
 
     meta = {"scenario": scenario, "env_id": env_id, "agents": agents, "split": split}
     if fold is not None:
@@ -316,7 +318,7 @@ def evaluate_scenario(
     with _engine(engine, address, remote_env, jobs, controller_index) as actors:
         try:
             if actors is None:  # the probe's simulator is then the first worker's
-                spare.append(SubprocessEnv(functools.partial(make_env, env_id, config)))
+                spare.append(SubprocessEnv(functools.partial(make_env, env_id, config), plan_threads=threads))
                 observations, actions, index = (spare[0].observation_space, spare[0].action_space,
                                                 spare[0].call(controller_index))
             else:  # the first actor's env, without a simulator here

@@ -31,6 +31,7 @@ from hctrl_sumo.cluster import check_engine, ray_session
 from hctrl_sumo.errors import ConfigError
 from hctrl_sumo.eval.evaluate import available_cpus, evaluate
 from hctrl_sumo.fileio import atomic_write_json, atomic_write_text, check_folder, staging_dir
+from hctrl_sumo.planning.threads import cpu_share
 
 SELECTION_DIR = "selection"
 BEST_DIR = "best"
@@ -212,13 +213,16 @@ def _select(job: SweepJob, trials: Sequence[Trial], keys: Sequence[str], episode
         probe.close()
     policies = {t.name: ModelPolicy(job.folder(t) / "model.zip", *spaces) for t in trials}
 
+    workers = available_cpus()
+    threads = cpu_share(workers) if engine != "ray" and workers > 1 else None  # each worker's share of CPUs
+
     def remote_env(overrides: Mapping[str, Any]) -> SubprocessEnv:
-        return SubprocessEnv(functools.partial(make_env, env_id, {**train_config, **overrides}))
+        return SubprocessEnv(functools.partial(make_env, env_id, {**train_config, **overrides}), plan_threads=threads)
 
     meta = {"env_id": env_id, "split": "train"}
     results = evaluate(remote_env, policies, episodes, seed, job.out / SELECTION_DIR, progress=progress, meta=meta,
                        title=f"{title or env_id}: sweep trials, {episodes} train-split episodes, seed {seed}",
-                       jobs=None if engine == "ray" else available_cpus(), engine=engine)
+                       jobs=None if engine == "ray" else workers, engine=engine)
     summary = {**summarise(job, trials, results, keys), "episodes": episodes, "seed": seed, **meta}
     _write_best(job, next(t for t in trials if t.name == summary["best"]))
     return summary

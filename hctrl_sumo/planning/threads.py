@@ -4,7 +4,9 @@ features, the ``failure`` / ``plan`` masks: :meth:`hctrl_sumo.planning.bank.Cont
 The members' compiled solves release the GIL and share nothing they write, so a group of members is split into
 slices solved at once, one here and the others on helper threads; each member's answer is the same to the last
 bit as when solved alone. By default a process plans on as many threads as it may use CPUs;
-:func:`set_plan_threads` changes that (``1``: no helper threads), as a Ray actor holding one CPU does.
+:func:`set_plan_threads` changes that (``1``: no helper threads), as a Ray actor holding one CPU does, and a
+process that runs ``n`` environments in child processes gives each child its share (:func:`cpu_share`), so that
+together they plan on about as many threads as there are CPUs.
 """
 
 from __future__ import annotations
@@ -38,6 +40,12 @@ def set_plan_threads(threads: int | None) -> None:
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ValueError(f"plan threads: expected a whole number of at least 1, got {threads!r}")
     _threads = threads
+
+
+def cpu_share(processes: int) -> int:
+    """The threads each of ``processes`` processes side by side plans on: its share of this process's CPUs
+    (at least 1)."""
+    return max(1, process_cpus() // max(1, int(processes)))
 
 
 def plan_threads() -> int:
