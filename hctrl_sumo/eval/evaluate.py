@@ -206,9 +206,8 @@ def check_reference(reference: str | None, policies: Any) -> None:
         raise PolicyError(f"reference '{reference}' is not one of the policies evaluated ({', '.join(policies)})")
 
 
-def available_cpus() -> int:
-    """The CPUs this process may run on (its affinity mask where the platform has one)."""
-    return process_cpus()
+available_cpus = process_cpus
+"""The CPUs this process may run on (:func:`hctrl_sumo.planning.threads.process_cpus`)."""
 
 
 def _run_side_by_side(worker: Callable[[], None], jobs: int, scheduler: Scheduler) -> None:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
 
 import numpy as np
 
@@ -27,7 +26,7 @@ from hctrl_sumo.vehicle.bicycle import VehicleParams
 
 # a first-step road-edge value above this counts as broken [m]
 FIRST_STEP_TOLERANCE = 1e-6
-# soft-constraint escalation (see CilqrController.solve)
+# soft-constraint escalation (see CilqrController.act)
 ESCALATIONS = 3
 BARRIER_ESCALATION = 10.0
 BARRIER_DECAY = 0.8
@@ -169,42 +168,26 @@ class CilqrController:
         """The controls to start from: among ``warm`` (H, 2) and three path-following guesses (pure pursuit with
         a speed controller towards v_ref, a gentle stop, and a stop at full braking), the cheapest (barriers
         included) of those that break no constraint, else the cheapest; so a warm start stuck on the wrong side
-        of an obstacle can be left."""
-        return self._initial_guess(problem, warm)[0]
-
-    def _initial_guess(self, problem: Problem, warm: np.ndarray | None) -> tuple[np.ndarray, bool]:
+        of an obstacle can be left. :meth:`act` starts from it."""
         z0 = np.concatenate([problem.x0, problem.u_prev])
         has_warm = warm is not None
         w = np.ascontiguousarray(warm, dtype=np.float64) if has_warm else np.zeros((self.horizon, 2))
         return kern.best_guess(z0, w, has_warm, problem.prm, problem.path, problem.obs_xy, problem.obs_cs,
                                problem.obs_ab, problem.left, problem.right, PURSUIT_LOOKAHEAD_TIME,
-                               PURSUIT_LOOKAHEAD_MIN, PURSUIT_SPEED_GAIN)
-
-    def solve(self, problem: Problem, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, int, int]:
-        """Run CILQR on ``problem`` from ``controls`` (H, 2).
-
-        Exponential barriers are soft: when the converged plan still breaks a constraint somewhere along the
-        horizon, the scale ``q1`` of the broken kinds is multiplied by ``BARRIER_ESCALATION`` and the solve goes
-        on from that plan, at most ``ESCALATIONS`` times. The controller keeps the escalated scales for its next
-        replans and lets them decay back by ``BARRIER_DECAY`` per replan that needed none. If the plan still
-        breaks a constraint while the start did not, the start is returned instead (a feasible plan is preferred
-        to a cheaper infeasible one). One compiled call (:func:`hctrl_sumo.planning.ilqr_kernels.solve_one`).
-
-        :returns: states (H+1, 4), controls (H, 2), objective (no barriers), iterations, status code
-            (``ilqr_kernels.STATUS_*``).
-        """
-        z0 = np.concatenate([problem.x0, problem.u_prev])
-        sp = self.solver
-        Z, U, jt, total, status = kern.solve_one(
-            z0, np.ascontiguousarray(controls, dtype=np.float64), problem.prm, self._scale, _BARRIER_SCALE,
-            problem.path, problem.obs_xy, problem.obs_cs, problem.obs_ab, problem.left, problem.right,
-            sp.max_iterations, sp.tolerance, sp.mu_init, sp.mu_min, sp.mu_max, sp.mu_factor, sp.line_search_steps,
-            ESCALATIONS, BARRIER_ESCALATION, BARRIER_DECAY, MAX_SCALE)
-        return Z[:, :4], U, float(jt), int(total), int(status)
+                               PURSUIT_LOOKAHEAD_MIN, PURSUIT_SPEED_GAIN)[0]
 
     def act(self, scene: Scene, warm_start: np.ndarray | None = None,
             u_prev: np.ndarray | None = None) -> ControlOutput:
         """Replan from ``scene`` and return the first control.
+
+        CILQR runs from :meth:`initial_guess` of the warm start. Exponential barriers are soft: when the converged
+        plan still breaks a constraint somewhere along the horizon, the scale ``q1`` of the broken kinds is
+        multiplied by ``BARRIER_ESCALATION`` and the solve goes on from that plan, at most ``ESCALATIONS`` times.
+        The controller keeps the escalated scales for its next replans and lets them decay back by
+        ``BARRIER_DECAY`` per replan that needed none. If the plan still breaks a constraint while the start did
+        not, the start is returned instead (a feasible plan is preferred to a cheaper infeasible one). All of it,
+        and the first-step check (:func:`first_step_failure`), in one compiled call
+        (:func:`hctrl_sumo.planning.ilqr_kernels.plan_one`).
 
         :param warm_start: (H, 2) controls to start from, used as given; default: this controller's previous
             plan shifted by one step (zeros on the first call).
@@ -221,35 +204,36 @@ class CilqrController:
         init = check_warm_start(warm_start, self.horizon)
         if init is None and self._controls is not None:
             init = shift_controls(self._controls, self.horizon)
-        # initial_guess, solve and first_step_failure in one compiled call (the obstacle table built once)
         has_warm = init is not None
         warm = np.ascontiguousarray(init, dtype=np.float64) if has_warm else np.zeros((self.horizon, 2))
-        sp = self.solver
         Z, U, jt, total, status, code = kern.plan_one(
             np.concatenate([problem.x0, problem.u_prev]), warm, has_warm, problem.prm, self._scale, _BARRIER_SCALE,
             problem.path, problem.obs_xy, problem.obs_cs, problem.obs_ab, problem.left, problem.right,
-            PURSUIT_LOOKAHEAD_TIME, PURSUIT_LOOKAHEAD_MIN, PURSUIT_SPEED_GAIN, sp.max_iterations, sp.tolerance,
-            sp.mu_init, sp.mu_min, sp.mu_max, sp.mu_factor, sp.line_search_steps, ESCALATIONS, BARRIER_ESCALATION,
-            BARRIER_DECAY, MAX_SCALE, _obs_boxes(problem), float(problem.ego_size[0]), float(problem.ego_size[1]),
-            FIRST_STEP_TOLERANCE)
-        reason = _FIRST_STEP_FAILURES[int(code)]
-        return self._answer(problem.x0, Z[:, :4], U, float(jt), int(total), int(status), lambda: reason)
+            PURSUIT_LOOKAHEAD_TIME, PURSUIT_LOOKAHEAD_MIN, PURSUIT_SPEED_GAIN, *_solver_args(self.solver),
+            _obs_boxes(problem), float(problem.ego_size[0]), float(problem.ego_size[1]), FIRST_STEP_TOLERANCE)
+        return self._answer(problem.x0, Z[:, :4], U, float(jt), int(total), int(status),
+                            _FIRST_STEP_FAILURES[int(code)])
 
     def _answer(self, x0: np.ndarray, states: np.ndarray, controls: np.ndarray, cost: float, iterations: int,
-                status: int, failure: Callable[[], str | None]) -> ControlOutput:
+                status: int, reason: str | None) -> ControlOutput:
         """The output of a solve from ``x0`` and what the controller keeps of it: a diverged solve holds the ego
-        and forgets the plan; else the plan is kept and ``failure()`` says whether its first step breaks a
-        physical constraint."""
+        and forgets the plan; else the plan is kept, and ``reason`` (None: none) says why its first step breaks
+        a physical constraint."""
         finite = np.isfinite(states).all() and np.isfinite(controls).all() and math.isfinite(cost)
         if status == kern.STATUS_NONFINITE or not finite:
             self._controls = None
             hold = np.repeat(x0[None], self.horizon + 1, axis=0)
             return ControlOutput(np.zeros(2), False, "solver diverged", hold, float("inf"),
                                  np.zeros((self.horizon, 2)), iterations)
-        reason = failure()
         self._controls = controls
         self._u_prev = controls[0].copy()
         return ControlOutput(controls[0].copy(), reason is None, reason, states, cost, controls, iterations)
+
+
+def _solver_args(sp: SolverParams) -> tuple:
+    """The solver's settings and the barrier escalation, in the order the compiled solves take them."""
+    return (sp.max_iterations, sp.tolerance, sp.mu_init, sp.mu_min, sp.mu_max, sp.mu_factor, sp.line_search_steps,
+            ESCALATIONS, BARRIER_ESCALATION, BARRIER_DECAY, MAX_SCALE)
 
 
 def _obs_boxes(problem: Problem) -> np.ndarray:
@@ -281,7 +265,7 @@ def plan_group(controllers: list[CilqrController], scene: Scene, warm_start: np.
     z0 = np.concatenate([problem.x0, problem.u_prev])
     prms = np.stack([c.prm for c in controllers])
     scales = np.stack([c._scale for c in controllers])
-    sp = lead.solver
+    solver = _solver_args(lead.solver)
     boxes = _obs_boxes(problem)
     n, H = len(controllers), lead.horizon
     shared = kern.member_inputs(z0, prms[0], problem.path, problem.obs_xy, problem.obs_cs, problem.obs_ab,
@@ -295,16 +279,13 @@ def plan_group(controllers: list[CilqrController], scene: Scene, warm_start: np.
         kern.solve_members(
             which, z0, warm, has_warm, prms, scales, _BARRIER_SCALE, problem.path, *shared, problem.obs_xy,
             problem.obs_cs, problem.obs_ab, problem.left, problem.right, PURSUIT_LOOKAHEAD_TIME,
-            PURSUIT_LOOKAHEAD_MIN, PURSUIT_SPEED_GAIN, sp.max_iterations, sp.tolerance, sp.mu_init, sp.mu_min,
-            sp.mu_max, sp.mu_factor, sp.line_search_steps, ESCALATIONS, BARRIER_ESCALATION, BARRIER_DECAY,
-            MAX_SCALE, boxes, float(problem.ego_size[0]), float(problem.ego_size[1]), FIRST_STEP_TOLERANCE, Zs,
-            Us, costs, iterations, statuses, codes)
+            PURSUIT_LOOKAHEAD_MIN, PURSUIT_SPEED_GAIN, *solver, boxes, float(problem.ego_size[0]),
+            float(problem.ego_size[1]), FIRST_STEP_TOLERANCE, Zs, Us, costs, iterations, statuses, codes)
 
     side_by_side(solve, n)
     outputs = []
     for m, c in enumerate(controllers):
         c._scale = scales[m].copy()
-        reason = _FIRST_STEP_FAILURES[int(codes[m])]
         outputs.append(c._answer(problem.x0, Zs[m][:, :4], Us[m], float(costs[m]), int(iterations[m]),
-                                 int(statuses[m]), lambda reason=reason: reason))
+                                 int(statuses[m]), _FIRST_STEP_FAILURES[int(codes[m])]))
     return outputs

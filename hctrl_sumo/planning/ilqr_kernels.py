@@ -126,6 +126,10 @@ def _exp_barrier(q1: float, exponent: float) -> float:
     return q1 * math.exp(exponent) if exponent > -BARRIER_CUTOFF else 0.0
 
 
+_POSE_INDEX = (0, 1, 3)
+"""The state entries a pose constraint depends on: x, y, heading."""
+
+
 @numba.njit(cache=True, inline="always")
 def _add_pose_barrier(q1: float, q2: float, g: float, g0: float, g1: float, g3: float, derive: bool,
                       lx: np.ndarray, lxx: np.ndarray, k: int) -> float:
@@ -135,27 +139,17 @@ def _add_pose_barrier(q1: float, q2: float, g: float, g0: float, g1: float, g3: 
     if derive:
         c = q2 * b
         cc = q2 * q2 * b
-        if g0 != 0.0:
-            lx[k, 0] += c * g0
-            lxx[k, 0, 0] += cc * g0 * g0
-            if g1 != 0.0:
-                lxx[k, 0, 1] += cc * g0 * g1
-            if g3 != 0.0:
-                lxx[k, 0, 3] += cc * g0 * g3
-        if g1 != 0.0:
-            lx[k, 1] += c * g1
-            if g0 != 0.0:
-                lxx[k, 1, 0] += cc * g1 * g0
-            lxx[k, 1, 1] += cc * g1 * g1
-            if g3 != 0.0:
-                lxx[k, 1, 3] += cc * g1 * g3
-        if g3 != 0.0:
-            lx[k, 3] += c * g3
-            if g0 != 0.0:
-                lxx[k, 3, 0] += cc * g3 * g0
-            if g1 != 0.0:
-                lxx[k, 3, 1] += cc * g3 * g1
-            lxx[k, 3, 3] += cc * g3 * g3
+        grad = (g0, g1, g3)
+        for a in range(3):
+            ga = grad[a]
+            if ga == 0.0:
+                continue
+            i = _POSE_INDEX[a]
+            lx[k, i] += c * ga
+            for e in range(3):
+                ge = grad[e]
+                if ge != 0.0:  # zero entries of the gradient add nothing
+                    lxx[k, i, _POSE_INDEX[e]] += cc * ga * ge
     return b
 
 
@@ -999,20 +993,6 @@ def solve_escalated(z0: np.ndarray, first: np.ndarray, prm: np.ndarray, scale: n
             Z, U = Zf, first
             jt = total_cost(Z, U, prm, path, obs_xy, obs_cs, obs_ab, left, right)[0]
     return Z, U, jt, total, status
-
-
-@numba.njit(cache=True)
-def solve_one(z0: np.ndarray, first: np.ndarray, prm: np.ndarray, scale: np.ndarray, scale_index: np.ndarray,
-              path: np.ndarray, obs_xy: np.ndarray, obs_cs: np.ndarray, obs_ab: np.ndarray, left: np.ndarray,
-              right: np.ndarray, max_iter: int, tol: float, mu_init: float, mu_min: float, mu_max: float,
-              mu_factor: float, ls_steps: int, escalations: int, escalation: float, decay: float, max_scale: float):
-    """:func:`solve_escalated` from ``z0`` for one controller (the obstacle table and hints made here)."""
-    obs, counts = pack_obstacles(obs_xy, obs_cs, obs_ab, prm[P_Q2_OBS], z0, prm)
-    start = np.zeros(5, dtype=np.int64)
-    start_hints(z0, prm, path, left, right, start)
-    return solve_escalated(z0, first, prm, scale, scale_index, path, obs, counts, start, obs_xy, obs_cs, obs_ab,
-                           left, right, max_iter, tol, mu_init, mu_min, mu_max, mu_factor, ls_steps, escalations,
-                           escalation, decay, max_scale)
 
 
 @numba.njit(cache=True, nogil=True)
