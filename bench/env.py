@@ -185,6 +185,13 @@ def member_call_us(env_id: str, config: dict, bank: str, steps: int) -> float:
     return statistics.median(runs)
 
 
+def _positive(text: str) -> int:
+    value = int(text) if text.strip().isdigit() else 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of at least 1, got {text!r}")
+    return value
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="roundabout")
@@ -193,7 +200,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--plans", action="store_true", help="also time the observation with every plan's features")
-    parser.add_argument("--plan-threads", type=int, default=None,
+    parser.add_argument("--plan-threads", type=_positive, default=None,
                         help="threads the bank's members plan on with --plans (default: one per CPU)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
