@@ -19,6 +19,7 @@ import json
 import math
 import os
 import shutil
+import signal
 import stat
 import tempfile
 import threading
@@ -239,6 +240,40 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` to ``path`` atomically."""
     with atomic_open(path, "w", encoding="utf-8") as fh:
         fh.write(text)
+
+
+@contextlib.contextmanager
+def interrupt_deferred() -> Iterator[None]:
+    """Ctrl-C (SIGINT) inside the block takes effect when the block ends, as it would have at its start.
+
+    Outside the main thread (where Python runs no signal handler) the block runs as it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if caught:
+            if callable(previous):
+                previous(signal.SIGINT, None)  # Python's own handler raises KeyboardInterrupt here
+            elif previous == signal.SIG_DFL:
+                signal.raise_signal(signal.SIGINT)
+
+
+def atomic_write_texts(files: Mapping[str | os.PathLike[str], str]) -> list[Path]:
+    """Write each ``path: text`` atomically, as one set: a Ctrl-C while they are written waits until all are
+    (a set of result files is never left with one of them new and another missing or old).
+
+    :return: the paths, in the order given.
+    """
+    with interrupt_deferred():
+        for path, text in files.items():
+            atomic_write_text(path, text)
+    return [Path(path) for path in files]
 
 
 def _undefined_as_null(obj: Any) -> Any:

@@ -497,6 +497,34 @@ def test_ctrl_c_on_a_parallel_evaluation_keeps_only_finished_episodes(tmp_path):
     assert not any(r["failed"] for r in records)  # no episode cut short by the interrupt was journaled
 
 
+def test_ctrl_c_while_the_results_are_written_leaves_all_three_or_none(tmp_path, monkeypatch):
+    """A Ctrl-C that lands between two of the result files (a real SIGINT, raised while the first is written)
+    takes effect once all three are written: never a results.md beside a missing or older results.json."""
+    from hctrl_sumo import fileio
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal
+    written: list[str] = []
+    plain = fileio.atomic_write_text
+
+    def ctrl_c_at_the_first(path, text):
+        if not written:
+            signal.raise_signal(signal.SIGINT)
+        plain(path, text)
+        written.append(Path(path).name)
+
+    monkeypatch.setattr(fileio, "atomic_write_text", ctrl_c_at_the_first)
+    out = tmp_path / "eval"
+    try:
+        policies = make_policies("cilqr:0,cilqr:4", *_spaces(), BANK)
+        with pytest.raises(KeyboardInterrupt):
+            evaluate(tiny_env, policies, 2, 0, out, progress=False)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert written == ["results.md", "results.csv", "results.json"]
+    assert json.loads((out / "results.json").read_text())["episodes"] == 2
+    assert len((out / "results.csv").read_text().splitlines()) == 1 + 2
+
+
 def test_evaluate_scenario_refuses_a_non_positive_jobs_before_any_output(tmp_path):
     from hctrl_sumo.eval.evaluate import evaluate_scenario
 

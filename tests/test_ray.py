@@ -7,6 +7,7 @@ worker killed mid-episode; a sweep killed and resumed; bad input. The cluster is
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import os
@@ -75,18 +76,19 @@ def _hctrl(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen:
 
 
 POLICIES = ("cilqr:3", "random")
+EPISODES = 4
 
 
 def _evaluation(out: Path, config: Path) -> list[str]:
-    """The bundled roundabout with SUMO and the real planners: 2 policies x 2 episodes of 3 simulated seconds."""
-    return ["evaluate", "--scenario", "roundabout", "--policies", ",".join(POLICIES), "--episodes", "2",
+    """The bundled roundabout with SUMO and the real planners: 2 policies x 4 episodes of 10 simulated seconds."""
+    return ["evaluate", "--scenario", "roundabout", "--policies", ",".join(POLICIES), "--episodes", str(EPISODES),
             "--env-config", str(config), "--no-progress", "--out", str(out)]
 
 
 @pytest.fixture(scope="module")
 def short_episodes(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("config") / "short.toml"
-    path.write_text("duration = 3.0\n")
+    path.write_text("duration = 10.0\n")
     return path
 
 
@@ -133,15 +135,28 @@ def test_ctrl_c_keeps_the_finished_episodes_and_the_same_command_resumes_across_
     proc = _hctrl(*command, env=env)
     interrupted_at: list[float] = []
 
+    frozen: list[int] = []
+
     def interrupt() -> bool:
         if _journaled(out) < 1:
             return False
+        # the episodes are short: frozen, none can finish between this look and the Ctrl-C landing
+        for pid in actor_pids("ray::EpisodeRunner"):
+            os.kill(pid, signal.SIGSTOP)
+            frozen.append(pid)
         os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
         interrupted_at.append(time.monotonic())
         return True
 
-    _follow(proc, cluster, interrupt)
-    stdout, stderr = _finish(proc)
+    try:
+        deadline = time.monotonic() + 300
+        while proc.poll() is None and time.monotonic() < deadline and not interrupt():
+            time.sleep(0.005)
+        stdout, stderr = _finish(proc)
+    finally:
+        for pid in frozen:  # to end as Ray stops them
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGCONT)
     assert interrupted_at, f"no episode was journaled: {stderr}"
     assert time.monotonic() - interrupted_at[0] < 20
     assert (proc.returncode, stdout, stderr) == (130, "", "hctrl: interrupted\n")
@@ -150,7 +165,7 @@ def test_ctrl_c_keeps_the_finished_episodes_and_the_same_command_resumes_across_
     for path in (out / "episodes").iterdir():  # whole lines only, and only episodes that ran to their end
         assert path.read_text().endswith("\n")
         kept += [json.loads(ln) for ln in path.read_text().splitlines()[1:]]
-    assert 1 <= len(kept) < 2 * len(POLICIES) and not any(r["failed"] for r in kept)
+    assert 1 <= len(kept) < EPISODES * len(POLICIES) and not any(r["failed"] for r in kept)
 
     again = _hctrl(*command[:-1], cluster.client_address, "--json", env=env)
     killed: list[int] = []
@@ -169,8 +184,8 @@ def test_ctrl_c_keeps_the_finished_episodes_and_the_same_command_resumes_across_
     assert killed, "no episode was running to kill"
     assert not Path(f"/proc/{killed[0]}").exists() or _state(killed[0]) == "Z"
     assert nodes == {0, 1}  # the simulators ran on both nodes
-    assert json.loads(stdout)["episodes"] == 2  # stdout is the results object alone (no word of Ray's retry)
-    assert _journal_episodes(out) == {name: [0, 1] for name in POLICIES}  # every episode once
+    assert json.loads(stdout)["episodes"] == EPISODES  # stdout is the results object alone (no word of Ray's retry)
+    assert _journal_episodes(out) == {name: list(range(EPISODES)) for name in POLICIES}  # every episode once
     assert _tree(out) == local_run
 
 
@@ -314,11 +329,16 @@ def test_a_killed_sweep_resumes_without_running_a_trial_again(cluster, tmp_path)
     try:
         while time.monotonic() < deadline and proc.poll() is None:
             models, started = progress()
-            if models and started:
+            # a trial at its first checkpoint has three quarters to go: it cannot finish before Ray, seeing its
+            # driver gone, stops it (one near its end, taken for half way, did on a fast machine)
+            if models and min(started.values(), default=120) <= 30:
                 os.killpg(proc.pid, signal.SIGKILL)
                 break
-            time.sleep(0.05)
+            time.sleep(0.02)
         proc.wait(timeout=30)
+        gone = time.monotonic() + 60
+        while actor_pids("ray::ImplicitFunc") and time.monotonic() < gone:  # the trials' actors
+            time.sleep(0.1)
         finished, partial = progress()  # where the kill left them
     finally:
         if proc.poll() is None:

@@ -21,7 +21,7 @@ import numpy as np
 from hctrl_sumo.eval.journal import journal_path
 from hctrl_sumo.eval.metrics import Z_95, EpisodeMetrics, aggregate, wilson_interval
 from hctrl_sumo.eval.paired import ORACLE_NAME, default_reference, paired_comparison
-from hctrl_sumo.fileio import atomic_write_text, json_text
+from hctrl_sumo.fileio import atomic_write_texts, json_text
 
 SUMMARY_FILES = ("benchmark.md", "benchmark.csv", "benchmark.json")
 SCORE_METHOD = (
@@ -233,9 +233,6 @@ def summary_csv(summary: Mapping[str, Any]) -> str:
 
 
 def write_summary(summary: Mapping[str, Any], out: str | Path) -> list[Path]:
-    """``benchmark.md``, ``benchmark.csv`` and ``benchmark.json`` in ``out``, each written atomically."""
+    """``benchmark.md``, ``benchmark.csv`` and ``benchmark.json`` in ``out``, each written atomically, as one set."""
     texts = (summary_markdown(summary), summary_csv(summary), json_text(summary, indent=2) + "\n")
-    paths = [Path(out) / name for name in SUMMARY_FILES]
-    for path, text in zip(paths, texts):
-        atomic_write_text(path, text)
-    return paths
+    return atomic_write_texts({Path(out) / name: text for name, text in zip(SUMMARY_FILES, texts)})

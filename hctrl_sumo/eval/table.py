@@ -32,7 +32,7 @@ from rich.text import Text
 
 from hctrl_sumo.eval.metrics import AGGREGATE_KEYS, OBJECTIVE_KEYS
 from hctrl_sumo.eval.paired import ORACLE_NAME
-from hctrl_sumo.fileio import atomic_write_text, json_text
+from hctrl_sumo.fileio import atomic_write_texts, json_text
 
 RESULT_FILES = ("results.md", "results.csv", "results.json")
 
@@ -231,7 +231,8 @@ def write_results(
     results: Mapping[str, Mapping[str, Any]], out_dir: str | Path, meta: Mapping[str, Any] | None = None,
     title: str | None = None, paired: Mapping[str, Any] | None = None,
 ) -> list[Path]:
-    """Write ``results.md``, ``results.csv`` and ``results.json`` into ``out_dir``, each atomically.
+    """Write ``results.md``, ``results.csv`` and ``results.json`` into ``out_dir``, each atomically, as one set
+    (:func:`~hctrl_sumo.fileio.atomic_write_texts`: a Ctrl-C meanwhile takes effect once all three are written).
 
     :param meta: extra top-level JSON keys (e.g. episodes, seed, scenario).
     :param paired: a :func:`~hctrl_sumo.eval.paired.paired_comparison` to add, or ``None``.
@@ -240,10 +241,7 @@ def write_results(
     out = Path(out_dir)
     texts = (results_markdown(results, title, paired), results_csv(results, paired),
              json_text(results_json(results, meta, paired), indent=2) + "\n")
-    paths = [out / name for name in RESULT_FILES]
-    for path, text in zip(paths, texts):
-        atomic_write_text(path, text)
-    return paths
+    return atomic_write_texts({out / name: text for name, text in zip(RESULT_FILES, texts)})
 
 
 def console_table(results: Mapping[str, Mapping[str, Any]], title: str | None = None) -> Table:
