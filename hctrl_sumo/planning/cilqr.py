@@ -253,7 +253,8 @@ def plan_group(controllers: list[CilqrController], scene: Scene, warm_start: np.
     """What each of ``controllers`` (one :func:`group_key`) answers to ``act(scene, warm_start, u_prev)``, from
     one problem build and compiled calls (:func:`hctrl_sumo.planning.ilqr_kernels.solve_members`, the members
     split over :mod:`~hctrl_sumo.planning.threads` side by side); each controller keeps its plan, last control
-    and barrier scales as after its own ``act``, and the answers are the same to the last bit. ``warm_start`` None: every controller starts without one (none may hold a plan)."""
+    and barrier scales as after its own ``act``, and the answers are the same to the last bit. ``warm_start``
+    None: every controller starts without one (none may hold a plan)."""
     if any(c.last_controls is not None for c in controllers) and warm_start is None:
         raise ValueError("plan_group: without a warm start no controller may hold a plan")
     u_prev = np.asarray(u_prev, dtype=np.float64)
