@@ -30,7 +30,7 @@ from hctrl_sumo.agents.sweep import SweepJob, Trial, parse_grid, parse_seeds, ru
 from hctrl_sumo.cluster import check_engine, ray_session
 from hctrl_sumo.errors import ConfigError
 from hctrl_sumo.eval.evaluate import available_cpus, evaluate
-from hctrl_sumo.fileio import atomic_write_json, atomic_write_text, check_folder, staging_dir
+from hctrl_sumo.fileio import atomic_write_json, atomic_write_texts, check_folder, json_text, staging_dir
 from hctrl_sumo.planning.threads import cpu_share
 
 SELECTION_DIR = "selection"
@@ -195,9 +195,9 @@ def run_sweep(
             run_local(job, trials, progress)
         summary = _select(job, trials, [k for k, _ in grid], episodes, seed, engine, progress, title)
     clean = _nan_to_none(summary)
-    atomic_write_json(job.out / "sweep.json", clean)
-    atomic_write_text(job.out / "sweep.csv", _csv(_with_points(summary)))
-    atomic_write_text(job.out / "sweep.md", _markdown(summary, title or f"Sweep on {job.env_id}"))
+    atomic_write_texts({job.out / "sweep.json": json_text(clean, indent=2) + "\n",
+                        job.out / "sweep.csv": _csv(_with_points(summary)),
+                        job.out / "sweep.md": _markdown(summary, title or f"Sweep on {job.env_id}")})
     return clean
 
 
